@@ -1,0 +1,14 @@
+"""`hmcpso bench`: benchmarks that print figures."""
+
+import click
+
+from hmcpso_dist.cli_support import LazyGroup
+
+_BENCHMARKS = {
+    "fk": "hmcpso_dist.bench.fk:command",
+}
+
+
+@click.group(cls=LazyGroup, lazy_commands=_BENCHMARKS)
+def command() -> None:
+    """Benchmarks that print figures (one JSON object with --json)."""

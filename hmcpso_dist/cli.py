@@ -1,0 +1,31 @@
+"""The `hmcpso` command group. Sub-commands live in :mod:`hmcpso_dist.commands`."""
+
+from __future__ import annotations
+
+import click
+
+from hmcpso_dist import __version__
+from hmcpso_dist.cli_support import LazyGroup, common_options, configure_logging, run_main
+
+_COMMANDS = {
+    "demo": "hmcpso_dist.commands.demo:command",
+    "synth": "hmcpso_dist.commands.synth:command",
+    "bench": "hmcpso_dist.bench.group:command",
+}
+
+
+@click.group(cls=LazyGroup, lazy_commands=_COMMANDS, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="hmcpso")
+@common_options
+def cli(verbose: int, quiet: int) -> None:
+    """Markerless multi-camera human motion tracking with H-MCPSO."""
+    configure_logging(verbose, quiet)
+
+
+def main(args=None) -> None:
+    """Console-script entry point."""
+    run_main(cli, args=args, prog_name="hmcpso")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""`hmcpso-master`: sockets, worker registry, barrier, failure handling, journal."""

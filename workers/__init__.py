@@ -1,0 +1,1 @@
+"""`hmcpso-worker`: connects to the master, holds FrameMaps, runs one sub-swarm."""

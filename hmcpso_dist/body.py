@@ -1,0 +1,891 @@
+"""Articulated body model: layouts, kinematic tree, limits, part shapes, forward kinematics.
+
+Implements ALGORITHM.md §1 (state, tree, parts, virtual markers, limits,
+inter-penetration), §9 (hierarchy stages and soft partitioning) and the
+resolutions A9 (hand, foot, pelvis shapes), A10 (Euler ZXY) and A12 (the [PB]
+31-vector).
+
+Layouts
+-------
+``LAYOUT_34`` is the paper's 34-D state in eq-8 order (``DOF_NAMES_34``);
+``LAYOUT_31`` is the [PB] 31-vector (``DOF_NAMES_31``: pelvis rotation 0-2,
+root translation 3-5, L hip 6-8, knee 9, R hip 10-12, knee 13, L clavicle
+14-15, shoulder 16-18, elbow 19, R arm 20-25, thorax 26-27 = ``torso_y``,
+``torso_z`` (as [PB]'s ``thoraxTpelvis(0, y, z)``), head 28-30). A DOF with the
+same name means the same thing in both layouts; :func:`convert_poses` maps one
+to the other by name (DOFs the target lacks are dropped, DOFs the source lacks
+are zero). Forward kinematics reads any layout by name, so a 31-DOF pose and
+its 34-DOF conversion give the same markers whenever the dropped DOFs
+(``head_y``, ``head_z`` one way; ``torso_x``, wrists, ankles the other) are 0.
+
+Frames and zero pose
+--------------------
+World: Z up. At the zero pose (all angles 0) the subject faces +X, its left is
++Y, arms hang down, legs are straight, and every joint frame is aligned with
+the world (x anterior, y left, z up). The root translation is the pelvis
+centre. A joint's local rotation is Euler ZXY, ``R = Rz(z) Rx(x) Ry(s*y)``
+(A10), with the DOFs a joint lacks set to 0 (a 2-DOF clavicle is ``Rx Ry``, a
+1-DOF hinge ``Ry``); ``s`` is the sign of the y column below, chosen so that a
+positive y angle is flexion everywhere. x and z angles are plain right-handed
+rotations about the (parent-rotated) world axes, so their anatomical meaning
+flips between left and right (y points left) and the limits mirror:
+``right [lo, hi] = [-hi_left, -lo_left]`` for x and z, equal for y.
+
+Sign table (positive angle ->)
+
+=============  ===========================  ====================================  ============================
+joint          x (about anterior axis)      y (about the left axis; s)            z (about the vertical)
+=============  ===========================  ====================================  ============================
+pelvis         top tilts to the right       anterior tilt, top forward (s=+1)     yaw to the left (+X -> +Y)
+torso          lateral bend to the right    flexion, bend forward (s=+1)          twist to the left
+head           tilt to the right            (31 only) nod forward (s=+1)          (31 only) turn to the left
+l_clavicle     elevation                    protraction, arm forward (s=-1)       -
+r_clavicle     depression                   protraction, arm forward (s=-1)       -
+l_shoulder     abduction                    flexion, arm forward (s=-1)           external rotation
+r_shoulder     adduction                    flexion, arm forward (s=-1)           internal rotation
+l/r_elbow      -                            flexion, wrist forward (s=-1)         -
+l/r_wrist      -                            flexion, hand forward (s=-1)          -
+l_hip          abduction                    flexion, knee forward (s=-1)          external rotation
+r_hip          adduction                    flexion, knee forward (s=-1)          internal rotation
+l/r_knee       -                            flexion, ankle backward (s=+1)        -
+l/r_ankle      -                            dorsiflexion, toes up (s=-1)          -
+=============  ===========================  ====================================  ============================
+
+Joint limits (degrees; §1 clinical ROM [VS], PROPOSAL values, left side)
+    hip x [-25 add, 45 abd], y [-20 ext, 120 flex], z [-40 int, 45 ext];
+    knee [0, 135]; ankle [-50 plantar, 20 dorsi];
+    shoulder x [-35 add, 180 abd], y [-60 ext, 180 flex], z [-80 int, 90 ext];
+    elbow [0, 150]; wrist +-70; clavicle +-20 (x, y); torso y +-45, x, z +-30;
+    head +-60 (x; and y, z in the 31 layout); pelvis x, y +-60;
+    pelvis_z (yaw) [-2 pi, 2 pi]: finite for the PSO clamps yet wide enough that a
+    swarm never meets it within a frame; call :meth:`BodyModel.wrap_yaw` on the
+    best pose between frames so that long turning sequences stay inside.
+    Root translation: the capture volume, default x, y in [-5, 5] m, z in
+    [0.3, 2.0] m (``capture_volume=`` overrides it).
+
+Parts and shapes
+----------------
+15 truncated elliptical cones (``PART_NAMES``). Each part hangs off one joint:
+``part_start`` is that joint's centre, ``part_end = part_start + length *
+axis``. ``part_rotation`` columns are (section axis a, section axis b, axis).
+a is the semi-axis in the sagittal plane (antero-posterior depth of the
+vertical parts, thickness of the feet), b the medio-lateral one (width).
+``part_radii[p] = [[a_prox, b_prox], [a_dist, b_dist]]`` metres. The pelvis is
+a short wide cone from the pelvis centre downwards (the lower trunk, A9); the
+torso runs from the pelvis centre to the thorax (base of the neck); the head
+from the thorax to the top of the head; each foot points anterior from the
+ankle. Lengths are fractions of the subject height (Winter 2009; the head cone
+is HumanEva's fixed 316 mm neck at 1.75 m), hands 90 mm and feet 200 mm at
+1.75 m (A9), all scaled with height; radii are HumanEva-like adult values at
+1.75 m scaled with height. ``segment_overrides`` replaces any of them.
+
+The hip joint centres sit ``hip_drop`` (0.03 H) below the pelvis centre and
+``hip_width`` (0.104 H) apart; the shoulder joint centres ``shoulder_drop``
+(0.015 H) below the thorax and ``shoulder_width`` (0.2 H) apart, reached
+through the clavicle joints at the thorax. So the neutral pose's root height
+is ``hip_drop + thigh + calf + ankle_height`` (0.56 H) and the top of the head
+is at H.
+
+Inter-penetration (§1 [PB] ``Valid()``): the parts of ``PENETRATION_PAIRS``
+(L/R forearm-torso, calf-calf as [PB], plus thigh-thigh) become chains of at
+most 20 spheres inscribed in the cones; any overlap within a pair rejects
+the pose. The neutral pose and walking poses clear them.
+
+Virtual markers (``MARKER_NAMES``, HumanEva's 15 joints): Pelvis = pelvis
+centre (root), Thorax = base of the neck (torso end), Head = top of the head
+(head end), the others at joint centres.
+
+Shapes of arrays: a batch of poses is ``(n, n_dof)`` float64; every method
+that takes poses also takes one pose ``(n_dof,)`` and then returns a leading
+dimension of 1 (``clip`` and :func:`convert_poses` keep the input's shape).
+A non-finite value anywhere in a pose makes all of that pose's outputs non-finite.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from hmcpso_dist.errors import HmcpsoError
+
+__all__ = [
+    "DOF_NAMES_34",
+    "DOF_NAMES_31",
+    "PART_NAMES",
+    "MARKER_NAMES",
+    "JOINT_NAMES",
+    "HIERARCHY_STAGES",
+    "SOFT_PARENT_DIMS",
+    "SOFT_SIGMA_TRANSLATION",
+    "SOFT_SIGMA_ANGLE",
+    "PENETRATION_PAIRS",
+    "DEFAULT_CAPTURE_VOLUME",
+    "BodyLayout",
+    "LAYOUT_34",
+    "LAYOUT_31",
+    "layout_by_name",
+    "convert_poses",
+    "hierarchy_stages",
+    "soft_parent_dims",
+    "Kinematics",
+    "BodyModel",
+]
+
+# ---------------------------------------------------------------------------
+# Names (ALGORITHM.md §1 eq-8 order; contracts.md)
+# ---------------------------------------------------------------------------
+
+DOF_NAMES_34: tuple[str, ...] = (
+    "root_tx", "root_ty", "root_tz", "pelvis_x", "pelvis_y", "pelvis_z",
+    "torso_x", "torso_y", "torso_z",
+    "l_clavicle_x", "l_clavicle_y", "l_shoulder_x", "l_shoulder_y", "l_shoulder_z", "l_elbow_y", "l_wrist_y",
+    "r_clavicle_x", "r_clavicle_y", "r_shoulder_x", "r_shoulder_y", "r_shoulder_z", "r_elbow_y", "r_wrist_y",
+    "head_x",
+    "l_hip_x", "l_hip_y", "l_hip_z", "l_knee_y", "l_ankle_y",
+    "r_hip_x", "r_hip_y", "r_hip_z", "r_knee_y", "r_ankle_y",
+)  # fmt: skip
+
+# [PB] BodyGeometry.cpp 31-vector (A12).
+DOF_NAMES_31: tuple[str, ...] = (
+    "pelvis_x", "pelvis_y", "pelvis_z", "root_tx", "root_ty", "root_tz",
+    "l_hip_x", "l_hip_y", "l_hip_z", "l_knee_y",
+    "r_hip_x", "r_hip_y", "r_hip_z", "r_knee_y",
+    "l_clavicle_x", "l_clavicle_y", "l_shoulder_x", "l_shoulder_y", "l_shoulder_z", "l_elbow_y",
+    "r_clavicle_x", "r_clavicle_y", "r_shoulder_x", "r_shoulder_y", "r_shoulder_z", "r_elbow_y",
+    "torso_y", "torso_z",
+    "head_x", "head_y", "head_z",
+)  # fmt: skip
+
+PART_NAMES: tuple[str, ...] = (
+    "pelvis", "torso", "head",
+    "l_upper_arm", "l_forearm", "l_hand", "r_upper_arm", "r_forearm", "r_hand",
+    "l_thigh", "l_calf", "l_foot", "r_thigh", "r_calf", "r_foot",
+)  # fmt: skip
+
+MARKER_NAMES: tuple[str, ...] = (
+    "Pelvis", "Thorax", "Head", "RShoulder", "RElbow", "RWrist", "LShoulder", "LElbow", "LWrist",
+    "RHip", "RKnee", "RAnkle", "LHip", "LKnee", "LAnkle",
+)  # fmt: skip
+
+# The rotational joints in breadth-first order (each level contiguous), with
+# their parent and the DOF names of their Euler slots (z, x, y) and the sign s
+# of the y angle (module docstring).
+_JOINTS: tuple[tuple[str, str | None, tuple[str | None, str | None, str | None], float], ...] = (
+    ("pelvis", None, ("pelvis_z", "pelvis_x", "pelvis_y"), 1.0),
+    ("torso", "pelvis", ("torso_z", "torso_x", "torso_y"), 1.0),
+    ("l_hip", "pelvis", ("l_hip_z", "l_hip_x", "l_hip_y"), -1.0),
+    ("r_hip", "pelvis", ("r_hip_z", "r_hip_x", "r_hip_y"), -1.0),
+    ("head", "torso", ("head_z", "head_x", "head_y"), 1.0),
+    ("l_clavicle", "torso", (None, "l_clavicle_x", "l_clavicle_y"), -1.0),
+    ("r_clavicle", "torso", (None, "r_clavicle_x", "r_clavicle_y"), -1.0),
+    ("l_knee", "l_hip", (None, None, "l_knee_y"), 1.0),
+    ("r_knee", "r_hip", (None, None, "r_knee_y"), 1.0),
+    ("l_shoulder", "l_clavicle", ("l_shoulder_z", "l_shoulder_x", "l_shoulder_y"), -1.0),
+    ("r_shoulder", "r_clavicle", ("r_shoulder_z", "r_shoulder_x", "r_shoulder_y"), -1.0),
+    ("l_ankle", "l_knee", (None, None, "l_ankle_y"), -1.0),
+    ("r_ankle", "r_knee", (None, None, "r_ankle_y"), -1.0),
+    ("l_elbow", "l_shoulder", (None, None, "l_elbow_y"), -1.0),
+    ("r_elbow", "r_shoulder", (None, None, "r_elbow_y"), -1.0),
+    ("l_wrist", "l_elbow", (None, None, "l_wrist_y"), -1.0),
+    ("r_wrist", "r_elbow", (None, None, "r_wrist_y"), -1.0),
+)
+JOINT_NAMES: tuple[str, ...] = tuple(j[0] for j in _JOINTS)
+_J = {name: i for i, name in enumerate(JOINT_NAMES)}
+
+# Part -> the joint it hangs off, its axis direction and its zero-pose frame
+# (columns a, b, axis): vertical-up parts (x, y, z); hanging parts (x, -y, -z);
+# feet (z, -y, x). All proper rotations.
+_UP = np.eye(3)
+_DOWN = np.diag([1.0, -1.0, -1.0])
+_FOOT = np.array([[0.0, 0.0, 1.0], [0.0, -1.0, 0.0], [1.0, 0.0, 0.0]])
+_PART_JOINT = {
+    "pelvis": ("pelvis", _DOWN), "torso": ("torso", _UP), "head": ("head", _UP),
+    "l_upper_arm": ("l_shoulder", _DOWN), "l_forearm": ("l_elbow", _DOWN), "l_hand": ("l_wrist", _DOWN),
+    "r_upper_arm": ("r_shoulder", _DOWN), "r_forearm": ("r_elbow", _DOWN), "r_hand": ("r_wrist", _DOWN),
+    "l_thigh": ("l_hip", _DOWN), "l_calf": ("l_knee", _DOWN), "l_foot": ("l_ankle", _FOOT),
+    "r_thigh": ("r_hip", _DOWN), "r_calf": ("r_knee", _DOWN), "r_foot": ("r_ankle", _FOOT),
+}  # fmt: skip
+
+# Marker -> joint (an index into JOINT_NAMES) or the head top (index len(JOINT_NAMES)).
+_MARKER_SOURCE = {
+    "Pelvis": "pelvis", "Thorax": "head", "Head": "head_top",
+    "RShoulder": "r_shoulder", "RElbow": "r_elbow", "RWrist": "r_wrist",
+    "LShoulder": "l_shoulder", "LElbow": "l_elbow", "LWrist": "l_wrist",
+    "RHip": "r_hip", "RKnee": "r_knee", "RAnkle": "r_ankle",
+    "LHip": "l_hip", "LKnee": "l_knee", "LAnkle": "l_ankle",
+}  # fmt: skip
+
+# ---------------------------------------------------------------------------
+# Joint limits (§1)
+# ---------------------------------------------------------------------------
+
+DEFAULT_CAPTURE_VOLUME: tuple[tuple[float, float, float], tuple[float, float, float]] = (
+    (-5.0, -5.0, 0.3),
+    (5.0, 5.0, 2.0),
+)
+
+# Degrees. Left side only; the right side is mirrored in _limits_deg().
+_LIMITS_DEG: dict[str, tuple[float, float]] = {
+    "pelvis_x": (-60.0, 60.0), "pelvis_y": (-60.0, 60.0), "pelvis_z": (-360.0, 360.0),
+    "torso_x": (-30.0, 30.0), "torso_y": (-45.0, 45.0), "torso_z": (-30.0, 30.0),
+    "head_x": (-60.0, 60.0), "head_y": (-60.0, 60.0), "head_z": (-60.0, 60.0),
+    "l_clavicle_x": (-20.0, 20.0), "l_clavicle_y": (-20.0, 20.0),
+    "l_shoulder_x": (-35.0, 180.0), "l_shoulder_y": (-60.0, 180.0), "l_shoulder_z": (-80.0, 90.0),
+    "l_elbow_y": (0.0, 150.0), "l_wrist_y": (-70.0, 70.0),
+    "l_hip_x": (-25.0, 45.0), "l_hip_y": (-20.0, 120.0), "l_hip_z": (-40.0, 45.0),
+    "l_knee_y": (0.0, 135.0), "l_ankle_y": (-50.0, 20.0),
+}  # fmt: skip
+
+
+def _limit_rad(name: str) -> tuple[float, float]:
+    if name.startswith("r_"):
+        lo, hi = _LIMITS_DEG["l_" + name[2:]]
+        if not name.endswith("_y"):  # x and z rotations flip with the side (y points left)
+            lo, hi = -hi, -lo
+    else:
+        lo, hi = _LIMITS_DEG[name]
+    return math.radians(lo), math.radians(hi)
+
+
+# ---------------------------------------------------------------------------
+# Layouts
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class BodyLayout:
+    """One pose-vector layout: DOF names in order and their limits.
+
+    Attributes
+    ----------
+    name : str
+        ``"34dof"`` or ``"31dof"`` (capture.toml's ``model``).
+    dof_names : tuple[str, ...]
+        One name per DOF, in vector order.
+    lower, upper : np.ndarray, (n_dof,) float64
+        Joint limits (rad for angles, m for the root translation); read-only.
+    is_translation : np.ndarray, (n_dof,) bool
+        True for ``root_tx``, ``root_ty``, ``root_tz``; read-only.
+    """
+
+    name: str
+    dof_names: tuple[str, ...]
+    lower: np.ndarray
+    upper: np.ndarray
+    is_translation: np.ndarray
+
+    def __post_init__(self):
+        names = tuple(self.dof_names)
+        n = len(names)
+        lower = np.array(self.lower, dtype=np.float64).reshape(-1)
+        upper = np.array(self.upper, dtype=np.float64).reshape(-1)
+        trans = np.array(self.is_translation, dtype=bool).reshape(-1)
+        if len(set(names)) != n or lower.shape != (n,) or upper.shape != (n,) or trans.shape != (n,):
+            raise ValueError(f"layout {self.name}: names, lower, upper and is_translation must be {n} unique entries")
+        if not (np.all(np.isfinite(lower)) and np.all(np.isfinite(upper)) and np.all(lower <= upper)):
+            raise ValueError(f"layout {self.name}: limits must be finite with lower <= upper")
+        for array in (lower, upper, trans):
+            array.setflags(write=False)
+        object.__setattr__(self, "dof_names", names)
+        object.__setattr__(self, "lower", lower)
+        object.__setattr__(self, "upper", upper)
+        object.__setattr__(self, "is_translation", trans)
+        object.__setattr__(self, "_index", {name: i for i, name in enumerate(names)})
+
+    @property
+    def n_dof(self) -> int:
+        """Number of DOFs."""
+        return len(self.dof_names)
+
+    def index(self, name: str) -> int:
+        """Position of DOF ``name`` in the pose vector (KeyError if absent)."""
+        try:
+            return self._index[name]
+        except KeyError:
+            raise KeyError(f"layout {self.name} has no DOF {name!r}") from None
+
+    def indices(self, names: Sequence[str]) -> tuple[int, ...]:
+        """Positions of several DOFs."""
+        return tuple(self.index(name) for name in names)
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._index
+
+    def with_translation_bounds(self, lower: Sequence[float], upper: Sequence[float]) -> "BodyLayout":
+        """A copy whose root translation limits are the box ``lower``..``upper`` (3 each, m)."""
+        lo, hi = self.lower.copy(), self.upper.copy()
+        dims = self.indices(("root_tx", "root_ty", "root_tz"))
+        lo[list(dims)] = np.asarray(lower, dtype=np.float64).reshape(3)
+        hi[list(dims)] = np.asarray(upper, dtype=np.float64).reshape(3)
+        return BodyLayout(self.name, self.dof_names, lo, hi, self.is_translation)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, BodyLayout):
+            return NotImplemented
+        return (
+            self.name == other.name
+            and self.dof_names == other.dof_names
+            and np.array_equal(self.lower, other.lower)
+            and np.array_equal(self.upper, other.upper)
+        )
+
+    def __hash__(self) -> int:
+        return hash((self.name, self.dof_names))
+
+
+def _make_layout(name: str, dof_names: tuple[str, ...], volume=DEFAULT_CAPTURE_VOLUME) -> BodyLayout:
+    lower, upper, trans = [], [], []
+    for dof in dof_names:
+        if dof.startswith("root_t"):
+            axis = "xyz".index(dof[-1])
+            lower.append(volume[0][axis])
+            upper.append(volume[1][axis])
+            trans.append(True)
+        else:
+            lo, hi = _limit_rad(dof)
+            lower.append(lo)
+            upper.append(hi)
+            trans.append(False)
+    return BodyLayout(name, dof_names, np.array(lower), np.array(upper), np.array(trans))
+
+
+LAYOUT_34 = _make_layout("34dof", DOF_NAMES_34)
+LAYOUT_31 = _make_layout("31dof", DOF_NAMES_31)
+
+
+def layout_by_name(name: str | BodyLayout) -> BodyLayout:
+    """``"34dof"`` / ``"31dof"`` (also ``"34"``, ``"31"``) -> the layout; a layout passes through."""
+    if isinstance(name, BodyLayout):
+        return name
+    key = str(name).lower().removesuffix("dof")
+    if key == "34":
+        return LAYOUT_34
+    if key == "31":
+        return LAYOUT_31
+    raise HmcpsoError(f"unknown body model {name!r} (expected '34dof' or '31dof')")
+
+
+def convert_poses(poses: np.ndarray, source: BodyLayout, target: BodyLayout) -> np.ndarray:
+    """Re-order poses from one layout into another by DOF name.
+
+    DOFs the target lacks are dropped; DOFs the source lacks are 0.
+
+    Parameters
+    ----------
+    poses : np.ndarray, (n, source.n_dof) or (source.n_dof,)
+    source, target : BodyLayout
+
+    Returns
+    -------
+    np.ndarray, (n, target.n_dof) or (target.n_dof,), float64
+    """
+    poses = np.asarray(poses, dtype=np.float64)
+    if poses.shape[-1] != source.n_dof:
+        raise ValueError(f"poses have {poses.shape[-1]} DOFs, layout {source.name} has {source.n_dof}")
+    out = np.zeros(poses.shape[:-1] + (target.n_dof,))
+    pairs = [(target.index(n), source.index(n)) for n in target.dof_names if n in source]
+    if pairs:
+        dst, src = (list(x) for x in zip(*pairs))
+        out[..., dst] = poses[..., src]
+    return out
+
+
+# ---------------------------------------------------------------------------
+# Hierarchy (§9)
+# ---------------------------------------------------------------------------
+
+_STAGE_PREFIXES = (
+    ("root_t", "pelvis_"),
+    ("torso_", "head_"),
+    ("l_clavicle_", "l_shoulder_", "l_elbow_", "l_wrist_"),
+    ("r_clavicle_", "r_shoulder_", "r_elbow_", "r_wrist_"),
+    ("l_hip_", "l_knee_", "l_ankle_"),
+    ("r_hip_", "r_knee_", "r_ankle_"),
+)
+# §9 PROPOSAL: step 2 lets the root vary, steps 3-6 the torso.
+_SOFT_PARENT_STAGE = (None, 0, 1, 1, 1, 1)
+_TORSO_PREFIX = ("torso_",)
+
+#: σ_soft of §9: the spread of the soft parent dims (m for translation, rad for angles).
+SOFT_SIGMA_TRANSLATION = 0.010
+SOFT_SIGMA_ANGLE = 0.02
+
+
+def hierarchy_stages(layout: BodyLayout = LAYOUT_34) -> tuple[tuple[int, ...], ...]:
+    """The 6 hierarchical steps of §9 as DOF indices of ``layout``.
+
+    Root (translation + pelvis), torso + head, L arm, R arm, L leg, R leg;
+    each tuple ascending.
+    """
+    return tuple(
+        tuple(i for i, name in enumerate(layout.dof_names) if name.startswith(prefixes)) for prefixes in _STAGE_PREFIXES
+    )
+
+
+def soft_parent_dims(layout: BodyLayout = LAYOUT_34) -> tuple[tuple[int, ...], ...]:
+    """Per stage, the parent dims that may vary a little (§9 soft partitioning).
+
+    Stage 1: none; stage 2: the root dims; stages 3-6: the torso dims.
+    """
+    stages = hierarchy_stages(layout)
+    torso = tuple(i for i, name in enumerate(layout.dof_names) if name.startswith(_TORSO_PREFIX))
+    out = []
+    for parent in _SOFT_PARENT_STAGE:
+        if parent is None:
+            out.append(())
+        elif parent == 0:
+            out.append(stages[0])
+        else:
+            out.append(torso)
+    return tuple(out)
+
+
+HIERARCHY_STAGES: tuple[tuple[int, ...], ...] = hierarchy_stages(LAYOUT_34)
+SOFT_PARENT_DIMS: tuple[tuple[int, ...], ...] = soft_parent_dims(LAYOUT_34)
+
+# ---------------------------------------------------------------------------
+# Anthropometry (§1, A9)
+# ---------------------------------------------------------------------------
+
+_REFERENCE_HEIGHT = 1.75
+# Lengths as fractions of the height (Winter 2009): ankle height 0.039, knee
+# 0.285, hip 0.530, thorax (base of neck ~ acromion) 0.819, top of head 1.0.
+_LENGTH_FRACTION = {
+    "pelvis": 0.060,
+    "torso": 0.259,
+    "head": 0.181,  # thorax -> head top; 316.75 mm at 1.75 m ([HE] neck 316.1 mm)
+    "upper_arm": 0.186,
+    "forearm": 0.146,
+    "hand": 0.090 / _REFERENCE_HEIGHT,  # A9: 90 mm
+    "thigh": 0.245,
+    "calf": 0.246,
+    "foot": 0.200 / _REFERENCE_HEIGHT,  # A9: 200 mm
+}
+_ANKLE_HEIGHT_FRACTION = 0.039
+_HIP_WIDTH_FRACTION = 0.104  # between the hip joint centres (0.18 m at 1.75 m)
+_HIP_DROP_FRACTION = 0.030  # hip joint centres below the pelvis centre
+_SHOULDER_WIDTH_FRACTION = 0.200  # between the shoulder joint centres (0.35 m)
+_SHOULDER_DROP_FRACTION = 0.015  # shoulder joint centres below the thorax
+# [[a_prox, b_prox], [a_dist, b_dist]] m at 1.75 m; a sagittal, b medio-lateral.
+_RADII = {
+    "pelvis": ((0.095, 0.150), (0.090, 0.145)),
+    "torso": ((0.095, 0.135), (0.110, 0.160)),
+    "head": ((0.060, 0.055), (0.095, 0.080)),
+    "upper_arm": ((0.050, 0.048), (0.040, 0.040)),
+    "forearm": ((0.040, 0.040), (0.030, 0.028)),
+    "hand": ((0.045, 0.020), (0.040, 0.015)),  # palms facing the thighs
+    "thigh": ((0.085, 0.075), (0.055, 0.050)),
+    "calf": ((0.055, 0.050), (0.035, 0.030)),
+    "foot": ((0.055, 0.035), (0.025, 0.048)),  # a = thickness, b = width
+}
+# Extra keys a segment override may carry besides "length" and "radii".
+_EXTRA_KEYS = {
+    "pelvis": ("hip_width", "hip_drop"),
+    "torso": ("shoulder_width", "shoulder_drop"),
+    "l_foot": ("ankle_height",),
+    "r_foot": ("ankle_height",),
+}
+
+#: Part pairs checked for inter-penetration (§1 [PB] Valid(), plus thigh-thigh).
+PENETRATION_PAIRS: tuple[tuple[str, str], ...] = (
+    ("l_forearm", "torso"),
+    ("r_forearm", "torso"),
+    ("l_calf", "r_calf"),
+    ("l_thigh", "r_thigh"),
+)
+_MAX_SPHERES = 20
+
+
+def _kind(part: str) -> str:
+    return part[2:] if part[:2] in ("l_", "r_") else part
+
+
+def _radii_array(value, where: str) -> np.ndarray:
+    try:
+        r = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise HmcpsoError(f"{where}: radii must be numbers (m)") from None
+    if r.shape == ():
+        r = np.full((2, 2), float(r))
+    elif r.shape == (2,):
+        r = np.tile(r, (2, 1))
+    if r.shape != (2, 2) or not np.all(np.isfinite(r)) or np.any(r <= 0):
+        raise HmcpsoError(f"{where}: radii must be positive metres, one value, (a, b) or [[a, b], [a, b]]")
+    return r
+
+
+def _positive(value, where: str, allow_zero: bool = False) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise HmcpsoError(f"{where}: must be a number (m)") from None
+    if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
+        raise HmcpsoError(f"{where}: must be a positive length in metres, got {value!r}")
+    return v
+
+
+# ---------------------------------------------------------------------------
+# Kinematics
+# ---------------------------------------------------------------------------
+
+
+@dataclass
+class Kinematics:
+    """Forward-kinematics output for ``n`` poses (world frame, metres).
+
+    Attributes
+    ----------
+    part_start : np.ndarray, (n, 15, 3)
+        Proximal end of each part's cone axis (``PART_NAMES`` order).
+    part_end : np.ndarray, (n, 15, 3)
+        Distal end.
+    part_rotation : np.ndarray, (n, 15, 3, 3)
+        Part frame -> world; columns: section axis a, section axis b, axis direction.
+    markers : np.ndarray, (n, 15, 3)
+        The virtual markers, ``MARKER_NAMES`` order.
+    joint_positions : np.ndarray, (n, 17, 3)
+        Joint centres, ``JOINT_NAMES`` order.
+    joint_rotations : np.ndarray, (n, 17, 3, 3)
+        Joint frame -> world (identity for every joint at the zero pose).
+    """
+
+    part_start: np.ndarray
+    part_end: np.ndarray
+    part_rotation: np.ndarray
+    markers: np.ndarray
+    joint_positions: np.ndarray
+    joint_rotations: np.ndarray
+
+    def __len__(self) -> int:
+        return self.markers.shape[0]
+
+
+class BodyModel:
+    """The 15-part articulated body of §1 for one subject.
+
+    Parameters
+    ----------
+    height : float
+        Subject height, metres (0.5-2.5). Scales every length and radius.
+    layout : BodyLayout or str
+        ``LAYOUT_34`` (default), ``LAYOUT_31`` or their names.
+    segment_overrides : mapping, optional
+        Per part (``PART_NAMES``): ``{"length": m, "radii": r}`` with ``r`` one
+        value, ``(a, b)`` or ``[[a_prox, b_prox], [a_dist, b_dist]]`` metres.
+        Extra keys: ``pelvis`` ``hip_width`` (between hip joint centres),
+        ``hip_drop`` (hips below the pelvis centre); ``torso``
+        ``shoulder_width``, ``shoulder_drop`` (below the thorax);
+        ``l_foot``/``r_foot`` ``ankle_height`` (ankle above the sole).
+    capture_volume : ((x, y, z), (x, y, z)), optional
+        Root translation bounds in metres (default ``DEFAULT_CAPTURE_VOLUME``).
+
+    Attributes
+    ----------
+    layout : BodyLayout
+    n_dof : int
+    part_lengths : np.ndarray, (15,) m
+    part_radii : np.ndarray, (15, 2, 2) m; ``[part, proximal|distal, a|b]``
+    ankle_height : np.ndarray, (2,) m, left and right
+    hip_width, hip_drop, shoulder_width, shoulder_drop : float, m
+    sphere_counts : dict[str, int]
+        Spheres per part in the inter-penetration chains.
+    """
+
+    def __init__(
+        self,
+        height: float = _REFERENCE_HEIGHT,
+        layout: BodyLayout | str = LAYOUT_34,
+        segment_overrides: Mapping[str, Mapping[str, object]] | None = None,
+        capture_volume=None,
+    ):
+        try:
+            height = float(height)
+        except (TypeError, ValueError):
+            raise HmcpsoError(f"subject height {height!r} is not a number (metres)") from None
+        if not (0.5 <= height <= 2.5):
+            raise HmcpsoError(f"subject height {height!r} m is not plausible (expected metres, 0.5-2.5)")
+        self.height = height
+        layout = layout_by_name(layout)
+        if capture_volume is not None:
+            try:
+                lo, hi = (np.asarray(v, dtype=np.float64).reshape(3) for v in capture_volume)
+            except (TypeError, ValueError):
+                raise HmcpsoError("capture_volume must be ((xmin, ymin, zmin), (xmax, ymax, zmax)) in metres") from None
+            if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo < hi)):
+                raise HmcpsoError(f"capture_volume {lo.tolist()}..{hi.tolist()} must be finite with min < max")
+            layout = layout.with_translation_bounds(lo, hi)
+        self.layout = layout
+        self.n_dof = layout.n_dof
+        self._set_shapes(segment_overrides or {})
+        self._build_tables()
+
+    # -- construction -----------------------------------------------------
+
+    def _set_shapes(self, overrides: Mapping[str, Mapping[str, object]]) -> None:
+        h, scale = self.height, self.height / _REFERENCE_HEIGHT
+        lengths = np.array([_LENGTH_FRACTION[_kind(p)] * h for p in PART_NAMES])
+        radii = np.array([_RADII[_kind(p)] for p in PART_NAMES], dtype=np.float64) * scale
+        self.hip_width = _HIP_WIDTH_FRACTION * h
+        self.hip_drop = _HIP_DROP_FRACTION * h
+        self.shoulder_width = _SHOULDER_WIDTH_FRACTION * h
+        self.shoulder_drop = _SHOULDER_DROP_FRACTION * h
+        ankle = {"l_foot": _ANKLE_HEIGHT_FRACTION * h, "r_foot": _ANKLE_HEIGHT_FRACTION * h}
+        if not isinstance(overrides, Mapping):
+            raise HmcpsoError("segment_overrides must map part names to {length, radii}")
+        for part, spec in overrides.items():
+            where = f"segment_overrides[{part!r}]"
+            if part not in PART_NAMES:
+                raise HmcpsoError(f"{where}: unknown segment (known: {', '.join(PART_NAMES)})")
+            if not isinstance(spec, Mapping):
+                raise HmcpsoError(f"{where}: must be a table of length / radii")
+            allowed = ("length", "radii") + _EXTRA_KEYS.get(part, ())
+            for key, value in spec.items():
+                if key not in allowed:
+                    raise HmcpsoError(f"{where}: unknown key {key!r} (allowed: {', '.join(allowed)})")
+                if key == "length":
+                    lengths[PART_NAMES.index(part)] = _positive(value, f"{where}.length")
+                elif key == "radii":
+                    radii[PART_NAMES.index(part)] = _radii_array(value, f"{where}.radii")
+                elif key == "ankle_height":
+                    ankle[part] = _positive(value, f"{where}.{key}")
+                else:
+                    setattr(self, key, _positive(value, f"{where}.{key}", allow_zero=key.endswith("drop")))
+        self.part_lengths = lengths
+        self.part_radii = radii
+        self.ankle_height = np.array([ankle["l_foot"], ankle["r_foot"]])
+        for array in (self.part_lengths, self.part_radii, self.ankle_height):
+            array.setflags(write=False)
+
+    def _length(self, part: str) -> float:
+        return float(self.part_lengths[PART_NAMES.index(part)])
+
+    def _build_tables(self) -> None:
+        layout = self.layout
+        n_j = len(_JOINTS)
+        # Pose -> Euler slots (axis-major: z, x, y, then joint) as one signed selection
+        # matrix; a slot whose DOF the layout lacks stays 0 (identity rotation).
+        select = np.zeros((layout.n_dof, 3 * n_j))
+        for j, (_, _, slots, y_sign) in enumerate(_JOINTS):
+            for k, dof in enumerate(slots):
+                if dof is not None and dof in layout:
+                    select[layout.index(dof), k * n_j + j] = y_sign if k == 2 else 1.0
+        self._select = select
+        trans = layout.indices(("root_tx", "root_ty", "root_tz"))
+        self._trans = slice(trans[0], trans[0] + 3) if trans == tuple(range(trans[0], trans[0] + 3)) else list(trans)
+
+        # Joint offsets in the parent's frame (= world displacement at the zero pose).
+        L = self._length
+        half_hip, half_sh = self.hip_width / 2, self.shoulder_width / 2
+        offsets = {
+            "pelvis": (0, 0, 0), "torso": (0, 0, 0),
+            "l_hip": (0, half_hip, -self.hip_drop), "r_hip": (0, -half_hip, -self.hip_drop),
+            "head": (0, 0, L("torso")), "l_clavicle": (0, 0, L("torso")), "r_clavicle": (0, 0, L("torso")),
+            "l_knee": (0, 0, -L("l_thigh")), "r_knee": (0, 0, -L("r_thigh")),
+            "l_shoulder": (0, half_sh, -self.shoulder_drop), "r_shoulder": (0, -half_sh, -self.shoulder_drop),
+            "l_ankle": (0, 0, -L("l_calf")), "r_ankle": (0, 0, -L("r_calf")),
+            "l_elbow": (0, 0, -L("l_upper_arm")), "r_elbow": (0, 0, -L("r_upper_arm")),
+            "l_wrist": (0, 0, -L("l_forearm")), "r_wrist": (0, 0, -L("r_forearm")),
+        }  # fmt: skip
+        self._local_template = np.zeros((n_j, 4, 4))
+        self._local_template[:, :3, 3] = [offsets[name] for name in JOINT_NAMES]
+        self._local_template[:, 3, 3] = 1.0
+
+        # Breadth-first levels: (slice of joints, their parents' indices).
+        depth = [0] * n_j
+        for j, (_, parent, _, _) in enumerate(_JOINTS):
+            if parent is not None:
+                depth[j] = depth[_J[parent]] + 1
+        self._levels = []
+        for d in range(1, max(depth) + 1):
+            members = [j for j in range(n_j) if depth[j] == d]
+            assert members == list(range(members[0], members[-1] + 1)), "joints must be breadth-first"
+            parents = np.array([_J[_JOINTS[j][1]] for j in members])
+            self._levels.append((slice(members[0], members[-1] + 1), parents))
+
+        self._part_joint = np.array([_J[_PART_JOINT[p][0]] for p in PART_NAMES])
+        self._part_frame = np.array([_PART_JOINT[p][1] for p in PART_NAMES])
+        self._head_index = PART_NAMES.index("head")
+        self._marker_source = np.array(
+            [n_j if _MARKER_SOURCE[m] == "head_top" else _J[_MARKER_SOURCE[m]] for m in MARKER_NAMES]
+        )
+
+        # Inter-penetration sphere chains (§1 [PB] IntersectingCylinders): spheres
+        # inscribed in the cone, so a reported overlap is a real one. Radius = the
+        # smaller semi-axis, interpolated, divided by the slant factor as [PB];
+        # spacing <= the smallest sphere radius so the chain has no gaps, <= 20.
+        parts = sorted({PART_NAMES.index(p) for pair in PENETRATION_PAIRS for p in pair})
+        chains = []
+        for i in parts:
+            r0, r1 = float(self.part_radii[i, 0].min()), float(self.part_radii[i, 1].min())
+            length = float(self.part_lengths[i])
+            count = int(min(_MAX_SPHERES, max(2, math.ceil(length / min(r0, r1)) + 1)))
+            t = np.linspace(0.0, 1.0, count)
+            slant = math.sqrt(1.0 + ((r1 - r0) / length) ** 2)
+            chains.append((t, (r0 + t * (r1 - r0)) / slant))
+        # Pad every chain to the longest by repeating its last sphere (a duplicate
+        # sphere changes no answer) so that all pairs are tested in one pass.
+        k = max(len(t) for t, _ in chains)
+        self._chain_t = np.array([np.pad(t, (0, k - len(t)), mode="edge") for t, _ in chains])
+        radius = np.array([np.pad(r, (0, k - len(r)), mode="edge") for _, r in chains])
+        self._chain_parts = np.array(parts)
+        self._pair_a = np.array([parts.index(PART_NAMES.index(a)) for a, _ in PENETRATION_PAIRS])
+        self._pair_b = np.array([parts.index(PART_NAMES.index(b)) for _, b in PENETRATION_PAIRS])
+        self._pair_reach2 = (radius[self._pair_a][:, :, None] + radius[self._pair_b][:, None, :]) ** 2
+        self.sphere_counts = {PART_NAMES[i]: len(t) for i, (t, _) in zip(parts, chains)}
+
+    # -- poses ------------------------------------------------------------
+
+    def _as_poses(self, poses) -> np.ndarray:
+        poses = np.asarray(poses, dtype=np.float64)
+        if poses.ndim == 1:
+            poses = poses[None]
+        if poses.ndim != 2 or poses.shape[1] != self.n_dof:
+            raise ValueError(f"poses must be (n, {self.n_dof}) for layout {self.layout.name}, got {poses.shape}")
+        return poses
+
+    @property
+    def dof_names(self) -> tuple[str, ...]:
+        """The layout's DOF names."""
+        return self.layout.dof_names
+
+    @property
+    def lower(self) -> np.ndarray:
+        """(n_dof,) lower joint limits (rad, m)."""
+        return self.layout.lower
+
+    @property
+    def upper(self) -> np.ndarray:
+        """(n_dof,) upper joint limits (rad, m)."""
+        return self.layout.upper
+
+    @property
+    def leg_length(self) -> np.ndarray:
+        """(2,) left, right: hip joint centre to ankle joint centre at the zero pose, m."""
+        lengths = self.part_lengths
+        thigh, calf = PART_NAMES.index("l_thigh"), PART_NAMES.index("l_calf")
+        rthigh, rcalf = PART_NAMES.index("r_thigh"), PART_NAMES.index("r_calf")
+        return np.array([lengths[thigh] + lengths[calf], lengths[rthigh] + lengths[rcalf]])
+
+    def neutral_pose(self, root=(0.0, 0.0, None), yaw: float = 0.0) -> np.ndarray:
+        """Standing upright, all joint angles 0 but the yaw, feet on z = 0.
+
+        Parameters
+        ----------
+        root : (x, y, z), metres
+            Pelvis centre; ``z=None`` puts the longer leg's sole on z = 0:
+            ``z = hip_drop + thigh + calf + ankle_height``.
+        yaw : float
+            ``pelvis_z``, rad (0 faces +X).
+
+        Returns
+        -------
+        np.ndarray, (n_dof,)
+        """
+        x, y, z = root
+        if z is None:
+            z = self.hip_drop + float(np.max(self.leg_length + self.ankle_height))
+        pose = np.zeros(self.n_dof)
+        pose[list(self.layout.indices(("root_tx", "root_ty", "root_tz")))] = (x, y, z)
+        pose[self.layout.index("pelvis_z")] = yaw
+        return pose
+
+    def clip(self, poses) -> np.ndarray:
+        """Clamp poses to the joint limits (§10 constraints). Same shape as the input."""
+        return np.clip(np.asarray(poses, dtype=np.float64), self.layout.lower, self.layout.upper)
+
+    def within_limits(self, poses) -> np.ndarray:
+        """(n,) bool: every DOF within [lower, upper] (inclusive)."""
+        p = self._as_poses(poses)
+        return np.all((p >= self.layout.lower) & (p <= self.layout.upper), axis=1)
+
+    def wrap_yaw(self, poses) -> np.ndarray:
+        """Poses with ``pelvis_z`` wrapped into [-pi, pi) (between frames; see limits). Same shape."""
+        out = np.array(poses, dtype=np.float64)
+        k = self.layout.index("pelvis_z")
+        out[..., k] = (out[..., k] + np.pi) % (2 * np.pi) - np.pi
+        return out
+
+    def random_poses(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """(n, n_dof) poses uniform within the joint limits (benchmarks, tests)."""
+        return rng.uniform(self.layout.lower, self.layout.upper, size=(n, self.n_dof))
+
+    # -- forward kinematics -----------------------------------------------
+
+    def forward(self, poses) -> Kinematics:
+        """Forward kinematics of many poses in one vectorised pass (§1, A10).
+
+        Parameters
+        ----------
+        poses : np.ndarray, (n, n_dof) or (n_dof,)
+            Poses in ``self.layout`` (rad, m).
+
+        Returns
+        -------
+        Kinematics
+            Arrays with leading dimension n (1 for a single pose).
+        """
+        p = self._as_poses(poses)
+        n = p.shape[0]
+        n_j = len(_JOINTS)
+        # Signed Euler angles, axis-major (z, x, y) x joint; 0 where the layout lacks a DOF.
+        angles = (p @ self._select).reshape(n, 3, n_j)
+        c, s = np.cos(angles), np.sin(angles)
+        cz, cx, cy = c[:, 0], c[:, 1], c[:, 2]
+        sz, sx, sy = s[:, 0], s[:, 1], s[:, 2]
+        sxsy, sxcy = sx * sy, sx * cy
+        # Homogeneous local transforms [[Rz(z) Rx(x) Ry(y), offset], [0, 1]] (ZXY written
+        # out: cheaper than three elementary matrices and two products), then globals.
+        g = np.repeat(self._local_template[None], n, axis=0)
+        g[:, :, 0, 0] = cz * cy - sz * sxsy
+        g[:, :, 0, 1] = -sz * cx
+        g[:, :, 0, 2] = cz * sy + sz * sxcy
+        g[:, :, 1, 0] = sz * cy + cz * sxsy
+        g[:, :, 1, 1] = cz * cx
+        g[:, :, 1, 2] = sz * sy - cz * sxcy
+        g[:, :, 2, 0] = -cx * sy
+        g[:, :, 2, 1] = sx
+        g[:, :, 2, 2] = cx * cy
+        g[:, 0, :3, 3] = p[:, self._trans]
+        for members, parents in self._levels:
+            g[:, members] = g[:, parents] @ g[:, members]
+
+        gp = g[:, self._part_joint]
+        rotation = gp[:, :, :3, :3] @ self._part_frame
+        start = np.ascontiguousarray(gp[:, :, :3, 3])
+        end = start + rotation[:, :, :, 2] * self.part_lengths[:, None]
+        joints = np.ascontiguousarray(g[:, :, :3, 3])
+        points = np.concatenate([joints, end[:, self._head_index, None]], axis=1)
+        return Kinematics(
+            part_start=start,
+            part_end=end,
+            part_rotation=rotation,
+            markers=points[:, self._marker_source],
+            joint_positions=joints,
+            joint_rotations=np.ascontiguousarray(g[:, :, :3, :3]),
+        )
+
+    def markers(self, poses) -> np.ndarray:
+        """(n, 15, 3) virtual markers (``MARKER_NAMES`` order, world metres)."""
+        return self.forward(poses).markers
+
+    def penetrates(self, poses=None, kinematics: Kinematics | None = None) -> np.ndarray:
+        """(n,) bool: some checked part pair inter-penetrates (§1 [PB] Valid()).
+
+        Parts are chains of <= 20 spheres inscribed in their cones (radius: the
+        smaller section semi-axis, interpolated along the axis); a pose is
+        rejected when any two spheres of L forearm-torso, R forearm-torso, L
+        calf-R calf or L thigh-R thigh overlap (``PENETRATION_PAIRS``; thighs
+        added to [PB]'s three). Pass ``kinematics`` (from :meth:`forward`) to
+        skip recomputing the forward kinematics.
+        """
+        kin = kinematics if kinematics is not None else self.forward(poses)
+        # Coordinate-first layout: three (n, pairs, k, k) differences are much
+        # cheaper than a reduction over a trailing axis of length 3.
+        start = kin.part_start[:, self._chain_parts].transpose(2, 0, 1)[..., None]  # (3, n, parts, 1)
+        end = kin.part_end[:, self._chain_parts].transpose(2, 0, 1)[..., None]
+        centres = start + self._chain_t * (end - start)  # (3, n, parts, k)
+        d = centres[:, :, self._pair_a, :, None] - centres[:, :, self._pair_b, None, :]  # (3, n, pairs, k, k)
+        return (d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < self._pair_reach2).any(axis=(1, 2, 3))

@@ -1,0 +1,703 @@
+"""The wire codec between master and workers: a msgpack header plus raw array buffers.
+
+A message travels as one ZeroMQ multipart ``[header, *buffers]`` (DESIGN.md, "The
+wire protocol"). The header is a msgpack map::
+
+    {"protocol": 1, "type": "report",
+     "run": "r1", "frame": 3, "stage": 2, "iteration": 17, "swarm": 0,   # ids, absent when None
+     "arrays": [{"name": "positions", "dtype": "<f8", "shape": [20, 40]}, ...],  # one per buffer
+     "meta": {"best_cost": 0.31, "n_evals": 600}}                         # plain values only
+
+and buffer ``i`` holds the C-order bytes of ``arrays[i]``. :func:`encode` hands out
+the arrays' own memory (zero copy) and :func:`decode` builds read-only arrays over the
+received frames (zero copy) only after the header, the dtypes, the shapes and every
+size have been checked against :class:`Limits`. Nothing is ever unpickled: dtypes come
+from a whitelist of plain little-endian numbers, and the header parser is bounded.
+
+:func:`decode` raises only :class:`ProtocolError`, whose ``kind`` (``malformed``,
+``version``, ``limits``, ``schema``, ``stale``) lets the master count its drops by
+reason. :func:`validate` then checks a decoded message against what the run expects
+(arrays, dtypes, shapes, current ids), from a plain dict of per-type specs.
+
+This module knows encoding only: no sockets, no clocks, no files.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from enum import StrEnum
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from hmcpso_dist.errors import HmcpsoError
+
+PROTOCOL_VERSION = 1
+SUPPORTED_VERSIONS: tuple[int, ...] = (1,)
+
+
+class MessageType(StrEnum):
+    """Message types; each compares equal to its wire string (``MessageType.STEP == "step"``)."""
+
+    HELLO = "hello"  # worker -> master: name, protocol versions it speaks
+    WELCOME = "welcome"  # master -> worker: run id, swarm index, run configuration
+    REJECT = "reject"  # master -> worker: reason, versions the master speaks
+    FRAME = "frame"  # master -> worker: the frame's maps and start pose
+    STAGE = "stage"  # master -> worker: stage index, its dimensions, start pose
+    STEP = "step"  # master -> worker: go, iteration t
+    REPORT = "report"  # worker -> master: full sub-swarm state after iteration t
+    HEARTBEAT = "heartbeat"  # both ways
+    BYE = "bye"  # both ways: leaving, with a reason
+
+
+FROM_WORKER = frozenset({MessageType.HELLO, MessageType.REPORT, MessageType.HEARTBEAT, MessageType.BYE})
+FROM_MASTER = frozenset(MessageType) - {MessageType.HELLO, MessageType.REPORT}
+
+ID_NAMES = ("run", "frame", "stage", "iteration", "swarm")
+#: Ids a message of each type must carry (checked by encode and decode alike).
+REQUIRED_IDS: Mapping[MessageType, tuple[str, ...]] = {
+    MessageType.HELLO: (),
+    MessageType.WELCOME: ("run",),  # a standby worker is welcomed without a swarm
+    MessageType.REJECT: (),
+    MessageType.FRAME: ("run", "frame"),
+    MessageType.STAGE: ("run", "frame", "stage"),
+    MessageType.STEP: ("run", "frame", "stage", "iteration"),
+    MessageType.REPORT: ("run", "frame", "stage", "iteration", "swarm"),
+    MessageType.HEARTBEAT: (),
+    MessageType.BYE: (),
+}
+
+#: Wire dtype names -> dtype. Only plain little-endian numbers: no object, string,
+#: structured or big-endian dtypes, so a header can never ask numpy to build objects.
+#: One-byte types are written as numpy spells them (``|u1``, ``|b1``); ``<u1``/``<b1`` are read too.
+WIRE_DTYPES: Mapping[str, np.dtype] = {
+    name: np.dtype(name) for name in ("<f8", "<f4", "|u1", "<u2", "<i4", "<i8", "|b1")
+} | {"<u1": np.dtype("u1"), "<b1": np.dtype("?")}
+_ALLOWED = frozenset(WIRE_DTYPES.values())
+
+_HEADER_KEYS = frozenset({"protocol", "type", "arrays", "meta", *ID_NAMES})
+_ARRAY_KEYS = frozenset({"name", "dtype", "shape"})
+_MAX_ID = 2**63 - 1
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Size limits a received message must respect before anything is allocated for it.
+
+    The defaults fit a frame message of 16 cameras of 1920 x 1080 maps. The runtime
+    should also set the socket's ``zmq.MAXMSGSIZE`` to ``max_buffer_bytes`` so that
+    libzmq drops oversize frames before they are even received.
+    """
+
+    max_header_bytes: int = 64 * 1024  # the msgpack header frame
+    max_buffers: int = 64  # array buffers after the header
+    max_buffer_bytes: int = 64 * 2**20  # one buffer
+    max_message_bytes: int = 256 * 2**20  # header plus all buffers
+    max_ndim: int = 4  # dimensions of one array
+    max_str_len: int = 4096  # one string in the header
+    max_list_len: int = 1024  # one list in the header
+    max_map_len: int = 256  # one map in the header
+    max_depth: int = 8  # nesting of lists/maps inside meta
+    max_name_len: int = 128  # an array name or the run id
+
+
+DEFAULT_LIMITS = Limits()
+
+
+# --------------------------------------------------------------------------- errors
+
+ERROR_KINDS = ("malformed", "version", "limits", "schema", "stale")
+
+
+class ProtocolError(HmcpsoError):
+    """A message that cannot be accepted; ``kind`` is one of :data:`ERROR_KINDS`.
+
+    ``malformed``: not parseable or inconsistent framing; ``version``: a protocol
+    version this side does not speak; ``limits``: over a :class:`Limits` bound;
+    ``schema``: well formed but not allowed (type, dtype, keys, ids, arrays, meta);
+    ``stale``: ids of an earlier run, frame, stage or iteration (:func:`validate`).
+    """
+
+    kind = "malformed"
+
+    def __init__(self, detail: str, kind: str | None = None):
+        super().__init__(detail)
+        self.detail = detail
+        if kind is not None:
+            if kind not in ERROR_KINDS:
+                raise ValueError(f"unknown protocol error kind {kind!r}")
+            self.kind = kind
+
+
+class MalformedMessage(ProtocolError):
+    kind = "malformed"
+
+
+class LimitExceeded(ProtocolError):
+    kind = "limits"
+
+
+class SchemaError(ProtocolError):
+    kind = "schema"
+
+
+class StaleMessage(ProtocolError):
+    kind = "stale"
+
+
+class UnsupportedVersion(ProtocolError):
+    """The peer speaks another protocol version; ``supported`` is what to put in a ``reject``."""
+
+    kind = "version"
+
+    def __init__(self, received: Any, supported: Sequence[int] = SUPPORTED_VERSIONS,
+                 message_type: str | None = None):
+        self.received = received
+        self.supported = tuple(supported)
+        self.message_type = message_type
+        speaks = ", ".join(str(v) for v in self.supported)
+        super().__init__(f"unsupported protocol version {received!r} (supported: {speaks})")
+
+
+# --------------------------------------------------------------------------- message
+
+
+@dataclass(eq=False)
+class Message:
+    """One protocol message: its type, ids, named arrays and plain metadata.
+
+    Build any message directly, e.g. ``Message("report", run="r1", frame=0, stage=0,
+    iteration=3, swarm=1, arrays={"positions": x}, meta={"n_evals": 60})``; the
+    functions below (:func:`hello`, :func:`report`, ...) are thin shortcuts.
+
+    ``arrays`` maps a name to an array of a :data:`WIRE_DTYPES` dtype with at most
+    ``Limits.max_ndim`` dimensions; decoded arrays are read-only views of the frames.
+    ``meta`` holds plain values only (None, bool, int, float, str, lists and str-keyed
+    maps of them); tuples come back as lists.
+    """
+
+    type: MessageType | str
+    run: str | None = None
+    frame: int | None = None
+    stage: int | None = None
+    iteration: int | None = None
+    swarm: int | None = None
+    arrays: dict[str, np.ndarray] = field(default_factory=dict)
+    meta: dict[str, Any] = field(default_factory=dict)
+    protocol: int = PROTOCOL_VERSION
+
+    def __post_init__(self):
+        self.type = _message_type(self.type)
+
+    @property
+    def ids(self) -> dict[str, Any]:
+        """The ids that are set, e.g. ``{"run": "r1", "frame": 3}``."""
+        return {k: getattr(self, k) for k in ID_NAMES if getattr(self, k) is not None}
+
+    def __repr__(self) -> str:
+        ids = "".join(f", {k}={v!r}" for k, v in self.ids.items())
+        arrays = ", ".join(f"{k}: {np.asarray(a).dtype.str}{list(np.shape(a))}"
+                           for k, a in self.arrays.items())
+        return f"Message({self.type.value!r}{ids}, arrays={{{arrays}}}, meta={self.meta!r})"
+
+
+def _message_type(value: Any) -> MessageType:
+    try:
+        return MessageType(value)
+    except (TypeError, ValueError):
+        raise SchemaError(f"unknown message type {value!r}"[:200]) from None
+
+
+# --------------------------------------------------------------------------- encode
+
+
+def encode(message: Message, limits: Limits = DEFAULT_LIMITS) -> list[bytes | memoryview]:
+    """Encode a message as the multipart ``[header, *buffers]``.
+
+    Parameters
+    ----------
+    message : Message
+    limits : Limits
+        The encoder refuses what a decoder with the same limits would refuse.
+
+    Returns
+    -------
+    list of bytes | memoryview
+        The msgpack header, then one flat byte memoryview per array, in the order of
+        ``message.arrays``. A C-contiguous little-endian array is not copied: its
+        buffer aliases the array, so do not modify it until the send is complete
+        (with pyzmq ``copy=False``, wait on ``track=True``). Other arrays are copied once.
+
+    Raises
+    ------
+    ProtocolError
+        ``schema`` for a dtype outside :data:`WIRE_DTYPES`, non-plain meta or missing
+        ids; ``limits`` for anything over ``limits``.
+    """
+    descriptors, buffers = [], []
+    for name, value in message.arrays.items():
+        array = _wire_array(name, value)
+        descriptors.append({"name": name, "dtype": array.dtype.str, "shape": list(array.shape)})
+        buffers.append(memoryview(array.reshape(-1).view(np.uint8)))
+    header: dict[str, Any] = {"protocol": message.protocol, "type": _message_type(message.type).value}
+    header.update(message.ids)
+    header["arrays"] = descriptors
+    if message.meta:
+        header["meta"] = _plain(message.meta, limits, "meta", 0)
+    _parse_header(header, limits)  # the same checks the receiver will make
+    packed = msgpack.packb(header, use_bin_type=True)
+    _check_sizes(len(packed), [b.nbytes for b in buffers], limits)
+    return [packed, *buffers]
+
+
+def _wire_array(name: str, value: Any) -> np.ndarray:
+    """``value`` as a C-contiguous little-endian array of a wire dtype (copied only if needed)."""
+    array = np.asarray(value)
+    dtype = array.dtype
+    if dtype.kind in "biuf" and dtype.byteorder == ">":  # same values, wire byte order
+        dtype = dtype.newbyteorder("<")
+    if dtype not in _ALLOWED or dtype.fields is not None:
+        raise SchemaError(f"array {name!r}: dtype {array.dtype.str!r} is not a wire dtype "
+                          f"(allowed: {', '.join(sorted(WIRE_DTYPES))})")
+    if array.dtype != dtype or not array.flags.c_contiguous:
+        # np.array rather than ascontiguousarray, which turns 0-d arrays into (1,)
+        array = np.array(array, dtype=dtype, order="C")
+    return array
+
+
+# --------------------------------------------------------------------------- decode
+
+
+def decode(frames: Sequence[Any], limits: Limits = DEFAULT_LIMITS) -> Message:
+    """Decode and check a received multipart; arrays are read-only views of the frames.
+
+    Parameters
+    ----------
+    frames : list of bytes | bytearray | memoryview | zmq.Frame
+        ``[header, *buffers]`` as received (``recv_multipart(copy=False)`` gives
+        ``zmq.Frame`` objects, whose ``.buffer`` is used without a copy).
+    limits : Limits
+
+    Returns
+    -------
+    Message
+        Arrays are ``np.frombuffer`` views (no copy, not writeable) of the frames,
+        which they keep alive.
+
+    Raises
+    ------
+    ProtocolError
+        And nothing else, whatever the input; :class:`UnsupportedVersion` (kind
+        ``version``) carries the versions this side supports.
+    """
+    if not isinstance(frames, (list, tuple)):
+        raise MalformedMessage(f"a message is a list of frames, not {type(frames).__name__}")
+    if not frames:
+        raise MalformedMessage("empty multipart")
+    if len(frames) - 1 > limits.max_buffers:
+        raise LimitExceeded(f"{len(frames) - 1} buffers, over the limit of {limits.max_buffers}")
+    views = [_byte_view(f, i) for i, f in enumerate(frames)]
+    _check_sizes(views[0].nbytes, [v.nbytes for v in views[1:]], limits)
+    header = _unpack(views[0], limits)
+    mtype, ids, specs, meta, protocol = _parse_header(header, limits)
+    if len(specs) != len(views) - 1:
+        raise MalformedMessage(f"header lists {len(specs)} arrays but {len(views) - 1} buffers came")
+    arrays = {}
+    for (name, dtype, shape, nbytes), view in zip(specs, views[1:]):
+        if nbytes != view.nbytes:
+            raise MalformedMessage(f"array {name!r}: {dtype.str}{list(shape)} needs {nbytes} bytes, "
+                                   f"buffer has {view.nbytes}")
+        if dtype.kind == "b" and nbytes and np.frombuffer(view, np.uint8).max() > 1:
+            # numpy bools must be 0 or 1; other bytes give arrays that compare wrongly
+            raise MalformedMessage(f"array {name!r}: bool buffer holds bytes other than 0 and 1")
+        arrays[name] = np.frombuffer(view, dtype).reshape(shape)
+    return Message(mtype, **ids, arrays=arrays, meta=meta, protocol=protocol)
+
+
+def _byte_view(frame: Any, index: int) -> memoryview:
+    """A read-only flat byte view of one frame, without copying it."""
+    try:
+        plain = isinstance(frame, (bytes, bytearray, memoryview))
+        buffer = frame if plain else getattr(frame, "buffer", frame)  # zmq.Frame.buffer
+        view = memoryview(buffer)
+        if view.ndim != 1 or view.format != "B":
+            view = view.cast("B")
+    except (AttributeError, TypeError, ValueError) as exc:
+        raise MalformedMessage(f"frame {index} is not a contiguous byte buffer ({exc})") from None
+    return view.toreadonly()
+
+
+def _check_sizes(header_bytes: int, buffer_bytes: Sequence[int], limits: Limits) -> None:
+    if header_bytes > limits.max_header_bytes:
+        raise LimitExceeded(f"header of {header_bytes} bytes, over the limit of {limits.max_header_bytes}")
+    if len(buffer_bytes) > limits.max_buffers:
+        raise LimitExceeded(f"{len(buffer_bytes)} buffers, over the limit of {limits.max_buffers}")
+    for i, n in enumerate(buffer_bytes):
+        if n > limits.max_buffer_bytes:
+            raise LimitExceeded(f"buffer {i} of {n} bytes, over the limit of {limits.max_buffer_bytes}")
+    total = header_bytes + sum(buffer_bytes)
+    if total > limits.max_message_bytes:
+        raise LimitExceeded(f"message of {total} bytes, over the limit of {limits.max_message_bytes}")
+
+
+def _unpack(view: memoryview, limits: Limits) -> Any:
+    """Parse the header with msgpack bounded so that no declared length can allocate big."""
+    unpacker = msgpack.Unpacker(
+        None, raw=False, strict_map_key=True, use_list=True,
+        max_buffer_size=limits.max_header_bytes, max_str_len=limits.max_str_len,
+        max_bin_len=limits.max_str_len, max_array_len=limits.max_list_len,
+        max_map_len=limits.max_map_len, max_ext_len=0, ext_hook=_no_ext)
+    try:
+        unpacker.feed(view)
+        header = unpacker.unpack()
+        trailing = view.nbytes - unpacker.tell()
+    except msgpack.BufferFull:
+        raise LimitExceeded(f"header over the limit of {limits.max_header_bytes} bytes") from None
+    except Exception as exc:  # msgpack signals bad input with many types; all mean the same here
+        text = str(exc)
+        if "max_ext_len" in text:  # the only way to reach ext_hook is a zero-length ext
+            raise SchemaError("msgpack extension types are not allowed in a header") from None
+        error = LimitExceeded if "exceeds max" in text else MalformedMessage
+        raise error(f"header is not valid msgpack ({type(exc).__name__}: {text})"[:300]) from None
+    if trailing:
+        raise MalformedMessage(f"{trailing} bytes after the msgpack header")
+    return header
+
+
+def _no_ext(code: int, data: bytes) -> Any:
+    raise ValueError(f"msgpack extension type {code} is not allowed (max_ext_len)")
+
+
+def _parse_header(header: Any, limits: Limits):
+    """Check a header map; returns ``(type, ids, [(name, dtype, shape, nbytes)], meta, protocol)``."""
+    if not isinstance(header, dict):
+        raise MalformedMessage(f"header is a {type(header).__name__}, not a map")
+    protocol = header.get("protocol")
+    if type(protocol) is not int:
+        raise MalformedMessage(f"header 'protocol' must be an integer, got {protocol!r}"[:200])
+    if protocol not in SUPPORTED_VERSIONS:  # before any other check: a newer header may differ
+        mtype = header.get("type")
+        raise UnsupportedVersion(protocol, SUPPORTED_VERSIONS, mtype if isinstance(mtype, str) else None)
+    unknown = header.keys() - _HEADER_KEYS
+    if unknown:
+        raise SchemaError(f"unknown header keys {sorted(map(str, unknown))}"[:200])
+    if not isinstance(header.get("type"), str):
+        raise MalformedMessage("header 'type' must be a string")
+    mtype = _message_type(header["type"])
+    ids = {}
+    for key in ID_NAMES:
+        value = header.get(key)
+        if value is None:
+            continue
+        if key == "run":
+            if not isinstance(value, str) or not 0 < len(value) <= limits.max_name_len:
+                raise MalformedMessage(f"id 'run' must be a string of 1 to {limits.max_name_len} "
+                                       f"characters, got {value!r}"[:200])
+        elif type(value) is not int or not 0 <= value <= _MAX_ID:
+            raise MalformedMessage(f"id {key!r} must be a non-negative integer, got {value!r}"[:200])
+        ids[key] = value
+    missing = [k for k in REQUIRED_IDS[mtype] if k not in ids]
+    if missing:
+        raise SchemaError(f"{mtype.value} message without ids {missing}")
+    descriptors = header.get("arrays")
+    if not isinstance(descriptors, list):
+        raise MalformedMessage("header 'arrays' must be a list")
+    if len(descriptors) > limits.max_buffers:
+        raise LimitExceeded(f"{len(descriptors)} arrays, over the limit of {limits.max_buffers}")
+    specs, names = [], set()
+    for desc in descriptors:
+        spec = _parse_descriptor(desc, limits)
+        if spec[0] in names:
+            raise SchemaError(f"array {spec[0]!r} listed twice")
+        names.add(spec[0])
+        specs.append(spec)
+    meta = header.get("meta", {})
+    if not isinstance(meta, dict):
+        raise MalformedMessage("header 'meta' must be a map")
+    return mtype, ids, specs, _plain(meta, limits, "meta", 0), protocol
+
+
+def _parse_descriptor(desc: Any, limits: Limits):
+    if not isinstance(desc, dict) or desc.keys() != _ARRAY_KEYS:
+        raise MalformedMessage(f"array descriptor must be a map of exactly name, dtype, shape: "
+                               f"{desc!r}"[:200])
+    name, dtype_name, shape = desc["name"], desc["dtype"], desc["shape"]
+    if not isinstance(name, str) or not 0 < len(name) <= limits.max_name_len:
+        raise MalformedMessage(f"array name must be a string of 1 to {limits.max_name_len} characters")
+    if not isinstance(dtype_name, str):
+        raise MalformedMessage(f"array {name!r}: dtype must be a string")
+    dtype = WIRE_DTYPES.get(dtype_name)
+    if dtype is None:
+        raise SchemaError(f"array {name!r}: dtype {dtype_name!r} is not allowed "
+                          f"(allowed: {', '.join(sorted(WIRE_DTYPES))})"[:300])
+    if not isinstance(shape, list):
+        raise MalformedMessage(f"array {name!r}: shape must be a list")
+    if len(shape) > limits.max_ndim:
+        raise LimitExceeded(f"array {name!r}: {len(shape)} dimensions, over the limit of {limits.max_ndim}")
+    if not all(type(n) is int and n >= 0 for n in shape):
+        raise MalformedMessage(f"array {name!r}: shape {shape!r} is not a list of "
+                               f"non-negative integers"[:200])
+    nbytes = math.prod(shape) * dtype.itemsize  # Python ints: a huge shape cannot overflow
+    # each dim bounded too: (0, 2**63) is zero bytes, yet more than numpy can index
+    if nbytes > limits.max_buffer_bytes or max(shape, default=0) > limits.max_buffer_bytes:
+        raise LimitExceeded(f"array {name!r}: shape {shape} needs {nbytes} bytes, "
+                            f"over the limit of {limits.max_buffer_bytes}"[:300])
+    return name, dtype, tuple(shape), nbytes
+
+
+def _plain(value: Any, limits: Limits, where: str, depth: int) -> Any:
+    """``value`` as plain msgpack data (numpy scalars -> Python, tuples -> lists), or raise."""
+    if isinstance(value, np.generic) and value.dtype.kind in "biuf":
+        value = value.item()  # e.g. an n_evals summed by numpy
+    if value is None or isinstance(value, (bool, str)):
+        if isinstance(value, str) and len(value) > limits.max_str_len:
+            raise LimitExceeded(f"{where}: string of {len(value)} characters, over {limits.max_str_len}")
+        return value
+    if isinstance(value, int):
+        if not -(2**63) <= value < 2**64:
+            raise SchemaError(f"{where}: integer {value} does not fit 64 bits")
+        return int(value)
+    if isinstance(value, float):
+        return float(value)
+    if depth >= limits.max_depth and isinstance(value, (list, tuple, dict)):
+        raise LimitExceeded(f"{where}: nested deeper than {limits.max_depth}")
+    if isinstance(value, (list, tuple)):
+        if len(value) > limits.max_list_len:
+            raise LimitExceeded(f"{where}: list of {len(value)}, over {limits.max_list_len}")
+        return [_plain(v, limits, f"{where}[{i}]", depth + 1) for i, v in enumerate(value)]
+    if isinstance(value, dict):
+        if len(value) > limits.max_map_len:
+            raise LimitExceeded(f"{where}: map of {len(value)}, over {limits.max_map_len}")
+        out = {}
+        for k, v in value.items():
+            if not isinstance(k, str):
+                raise SchemaError(f"{where}: map key {k!r} is not a string"[:200])
+            out[k] = _plain(v, limits, f"{where}.{k}"[:100], depth + 1)
+        return out
+    raise SchemaError(f"{where}: {type(value).__name__} is not a plain value (send arrays as arrays)")
+
+
+# --------------------------------------------------------------------------- validate
+
+
+@dataclass(frozen=True)
+class ArraySpec:
+    """What one array must be: a dtype, a shape (``None`` entries match any length;
+    ``shape=None`` matches any shape) and optionally all-finite values."""
+
+    dtype: Any
+    shape: tuple[int | None, ...] | None = None
+    finite: bool = False
+
+    def __post_init__(self):
+        dtype = np.dtype(self.dtype)
+        if dtype.byteorder == ">":
+            dtype = dtype.newbyteorder("<")
+        if dtype not in _ALLOWED:
+            raise ValueError(f"ArraySpec dtype {self.dtype!r} is not a wire dtype")
+        object.__setattr__(self, "dtype", dtype)
+        if self.shape is not None:
+            object.__setattr__(self, "shape", tuple(self.shape))
+
+
+@dataclass(frozen=True)
+class TypeSpec:
+    """What a message of one type must hold.
+
+    ``arrays``: name -> :class:`ArraySpec` or ``(dtype, shape)``, all required;
+    ``extra_arrays``: whether other arrays may come too; ``match``: ids that must equal
+    the current ones in :attr:`Expectations.ids` (else ``stale``); ``meta``: required
+    meta keys -> Python type or tuple of types (``int`` excludes bool, ``float`` takes ints).
+    """
+
+    arrays: Mapping[str, Any] = field(default_factory=dict)
+    extra_arrays: bool = False
+    match: tuple[str, ...] = ()
+    meta: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self):
+        arrays = {name: s if isinstance(s, ArraySpec) else ArraySpec(**s) if isinstance(s, Mapping)
+                  else ArraySpec(*s) for name, s in self.arrays.items()}
+        object.__setattr__(self, "arrays", arrays)
+        object.__setattr__(self, "match", tuple(self.match))
+        bad = [k for k in self.match if k not in ID_NAMES]
+        if bad:
+            raise ValueError(f"TypeSpec.match names unknown ids {bad}")
+
+
+@dataclass(frozen=True)
+class Expectations:
+    """What the receiver accepts now: per-type specs and the current ids.
+
+    ``specs``: message type -> :class:`TypeSpec` or a dict of its fields; a type
+    missing here is refused (``schema``). ``ids``: id name -> the current value, or a
+    set/frozenset/range/tuple/list of accepted values. Specs stay fixed for a run;
+    move the ids with :meth:`at`.
+
+    Example
+    -------
+    >>> exp = Expectations({
+    ...     "report": {"arrays": {"positions": ("<f8", (None, 34))},
+    ...                "match": ("run", "frame", "stage", "iteration"),
+    ...                "meta": {"n_evals": int}},
+    ...     "heartbeat": {}, "bye": {}},
+    ...     ids={"run": "r1", "frame": 0, "stage": 0, "iteration": 0})
+    >>> validate(message, exp.at(iteration=5))  # doctest: +SKIP
+    """
+
+    specs: Mapping[str, Any]
+    ids: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self):
+        unknown = [t for t in self.specs if t not in set(MessageType)]
+        if unknown:
+            raise ValueError(f"Expectations name unknown message types {unknown}")
+        specs = {MessageType(t): s if isinstance(s, TypeSpec) else TypeSpec(**s)
+                 for t, s in self.specs.items()}
+        object.__setattr__(self, "specs", specs)
+        object.__setattr__(self, "ids", dict(self.ids))
+
+    def at(self, **ids: Any) -> Expectations:
+        """A copy with some current ids replaced, e.g. ``exp.at(iteration=t)``."""
+        return replace(self, ids={**self.ids, **ids})
+
+
+def validate(message: Message, expectations: Expectations) -> Message:
+    """Check a decoded message against what the run expects now; returns it unchanged.
+
+    Rules, in order: the type is in ``expectations.specs`` (``schema``); each id in the
+    spec's ``match`` is present (``schema``) and equals, or is in, the current one
+    (``stale``); every required array is present with its dtype, shape and, when
+    asked, finite values, and no other array unless ``extra_arrays`` (``schema``);
+    every required meta key is present with its type (``schema``).
+
+    Raises
+    ------
+    ProtocolError
+        Of kind ``schema`` or ``stale``.
+    ValueError
+        When a spec matches an id that ``expectations.ids`` lacks (a bug of the caller).
+    """
+    mtype = _message_type(message.type)
+    spec = expectations.specs.get(mtype)
+    if spec is None:
+        raise SchemaError(f"{mtype.value} message not expected here")
+    for key in spec.match:
+        if key not in expectations.ids:
+            raise ValueError(f"expectations match id {key!r} but give no current value for it")
+        got, want = getattr(message, key), expectations.ids[key]
+        if got is None:
+            raise SchemaError(f"{mtype.value} message without id {key!r}")
+        ok = got in want if isinstance(want, (set, frozenset, range, tuple, list)) else got == want
+        if not ok:
+            raise StaleMessage(f"stale {mtype.value}: {key} {got!r}, expected {want!r}"[:200])
+    for name, aspec in spec.arrays.items():
+        if name not in message.arrays:
+            raise SchemaError(f"{mtype.value} message without array {name!r}")
+        _check_array(mtype, name, message.arrays[name], aspec)
+    if not spec.extra_arrays:
+        extra = [n for n in message.arrays if n not in spec.arrays]
+        if extra:
+            raise SchemaError(f"{mtype.value} message with unexpected arrays {extra}"[:200])
+    for key, types in spec.meta.items():
+        if key not in message.meta:
+            raise SchemaError(f"{mtype.value} message without meta {key!r}")
+        if not _is_instance(message.meta[key], types):
+            raise SchemaError(f"{mtype.value} meta {key!r} is {type(message.meta[key]).__name__}, "
+                              f"expected {types}")
+    return message
+
+
+def _check_array(mtype: MessageType, name: str, array: np.ndarray, spec: ArraySpec) -> None:
+    where = f"{mtype.value} array {name!r}"
+    if array.dtype != spec.dtype:
+        raise SchemaError(f"{where}: dtype {array.dtype.str}, expected {spec.dtype.str}")
+    if spec.shape is not None and (
+            array.ndim != len(spec.shape)
+            or any(want is not None and got != want for got, want in zip(array.shape, spec.shape))):
+        want = "(" + ", ".join("*" if n is None else str(n) for n in spec.shape) + ")"
+        raise SchemaError(f"{where}: shape {array.shape}, expected {want}")
+    if spec.finite and array.dtype.kind == "f" and not np.isfinite(array).all():
+        raise SchemaError(f"{where}: holds NaN or infinite values")
+
+
+def _is_instance(value: Any, types: Any) -> bool:
+    types = types if isinstance(types, tuple) else (types,)
+    if isinstance(value, bool):
+        return bool in types
+    if isinstance(value, int) and float in types:
+        return True
+    return isinstance(value, types)
+
+
+# --------------------------------------------------------------------------- constructors
+
+
+def hello(name: str, versions: Sequence[int] = SUPPORTED_VERSIONS,
+          meta: Mapping[str, Any] | None = None) -> Message:
+    """Worker -> master on connect: its name and the protocol versions it speaks."""
+    return Message(MessageType.HELLO, meta={"name": name, "versions": list(versions), **(meta or {})})
+
+
+def welcome(run: str, swarm: int | None, config: Mapping[str, Any],
+            meta: Mapping[str, Any] | None = None) -> Message:
+    """Master -> worker: the run id, its sub-swarm index (None for a standby) and the run configuration."""
+    return Message(MessageType.WELCOME, run=run, swarm=swarm, meta={"config": dict(config), **(meta or {})})
+
+
+def reject(reason: str, versions: Sequence[int] = SUPPORTED_VERSIONS) -> Message:
+    """Master -> worker: why it may not join, and the protocol versions the master speaks."""
+    return Message(MessageType.REJECT, meta={"reason": reason, "versions": list(versions)})
+
+
+def frame_msg(run: str, frame: int, maps: Mapping[str, np.ndarray], start_pose: np.ndarray,
+              meta: Mapping[str, Any] | None = None) -> Message:
+    """Master -> worker: one frame's maps (any names, e.g. per camera) and the start pose ``(n_dof,)``."""
+    return Message(MessageType.FRAME, run=run, frame=frame,
+                   arrays=_join(maps, start_pose=start_pose), meta=dict(meta or {}))
+
+
+def stage_msg(run: str, frame: int, stage: int, dims: np.ndarray, start_pose: np.ndarray,
+              arrays: Mapping[str, np.ndarray] | None = None,
+              meta: Mapping[str, Any] | None = None) -> Message:
+    """Master -> worker: a hierarchy stage (ALGORITHM.md §9): its DOF indices ``dims`` (int64),
+    the start pose ``(n_dof,)`` and any further arrays."""
+    return Message(MessageType.STAGE, run=run, frame=frame, stage=stage,
+                   arrays=_join(arrays or {}, dims=np.asarray(dims, dtype=np.int64), start_pose=start_pose),
+                   meta=dict(meta or {}))
+
+
+def step(run: str, frame: int, stage: int, iteration: int, swarm: int | None = None,
+         meta: Mapping[str, Any] | None = None) -> Message:
+    """Master -> worker: run iteration ``iteration`` of the stage."""
+    return Message(MessageType.STEP, run=run, frame=frame, stage=stage, iteration=iteration,
+                   swarm=swarm, meta=dict(meta or {}))
+
+
+def report(run: str, frame: int, stage: int, iteration: int, swarm: int, state: Mapping[str, np.ndarray],
+           best_cost: float, n_evals: int, meta: Mapping[str, Any] | None = None) -> Message:
+    """Worker -> master: the full sub-swarm ``state`` (any named arrays, e.g. positions
+    ``(n_particles, n_dof)``) after iteration ``iteration``, its best cost and its evaluation count."""
+    return Message(MessageType.REPORT, run=run, frame=frame, stage=stage, iteration=iteration, swarm=swarm,
+                   arrays=dict(state), meta={"best_cost": float(best_cost), "n_evals": int(n_evals),
+                                             **(meta or {})})
+
+
+def heartbeat(meta: Mapping[str, Any] | None = None) -> Message:
+    """Either way: still alive."""
+    return Message(MessageType.HEARTBEAT, meta=dict(meta or {}))
+
+
+def bye(reason: str = "") -> Message:
+    """Either way: leaving, and why."""
+    return Message(MessageType.BYE, meta={"reason": reason})
+
+
+def _join(arrays: Mapping[str, Any], **named: Any) -> dict[str, Any]:
+    clash = [n for n in named if n in arrays]
+    if clash:
+        raise ValueError(f"array names {clash} are reserved in this message")
+    return {**arrays, **named}

@@ -1,0 +1,171 @@
+"""A result folder on disk (DESIGN.md, "A result on disk"): journal, resume, final files.
+
+::
+
+    RESULT/
+      joints.trc      the 15 virtual markers per frame (Pose2Sim TRC)
+      poses.csv       frame, time, one column per DOF
+      run.json        version, command line, configuration, seed, per-frame records
+      journal/        one JSON record per finished frame, written atomically (for --resume)
+
+A run refuses to start over an existing result unless told ``force`` (start
+again) or ``resume`` (continue after the last journaled frame). The final files
+are written atomically only when the run ends; until then the folder holds the
+journal, so an interrupted run never leaves half a result and never replaces a
+good one. Floats go through JSON with ``repr``, which reads back bit-exact, so a
+resumed run continues from exactly the numbers an uninterrupted one had.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from hmcpso_dist import __version__
+from hmcpso_dist.body import MARKER_NAMES, BodyModel
+from hmcpso_dist.errors import ResultError
+from hmcpso_dist.export import atomic_write_text, write_poses_csv, write_trc
+
+JOURNAL = "journal"
+FINAL_FILES = ("joints.trc", "poses.csv", "run.json")
+
+
+@dataclass
+class FrameRecord:
+    """One finished frame, as journaled and as listed in run.json.
+
+    Attributes
+    ----------
+    frame : int
+        Capture frame index.
+    pose : list of float
+        The best pose (n_dof values).
+    cost : float
+    evaluations, extra_evaluations : int
+        Fitness evaluations of the frame, and those beyond the regular budget
+        (initialisation, recovery).
+    initialised, lost : bool
+    wall_s : float
+        Wall time of the frame's search (s).
+    maps_s : float
+        Wall time spent building the frame's maps (s; 0 when prepared ahead).
+    workers : list of str
+        Workers that ran the frame's sub-swarms (distributed runs).
+    failures : list of str
+        Failures seen during the frame (lost workers, reassignments).
+    """
+
+    frame: int
+    pose: list
+    cost: float
+    evaluations: int
+    extra_evaluations: int = 0
+    initialised: bool = False
+    lost: bool = False
+    wall_s: float = 0.0
+    maps_s: float = 0.0
+    workers: list = field(default_factory=list)
+    failures: list = field(default_factory=list)
+
+    @property
+    def pose_array(self) -> np.ndarray:
+        return np.asarray(self.pose, dtype=np.float64)
+
+    def to_json(self) -> str:
+        data = asdict(self)
+        data["cost"] = _finite_or_none(self.cost)
+        return json.dumps(data, sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str, where: Path) -> FrameRecord:
+        try:
+            data = json.loads(text)
+            if data.get("cost") is None:
+                data["cost"] = math.inf
+            return cls(**data)
+        except (ValueError, TypeError) as exc:
+            raise ResultError(f"{where}: not a frame record ({exc})") from None
+
+
+def _finite_or_none(value: float):
+    return float(value) if math.isfinite(value) else None
+
+
+class ResultFolder:
+    """Writes one run's result folder.
+
+    Parameters
+    ----------
+    path : str or Path
+        The RESULT folder.
+    force : bool
+        Remove an existing result (final files and journal) and start again.
+    resume : bool
+        Keep the journal of an interrupted (or finished) run and continue after it.
+    """
+
+    def __init__(self, path, *, force: bool = False, resume: bool = False):
+        self.path = Path(path)
+        self.journal = self.path / JOURNAL
+        if force and resume:
+            raise ResultError(f"{self.path}: choose --force or --resume, not both")
+        existing = self.path.exists() and any(self.path.iterdir())
+        if existing and not (force or resume):
+            raise ResultError(f"{self.path}: a result is already there; pass --force to replace it "
+                              "or --resume to continue it")
+        if self.path.exists() and not self.path.is_dir():
+            raise ResultError(f"{self.path}: exists and is not a folder")
+        if force and existing:
+            for name in FINAL_FILES:
+                (self.path / name).unlink(missing_ok=True)
+            shutil.rmtree(self.journal, ignore_errors=True)
+        self.journal.mkdir(parents=True, exist_ok=True)
+
+    def journaled(self) -> list[FrameRecord]:
+        """The frames an earlier run finished, in frame order (empty for a new run)."""
+        records = []
+        for file in sorted(self.journal.glob("frame_*.json")):
+            records.append(FrameRecord.from_json(file.read_text(encoding="utf-8"), file))
+        frames = [r.frame for r in records]
+        if frames != sorted(set(frames)):
+            raise ResultError(f"{self.journal}: frame records repeat or are out of order")
+        return records
+
+    def check_run(self, description: dict) -> None:
+        """Refuse to resume a journal made with other settings (``journal/run.json``)."""
+        file = self.journal / "run.json"
+        if file.exists():
+            earlier = json.loads(file.read_text(encoding="utf-8"))
+            if earlier != description:
+                changed = sorted(k for k in set(earlier) | set(description) if earlier.get(k) != description.get(k))
+                raise ResultError(f"{file}: the journal was made with other settings ({', '.join(changed)}); "
+                                  "use --force to start again")
+        else:
+            atomic_write_text(file, json.dumps(description, sort_keys=True, indent=1))
+
+    def record(self, record: FrameRecord) -> None:
+        """Journal one finished frame atomically (before the next frame starts)."""
+        atomic_write_text(self.journal / f"frame_{record.frame:06d}.json", record.to_json())
+
+    def finish(self, model: BodyModel, records: list[FrameRecord], fps: float, run_info: dict) -> None:
+        """Write joints.trc, poses.csv and run.json (each atomically)."""
+        if not records:
+            raise ResultError(f"{self.path}: no frame was tracked")
+        frames = np.array([r.frame for r in records], dtype=np.int64)
+        poses = np.stack([r.pose_array for r in records])
+        write_trc(self.path / "joints.trc", MARKER_NAMES, model.markers(poses), fps, frames)
+        write_poses_csv(self.path / "poses.csv", model.dof_names, poses, frames, fps)
+        info = {
+            "version": __version__,
+            **run_info,
+            "frames": [json.loads(r.to_json()) for r in records],
+            "evaluations_per_frame": [r.evaluations for r in records],
+            "fitness_per_frame": [_finite_or_none(r.cost) for r in records],
+            "wall_s_per_frame": [r.wall_s for r in records],
+        }
+        atomic_write_text(self.path / "run.json", json.dumps(info, indent=1, sort_keys=True))

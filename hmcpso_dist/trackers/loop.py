@@ -1,0 +1,234 @@
+"""The frame loop: maps, search, propagation, journal, result folder.
+
+``track`` runs any algorithm over a capture. Who runs a PSO stage is a
+*stage runner*: :class:`LocalRunner` runs it in this process; the distributed
+master passes its own runner, which sends the stage to the sub-swarm workers,
+and its own :class:`FrameSource`, which builds the next frame's maps while the
+swarms search. Everything else (the schedules, the propagation, the lost-track
+rule, the journal) is this module's, so both runtimes take the same decisions.
+"""
+
+from __future__ import annotations
+
+import logging
+import statistics
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from hmcpso_dist.body import BodyModel, layout_by_name
+from hmcpso_dist.capture import Capture
+from hmcpso_dist.results import FrameRecord, ResultFolder
+from hmcpso_dist.trackers import particle_filters, schedules
+from hmcpso_dist.trackers.config import TrackerConfig
+from hmcpso_dist.trackers.initial import truncated_pose
+from hmcpso_dist.trackers.stages import StageOutcome, StagePlan, run_stage
+
+log = logging.getLogger(__name__)
+
+PSO_FAMILY = ("hmcpso", "pso", "mcpso", "hpso")
+
+
+class LocalRunner:
+    """Runs every stage in this process (the in-process tracker)."""
+
+    description = "in-process"
+
+    def __init__(self, seed: int):
+        self.seed = seed
+        self._fitness = None
+
+    def begin_frame(self, frame: int, maps, pose_fitness) -> None:
+        self._fitness = pose_fitness
+
+    def run(self, plan: StagePlan) -> StageOutcome:
+        return run_stage(plan, self.seed, self._fitness)
+
+    def end_frame(self, frame: int) -> tuple[list[str], list[str]]:
+        """``(workers used, failures seen)`` during the frame."""
+        return [], []
+
+
+@dataclass
+class PreparedFrame:
+    """One frame's likelihood: the maps, the pose fitness, the seconds it took."""
+
+    frame: int
+    maps: object
+    fitness: Callable[[np.ndarray], np.ndarray]
+    silhouettes: Sequence[np.ndarray]
+    maps_s: float
+
+
+class FrameSource:
+    """Builds each frame's maps and fitness from a capture (in order, on demand).
+
+    Parameters
+    ----------
+    capture : Capture
+    model : BodyModel
+    fitness_kind : str
+        ``"bis_e"`` or ``"s_e"``.
+    """
+
+    def __init__(self, capture: Capture, model: BodyModel, fitness_kind: str):
+        from hmcpso_dist.maps import MapBuilder  # OpenCV-heavy: imported when a run starts
+
+        self.capture = capture
+        self.model = model
+        self.fitness_kind = fitness_kind
+        self.builder = MapBuilder.from_capture(capture)
+
+    def prepare(self, frame: int) -> PreparedFrame:
+        from hmcpso_dist.fitness import Fitness
+
+        started = time.perf_counter()
+        maps = self.builder.build(frame, self.capture.frame(frame))
+        fitness = Fitness(self.model, self.capture.cameras, maps, kind=self.fitness_kind)
+        return PreparedFrame(frame, maps, fitness, maps.silhouettes, time.perf_counter() - started)
+
+    def close(self) -> None:
+        pass
+
+
+def reference_cost(records: Sequence[FrameRecord], history: int) -> float | None:
+    """The median cost of the last ``history`` frames that were tracked normally."""
+    costs = [r.cost for r in records if not (r.lost or r.initialised) and np.isfinite(r.cost)][-history:]
+    return statistics.median(costs) if costs else None
+
+
+def search_frame(config: TrackerConfig, model: BodyModel, cameras, prepared: PreparedFrame,
+                 start_pose: np.ndarray | None, runner, reference: float | None) -> schedules.FrameOutcome:
+    """Search one frame with ``config.algorithm``.
+
+    Every algorithm starts the first frame (``start_pose is None``) with the
+    same automatic initialisation, so that a comparison measures tracking, not
+    initialisation; H-MCPSO also runs it again when the track is lost.
+    """
+    layout = model.layout
+    frame = prepared.frame
+    initialise = start_pose is None
+    if initialise:
+        start_pose = truncated_pose(model, cameras, prepared.silhouettes)
+    if config.algorithm == "hmcpso":
+        return schedules.drive(schedules.hmcpso_schedule(config, layout, frame, start_pose, initialise=initialise,
+                                                         reference_cost=reference), runner.run)
+    extra = 0
+    if initialise:
+        init = schedules.drive(schedules.initialisation_schedule(config, layout, frame, start_pose), runner.run)
+        start_pose, extra = init.pose, init.evaluations
+    if config.algorithm in ("pso", "mcpso"):
+        outcome = schedules.drive(schedules.flat_schedule(config, layout, frame, start_pose,
+                                                          multi_swarm=config.algorithm == "mcpso"), runner.run)
+    elif config.algorithm == "hpso":
+        outcome = schedules.drive(schedules.hpso_schedule(config, layout, frame, start_pose), runner.run)
+    elif config.algorithm == "apf":
+        outcome = particle_filters.apf_frame(config, layout, frame, start_pose, prepared.fitness)
+    else:
+        outcome = particle_filters.pf_frame(config, layout, frame, start_pose, prepared.fitness)
+    outcome.evaluations += extra
+    outcome.extra_evaluations += extra
+    outcome.initialised = initialise
+    return outcome
+
+
+@dataclass
+class TrackSummary:
+    records: list
+    result: ResultFolder
+    wall_s: float
+
+
+def track(capture: Capture, config: TrackerConfig, out, *, frames: range | None = None, runner=None,
+          source: FrameSource | None = None, force: bool = False, resume: bool = False,
+          progress: Callable[[FrameRecord, int, int], None] | None = None,
+          run_info: dict | None = None) -> TrackSummary:
+    """Track ``frames`` of ``capture`` and write the result folder ``out``.
+
+    Parameters
+    ----------
+    capture : Capture
+    config : TrackerConfig
+    out : str or Path
+        RESULT folder (DESIGN.md).
+    frames : range, optional
+        Capture frame indices (default: the capture's range).
+    runner : optional
+        Stage runner (default :class:`LocalRunner`).
+    source : FrameSource, optional
+        Maps and fitness per frame (default: built from the capture).
+    force, resume : bool
+        Replace an existing result / continue its journal.
+    progress : callable, optional
+        ``progress(record, done, total)`` after each frame.
+    run_info : dict, optional
+        Extra entries for run.json (command line, runtime, workers).
+
+    Returns
+    -------
+    TrackSummary
+    """
+    layout = layout_by_name(capture.model_name)
+    model = BodyModel(height=capture.subject_height, layout=layout)
+    frames = frames if frames is not None else range(capture.start, capture.stop)
+    if config.algorithm not in PSO_FAMILY and runner is not None and not isinstance(runner, LocalRunner):
+        raise ValueError(f"{config.algorithm} runs in one process only")
+    runner = runner or LocalRunner(config.seed)
+    source = source or FrameSource(capture, model, config.fitness)
+    result = ResultFolder(out, force=force, resume=resume)
+    description = {"capture": str(capture.path), "config": config.to_dict(),
+                   "frames": [frames.start, frames.stop, frames.step]}
+    result.check_run(description)
+    records = result.journaled() if resume else []
+    done = {r.frame for r in records}
+    if records and not done.issubset(set(frames)):
+        raise ValueError(f"{result.journal}: journaled frames lie outside {frames}")
+    started = time.perf_counter()
+    pose = records[-1].pose_array if records else None
+    for k in frames:
+        if k in done:
+            continue
+        prepared = source.prepare(k)
+        runner.begin_frame(k, prepared.maps, prepared.fitness)
+        t0 = time.perf_counter()
+        outcome = search_frame(config, model, capture.cameras, prepared, pose, runner,
+                               reference_cost(records, config.lost_history))
+        wall = time.perf_counter() - t0
+        workers, failures = runner.end_frame(k)
+        pose = model.wrap_yaw(outcome.pose[None])[0]
+        record = FrameRecord(frame=k, pose=pose.tolist(), cost=float(outcome.cost), evaluations=outcome.evaluations,
+                             extra_evaluations=outcome.extra_evaluations, initialised=outcome.initialised,
+                             lost=outcome.lost, wall_s=wall, maps_s=prepared.maps_s, workers=workers,
+                             failures=failures)
+        result.record(record)
+        records.append(record)
+        if progress:
+            progress(record, len(records), len(frames))
+    source.close()
+    info = {**(run_info or {}), **description, "seed": config.seed, "algorithm": config.algorithm,
+            "runtime": runner.description}
+    result.finish(model, records, capture.fps, info)
+    return TrackSummary(records, result, time.perf_counter() - started)
+
+
+class ProgressLine:
+    """A one-line progress display on stderr: frames, frames per second, cost."""
+
+    def __init__(self, stream=sys.stderr, extra: Callable[[], str] | None = None):
+        self.stream = stream
+        self.started = time.perf_counter()
+        self.extra = extra
+
+    def __call__(self, record: FrameRecord, done: int, total: int) -> None:
+        elapsed = time.perf_counter() - self.started
+        rate = done / elapsed if elapsed > 0 else 0.0
+        tail = f"  {self.extra()}" if self.extra else ""
+        flags = " init" if record.initialised else (" lost->recovered" if record.lost else "")
+        self.stream.write(f"\rframe {done}/{total}  {rate:5.2f} fps  cost {record.cost:.4f}  "
+                          f"evals {record.evaluations}{flags}{tail}   ")
+        if done == total:
+            self.stream.write("\n")
+        self.stream.flush()

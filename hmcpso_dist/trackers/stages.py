@@ -1,0 +1,291 @@
+"""One optimisation run (a hierarchy stage) as pure data and pure functions.
+
+A :class:`StagePlan` says everything a sub-swarm needs to run its part of a
+stage: which DOFs move, the pose the other DOFs stay at, where the swarms start,
+their bounds, sizes and ids. It packs into plain arrays and scalars, so the
+distributed master sends it to the workers as it is; the in-process tracker and
+the workers then call the very same :func:`init_state`, :func:`advance_subswarm`
+and :func:`advance_master`, and the poses agree bit for bit (DESIGN.md,
+"Determinism").
+
+Swarm ids (``rng_for``): sub-swarms are ``0 .. n_subswarms - 1``, the master is
+``n_subswarms``. A plan with ``master_particles == 0`` is a plain (multi-)swarm
+PSO without a master (PSO, HPSO).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from hmcpso_dist import swarm
+from hmcpso_dist.swarm import Bounds, SwarmState
+
+PoseFitness = Callable[[np.ndarray], np.ndarray]  # poses (n, n_dof) -> costs (n,)
+
+
+@dataclass(frozen=True, eq=False)
+class StagePlan:
+    """One optimisation run over a subset of the DOFs (ALGORITHM.md §9-10).
+
+    Attributes
+    ----------
+    frame : int
+        Frame id for ``rng_for`` (the capture's frame index).
+    stage : int
+        Stage id for ``rng_for``: unique within a frame (initialisation and
+        recovery passes continue the count after the six regular stages).
+    label : str
+        What this stage is, for logs and run.json (e.g. ``"l_arm"``).
+    dims : numpy.ndarray, shape (d,), int64
+        The DOF indices a particle holds: the stage's own plus, under soft
+        partitioning, its parents (§9).
+    base_pose : numpy.ndarray, shape (n_dof,)
+        The current best pose; every other DOF stays at its value here.
+    center, sigma : numpy.ndarray, shape (d,)
+        The swarms start at ``N(center, sigma)`` (§10 step 1).
+    bounds : Bounds
+        Limits of the ``d`` dimensions (joint limits, the per-frame search
+        window and the soft-partition clamp already intersected).
+    n_subswarms, subswarm_particles, master_particles : int
+        Swarm sizes; ``master_particles == 0`` means no master swarm.
+    iterations : int
+        Iterations including the initial evaluation (A6: iteration 0 counts).
+    g_max : int
+        Inertia schedule length (eq 6-7).
+    """
+
+    frame: int
+    stage: int
+    label: str
+    dims: np.ndarray
+    base_pose: np.ndarray
+    center: np.ndarray
+    sigma: np.ndarray
+    bounds: Bounds
+    n_subswarms: int
+    subswarm_particles: int
+    master_particles: int
+    iterations: int
+    g_max: int
+
+    def __post_init__(self) -> None:
+        dims = np.array(self.dims, dtype=np.int64)
+        base = np.array(self.base_pose, dtype=np.float64)
+        d = dims.shape[0]
+        for name in ("center", "sigma"):
+            value = np.array(getattr(self, name), dtype=np.float64)
+            if value.shape != (d,):
+                raise ValueError(f"{name} has shape {value.shape}, expected ({d},)")
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
+        if dims.ndim != 1 or d == 0 or np.any(dims < 0) or np.any(dims >= base.shape[0]):
+            raise ValueError(f"dims {dims} do not index a pose of {base.shape[0]} DOFs")
+        if len(np.unique(dims)) != d:
+            raise ValueError(f"dims {dims} repeat a DOF")
+        if self.bounds.dimensions != d:
+            raise ValueError(f"bounds have {self.bounds.dimensions} dimensions, the plan {d}")
+        if self.n_subswarms < 1 or self.subswarm_particles < 1 or self.master_particles < 0:
+            raise ValueError("a stage needs at least one sub-swarm of one particle")
+        if self.iterations < 1 or self.g_max < 1:
+            raise ValueError("a stage needs iterations >= 1 and g_max >= 1")
+        dims.setflags(write=False)
+        base.setflags(write=False)
+        object.__setattr__(self, "dims", dims)
+        object.__setattr__(self, "base_pose", base)
+
+    @property
+    def dimensions(self) -> int:
+        return int(self.dims.shape[0])
+
+    @property
+    def has_master(self) -> bool:
+        return self.master_particles > 0
+
+    @property
+    def master_id(self) -> int:
+        """The master swarm's id for ``rng_for``: one past the last sub-swarm."""
+        return self.n_subswarms
+
+    def swarm_size(self, swarm_id: int) -> int:
+        """Particles in swarm ``swarm_id`` (the master is ``n_subswarms``)."""
+        if 0 <= swarm_id < self.n_subswarms:
+            return self.subswarm_particles
+        if swarm_id == self.master_id and self.has_master:
+            return self.master_particles
+        raise ValueError(f"no swarm {swarm_id} in a stage of {self.n_subswarms} sub-swarms")
+
+    @property
+    def evaluations(self) -> int:
+        """Fitness evaluations this stage costs: every particle, every iteration."""
+        return (self.n_subswarms * self.subswarm_particles + self.master_particles) * self.iterations
+
+    def embed(self, positions: np.ndarray) -> np.ndarray:
+        """Full poses for stage positions.
+
+        Parameters
+        ----------
+        positions : numpy.ndarray, shape (n, d)
+
+        Returns
+        -------
+        numpy.ndarray, shape (n, n_dof)
+            ``base_pose`` with the plan's ``dims`` replaced.
+        """
+        poses = np.repeat(self.base_pose[None, :], positions.shape[0], axis=0)
+        poses[:, self.dims] = positions
+        return poses
+
+    def pack(self) -> tuple[dict, dict[str, np.ndarray]]:
+        """``(meta, arrays)`` for the wire: scalars in ``meta``, arrays by name."""
+        meta = {
+            "frame": int(self.frame),
+            "stage": int(self.stage),
+            "label": self.label,
+            "n_subswarms": int(self.n_subswarms),
+            "subswarm_particles": int(self.subswarm_particles),
+            "master_particles": int(self.master_particles),
+            "iterations": int(self.iterations),
+            "g_max": int(self.g_max),
+        }
+        arrays = {
+            "dims": self.dims,
+            "base_pose": self.base_pose,
+            "center": self.center,
+            "sigma": self.sigma,
+            **{f"bounds_{key}": value for key, value in self.bounds.pack().items()},
+        }
+        return meta, arrays
+
+    @classmethod
+    def unpack(cls, meta: Mapping, arrays: Mapping[str, np.ndarray]) -> StagePlan:
+        """Rebuild a plan from :meth:`pack`'s output; raises ValueError when inconsistent."""
+        bounds = Bounds(arrays["bounds_lower"], arrays["bounds_upper"], arrays["bounds_vmax"])
+        return cls(
+            frame=int(meta["frame"]),
+            stage=int(meta["stage"]),
+            label=str(meta["label"]),
+            dims=arrays["dims"],
+            base_pose=arrays["base_pose"],
+            center=arrays["center"],
+            sigma=arrays["sigma"],
+            bounds=bounds,
+            n_subswarms=int(meta["n_subswarms"]),
+            subswarm_particles=int(meta["subswarm_particles"]),
+            master_particles=int(meta["master_particles"]),
+            iterations=int(meta["iterations"]),
+            g_max=int(meta["g_max"]),
+        )
+
+
+@dataclass(frozen=True)
+class StageOutcome:
+    """The result of one stage (A13: the best over every swarm's pbest).
+
+    Attributes
+    ----------
+    best_cost : float
+    best_position : numpy.ndarray, shape (d,)
+    best_pose : numpy.ndarray, shape (n_dof,)
+        ``plan.base_pose`` with ``best_position`` embedded.
+    evaluations : int
+    """
+
+    best_cost: float
+    best_position: np.ndarray
+    best_pose: np.ndarray
+    evaluations: int
+
+
+def stage_fitness(plan: StagePlan, pose_fitness: PoseFitness) -> swarm.Fitness:
+    """The fitness of stage positions ``(n, d) -> (n,)``: full poses scored by ``pose_fitness``."""
+
+    def fitness(positions: np.ndarray) -> np.ndarray:
+        return pose_fitness(plan.embed(positions))
+
+    return fitness
+
+
+def _rng(plan: StagePlan, seed: int, swarm_id: int, iteration: int) -> np.random.Generator:
+    return swarm.rng_for(seed, plan.frame, plan.stage, swarm_id, iteration)
+
+
+def init_state(plan: StagePlan, swarm_id: int, seed: int, fitness: swarm.Fitness) -> tuple[SwarmState, int]:
+    """Iteration 0 of swarm ``swarm_id``: particles drawn around ``plan.center`` (§10 step 1).
+
+    The master swarm keeps ``plan.center`` itself as its first particle, so a
+    stage never ends worse than the pose it started from (a deliberate
+    departure from [P], where the start pose is only the mean of the draw: with
+    sigma 0.01 the difference is small, but without it errors can creep from
+    stage to stage).
+
+    Returns
+    -------
+    state : SwarmState
+    n_evaluations : int
+    """
+    return swarm.init_swarm(
+        plan.center,
+        plan.sigma,
+        plan.swarm_size(swarm_id),
+        plan.bounds,
+        _rng(plan, seed, swarm_id, 0),
+        fitness,
+        keep_center=_keeps_center(plan, swarm_id),
+    )
+
+
+def _keeps_center(plan: StagePlan, swarm_id: int) -> bool:
+    """The elite swarm: the master, or swarm 0 of a plan without a master."""
+    return swarm_id == (plan.master_id if plan.has_master else 0)
+
+
+def advance_subswarm(plan: StagePlan, swarm_id: int, iteration: int, state: SwarmState, seed: int,
+                     fitness: swarm.Fitness) -> tuple[SwarmState, int]:
+    """Update ``iteration`` (>= 1) of sub-swarm ``swarm_id`` (eq 1-2, inertia eq 6-7)."""
+    omega = swarm.omega_for_iteration(iteration, plan.g_max)
+    return swarm.subswarm_step(state, omega, _rng(plan, seed, swarm_id, iteration), plan.bounds, fitness)
+
+
+def advance_master(plan: StagePlan, iteration: int, state: SwarmState, slave_best_cost: float,
+                   slave_best_position: np.ndarray, seed: int, fitness: swarm.Fitness) -> tuple[SwarmState, int]:
+    """Update ``iteration`` (>= 1) of the master swarm (eq 3-5), given p^S_g after that iteration."""
+    omega = swarm.omega_for_iteration(iteration, plan.g_max)
+    return swarm.master_step(state, slave_best_position, slave_best_cost, omega,
+                             _rng(plan, seed, plan.master_id, iteration), plan.bounds, fitness)
+
+
+def outcome_of(plan: StagePlan, states: Sequence[SwarmState], evaluations: int) -> StageOutcome:
+    """The stage's result from its final states, given in swarm-id order (A13)."""
+    cost, position = swarm.best_of_states(states)
+    return StageOutcome(float(cost), position, plan.embed(position[None, :])[0], evaluations)
+
+
+def run_stage(plan: StagePlan, seed: int, pose_fitness: PoseFitness) -> StageOutcome:
+    """Run one stage in this process (Algorithm 1 of [P]).
+
+    The order of work is the distributed runtime's: every sub-swarm's update t,
+    then the master's update t from the sub-swarms' bests after t. Since a
+    sub-swarm never reads the master within a stage, doing all sub-swarm work
+    first would give the same result; this order keeps the two runtimes easy
+    to compare step by step.
+    """
+    fitness = stage_fitness(plan, pose_fitness)
+    swarm_ids = range(plan.n_subswarms + (1 if plan.has_master else 0))
+    states: list[SwarmState] = []
+    evaluations = 0
+    for swarm_id in swarm_ids:
+        state, n = init_state(plan, swarm_id, seed, fitness)
+        states.append(state)
+        evaluations += n
+    for iteration in range(1, plan.iterations):
+        for swarm_id in range(plan.n_subswarms):
+            states[swarm_id], n = advance_subswarm(plan, swarm_id, iteration, states[swarm_id], seed, fitness)
+            evaluations += n
+        if plan.has_master:
+            cost, position = swarm.best_of_states(states[: plan.n_subswarms])
+            states[-1], n = advance_master(plan, iteration, states[-1], cost, position, seed, fitness)
+            evaluations += n
+    return outcome_of(plan, states, evaluations)

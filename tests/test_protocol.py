@@ -1,0 +1,485 @@
+"""The wire codec: round trips, zero copy, limits, hostile input, validation."""
+
+from __future__ import annotations
+
+import time
+
+import msgpack
+import numpy as np
+import pytest
+import zmq
+
+from hmcpso_dist import protocol as P
+from hmcpso_dist.errors import HmcpsoError
+
+DTYPES = ["<f8", "<f4", "|u1", "<u2", "<i4", "<i8", "|b1"]
+SHAPES = [(), (0,), (1,), (3, 4), (2, 3, 4, 5)]
+
+
+def sample(dtype: str, shape: tuple, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    dtype = np.dtype(dtype)
+    if dtype.kind == "b":
+        return rng.random(shape) < 0.5
+    if dtype.kind == "f":
+        return (rng.standard_normal(shape) * 1e3).astype(dtype)
+    info = np.iinfo(dtype)
+    return rng.integers(info.min, info.max, size=shape, dtype=dtype, endpoint=True)
+
+
+def raw(header: dict, *buffers: bytes) -> list[bytes]:
+    """A multipart built by hand, bypassing the encoder."""
+    return [msgpack.packb(header, use_bin_type=True), *buffers]
+
+
+def good_header(**changes) -> dict:
+    header = {"protocol": 1, "type": "report", "run": "r1", "frame": 0, "stage": 1, "iteration": 2,
+              "swarm": 0, "arrays": [{"name": "x", "dtype": "<f8", "shape": [2, 3]}], "meta": {"n_evals": 6}}
+    header.update(changes)
+    return header
+
+
+def a_report(n_particles: int = 20, n_dof: int = 40) -> P.Message:
+    x = sample("<f8", (n_particles, n_dof), 1)
+    state = {"positions": x, "velocities": x * 0.1, "pbest_positions": x + 1,
+             "pbest_costs": sample("<f8", (n_particles,), 2), "best_position": x[0]}
+    return P.report("r1", 3, 2, 17, 1, state, best_cost=0.25, n_evals=600)
+
+
+def expect_error(frames, kind: str) -> P.ProtocolError:
+    with pytest.raises(P.ProtocolError) as info:
+        P.decode(frames)
+    assert info.value.kind == kind, f"{info.value!r} is {info.value.kind}, expected {kind}"
+    return info.value
+
+
+# --------------------------------------------------------------------------- round trips
+
+
+@pytest.mark.parametrize("shape", SHAPES, ids=str)
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_round_trip_every_dtype_and_shape(dtype, shape):
+    array = sample(dtype, shape)
+    message = P.Message("report", run="r", frame=1, stage=2, iteration=3, swarm=4,
+                        arrays={"a": array, "b": array}, meta={"n_evals": 5})
+    frames = P.encode(message)
+    assert len(frames) == 3
+    back = P.decode([bytes(f) for f in frames])
+    for name in ("a", "b"):
+        got = back.arrays[name]
+        assert got.dtype == np.dtype(dtype) and got.dtype.str == array.dtype.str
+        assert got.shape == shape
+        np.testing.assert_array_equal(got, array)
+    assert back.ids == {"run": "r", "frame": 1, "stage": 2, "iteration": 3, "swarm": 4}
+    assert back.meta == {"n_evals": 5} and back.protocol == P.PROTOCOL_VERSION
+
+
+@pytest.mark.parametrize("make", [
+    lambda a: a[:, ::2],  # strided
+    lambda a: a.T,  # Fortran order
+    lambda a: a[::-1, 1:3],  # negative strides
+    lambda a: a.astype(">f8"),  # big-endian input: same values, sent little-endian
+    lambda a: np.broadcast_to(a[0], (4, 6)),  # zero strides
+], ids=["strided", "transposed", "reversed", "big-endian", "broadcast"])
+def test_round_trip_non_contiguous_input(make):
+    base = sample("<f8", (4, 6))
+    array = make(base)
+    frames = P.encode(P.Message("heartbeat", arrays={"a": array}))
+    assert frames[1].nbytes == array.size * 8
+    back = P.decode(frames).arrays["a"]
+    assert back.dtype.str == "<f8" and back.shape == array.shape
+    np.testing.assert_array_equal(back, array)
+
+
+def test_encode_is_zero_copy_for_contiguous_arrays_and_copies_others_once():
+    array = sample("<f8", (20, 40))
+    frames = P.encode(P.Message("heartbeat", arrays={"c": array, "t": array.T}))
+    assert np.shares_memory(np.frombuffer(frames[1], np.uint8), array)
+    assert not np.shares_memory(np.frombuffer(frames[2], np.uint8), array)
+    assert isinstance(frames[0], bytes) and all(isinstance(f, memoryview) for f in frames[1:])
+
+
+@pytest.mark.parametrize("wrap", [bytes, bytearray, memoryview, zmq.Frame], ids=lambda w: w.__name__)
+def test_decode_is_zero_copy_and_read_only(wrap):
+    array = sample("<i4", (3, 4))
+    frames = [wrap(bytes(f)) for f in P.encode(P.Message("heartbeat", arrays={"a": array}))]
+    got = P.decode(frames).arrays["a"]
+    received = frames[1].buffer if isinstance(frames[1], zmq.Frame) else frames[1]
+    assert np.shares_memory(got, np.frombuffer(received, np.uint8))
+    assert not got.flags.writeable
+    with pytest.raises(ValueError):
+        got.flags.writeable = True  # the base is a read-only view, even over a bytearray
+    with pytest.raises(ValueError):
+        got[0, 0] = 1
+    np.testing.assert_array_equal(got, array)
+
+
+def test_zero_copy_through_a_real_socket_pair():
+    ctx = zmq.Context.instance()
+    a, b = ctx.socket(zmq.PAIR), ctx.socket(zmq.PAIR)
+    try:
+        a.bind("inproc://protocol-test")
+        b.connect("inproc://protocol-test")
+        maps = sample("|u1", (4, 65, 49))
+        b.send_multipart(P.encode(P.frame_msg("r1", 7, {"sil": maps}, np.zeros(34))), copy=False)
+        assert a.poll(2000)
+        frames = a.recv_multipart(copy=False)
+        message = P.decode(frames)
+        assert message.type == P.MessageType.FRAME and message.frame == 7
+        assert np.shares_memory(message.arrays["sil"], np.frombuffer(frames[1].buffer, np.uint8))
+        np.testing.assert_array_equal(message.arrays["sil"], maps)
+    finally:
+        a.close(linger=0)
+        b.close(linger=0)
+
+
+def test_constructors_round_trip():
+    pose = np.linspace(0, 1, 34)
+    cases = [
+        (P.hello("w1", meta={"software": "0.1.0"}), {}, {"name": "w1", "versions": [1], "software": "0.1.0"}),
+        (P.welcome("r1", 2, {"seed": 7, "particles": [20, 10]}), {"run": "r1", "swarm": 2},
+         {"config": {"seed": 7, "particles": [20, 10]}}),
+        (P.welcome("r1", None, {}), {"run": "r1"}, {"config": {}}),
+        (P.reject("version 2 not spoken", (1,)), {}, {"reason": "version 2 not spoken", "versions": [1]}),
+        (P.frame_msg("r1", 4, {"sil_0": np.zeros((5, 6), np.uint8)}, pose), {"run": "r1", "frame": 4}, {}),
+        (P.stage_msg("r1", 4, 3, [0, 1, 2], pose, arrays={"sigma": np.ones(3)}),
+         {"run": "r1", "frame": 4, "stage": 3}, {}),
+        (P.step("r1", 4, 3, 29), {"run": "r1", "frame": 4, "stage": 3, "iteration": 29}, {}),
+        (a_report(), {"run": "r1", "frame": 3, "stage": 2, "iteration": 17, "swarm": 1},
+         {"best_cost": 0.25, "n_evals": 600}),
+        (P.heartbeat(), {}, {}),
+        (P.bye("shutting down"), {}, {"reason": "shutting down"}),
+    ]
+    for message, ids, meta in cases:
+        back = P.decode(P.encode(message))
+        assert back.type == message.type and back.ids == ids and back.meta == meta, back
+        assert list(back.arrays) == list(message.arrays)
+        for name, array in message.arrays.items():
+            np.testing.assert_array_equal(back.arrays[name], array)
+    stage = P.decode(P.encode(cases[5][0]))
+    assert stage.arrays["dims"].dtype.str == "<i8" and list(stage.arrays) == ["sigma", "dims", "start_pose"]
+    with pytest.raises(ValueError, match="reserved"):
+        P.frame_msg("r1", 0, {"start_pose": pose}, pose)
+
+
+def test_meta_numpy_scalars_and_tuples_become_plain():
+    message = P.Message("hello", meta={"n": np.int64(3), "ok": np.bool_(True), "x": np.float32(0.5),
+                                       "versions": (1, 2), "nested": {"a": [None, "s", 1.5]}})
+    back = P.decode(P.encode(message)).meta
+    assert back == {"n": 3, "ok": True, "x": 0.5, "versions": [1, 2], "nested": {"a": [None, "s", 1.5]}}
+    assert type(back["ok"]) is bool and type(back["n"]) is int
+
+
+@pytest.mark.parametrize("message, kind", [
+    (P.Message("heartbeat", arrays={"o": np.array([object()], dtype=object)}), "schema"),
+    (P.Message("heartbeat", arrays={"h": np.zeros(3, np.float16)}), "schema"),
+    (P.Message("heartbeat", arrays={"c": np.zeros(3, complex)}), "schema"),
+    (P.Message("heartbeat", arrays={"s": np.zeros(3, [("a", "<f8")])}), "schema"),
+    (P.Message("heartbeat", arrays={"u": np.array(["ab"])}), "schema"),
+    (P.Message("heartbeat", arrays={"d": np.zeros((1,) * 5)}), "limits"),
+    (P.Message("heartbeat", meta={"blob": b"bytes"}), "schema"),
+    (P.Message("heartbeat", meta={"arr": np.zeros(3)}), "schema"),
+    (P.Message("heartbeat", meta={1: "int key"}), "schema"),
+    (P.Message("heartbeat", meta={"big": 2**70}), "schema"),
+    (P.Message("heartbeat", meta={"s": "x" * 5000}), "limits"),
+    (P.Message("step", run="r", frame=0, stage=0), "schema"),  # no iteration
+    (P.Message("step", run="r", frame=-1, stage=0, iteration=0), "malformed"),
+    (P.Message("heartbeat", protocol=2), "version"),
+], ids=lambda v: v if isinstance(v, str) else "")
+def test_encode_refuses_what_decode_would(message, kind):
+    with pytest.raises(P.ProtocolError) as info:
+        P.encode(message)
+    assert info.value.kind == kind
+
+
+def test_unknown_type_refused_at_construction():
+    with pytest.raises(P.ProtocolError) as info:
+        P.Message("shout")
+    assert info.value.kind == "schema"
+
+
+# --------------------------------------------------------------------------- limits and errors
+
+
+def test_errors_are_hmcpso_errors_with_kinds():
+    assert issubclass(P.ProtocolError, HmcpsoError)
+    for cls, kind in [(P.MalformedMessage, "malformed"), (P.UnsupportedVersion, "version"),
+                      (P.LimitExceeded, "limits"), (P.SchemaError, "schema"), (P.StaleMessage, "stale")]:
+        assert issubclass(cls, P.ProtocolError) and cls.kind == kind and kind in P.ERROR_KINDS
+    assert P.ProtocolError("x", "stale").kind == "stale"
+    with pytest.raises(ValueError):
+        P.ProtocolError("x", "nonsense")
+
+
+def test_version_mismatch_carries_supported_versions():
+    error = expect_error(raw(good_header(protocol=2, arrays=[], extra_v2_field=1)), "version")
+    assert isinstance(error, P.UnsupportedVersion)
+    assert error.received == 2 and error.supported == P.SUPPORTED_VERSIONS == (1,)
+    assert error.message_type == "report" and "supported: 1" in str(error)
+    answer = P.decode(P.encode(P.reject(str(error), error.supported)))
+    assert answer.meta["versions"] == [1]
+
+
+def test_header_size_limit():
+    limits = P.Limits(max_header_bytes=1024)
+    big = P.Message("hello", meta={"pad": "x" * 2000})
+    frames = P.encode(big)  # fine under the default 64 KiB
+    with pytest.raises(P.LimitExceeded):
+        P.decode(frames, limits)
+    with pytest.raises(P.LimitExceeded):
+        P.encode(big, limits)
+    expect_error([b"\xc0" * (P.DEFAULT_LIMITS.max_header_bytes + 1)], "limits")
+    # declared lengths are bounded before allocation: a 5-byte header claiming 4 G entries
+    expect_error([b"\xdd\xff\xff\xff\xff"], "limits")
+    expect_error([b"\xdf\xff\xff\xff\xff"], "limits")
+    expect_error([b"\xdb\xff\xff\xff\xff"], "malformed")  # a str is never allocated before its bytes came
+    expect_error([msgpack.packb({"protocol": 1, "s": "x" * 5000})], "limits")  # over max_str_len
+
+
+def test_buffer_and_message_limits():
+    limits = P.Limits(max_buffers=3, max_buffer_bytes=1000, max_message_bytes=2600)
+    ok = P.Message("heartbeat", arrays={f"a{i}": np.zeros(100) for i in range(3)})
+    P.decode(P.encode(ok, limits), limits)
+    with pytest.raises(P.LimitExceeded):
+        P.encode(P.Message("heartbeat", arrays={f"a{i}": np.zeros(1) for i in range(4)}), limits)
+    with pytest.raises(P.LimitExceeded):
+        P.encode(P.Message("heartbeat", arrays={"a": np.zeros(126)}), limits)
+    with pytest.raises(P.LimitExceeded):
+        P.encode(P.Message("heartbeat", arrays={f"a{i}": np.zeros(110) for i in range(3)}), limits)
+    frames = P.encode(P.Message("heartbeat", arrays={"a": np.zeros(126)}))
+    with pytest.raises(P.LimitExceeded):
+        P.decode(frames, limits)
+
+
+def one(dtype, shape, *buffers) -> list[bytes]:
+    """A report whose only array is ``x`` with this dtype and shape."""
+    return raw(good_header(arrays=[{"name": "x", "dtype": dtype, "shape": shape}]), *buffers)
+
+
+def bad_cases():
+    """(name, frames, kind): hand-made hostile messages, one fault each."""
+    x = bytes(48)
+    arr = [{"name": "x", "dtype": "<f8", "shape": [2, 3]}]
+    yield "not a list", b"\x80", "malformed"
+    yield "empty", [], "malformed"
+    yield "frame is a str", ["abc"], "malformed"
+    yield "frame is an int", [3], "malformed"
+    yield "not msgpack", [b"\xc1"], "malformed"
+    yield "truncated msgpack", [raw(good_header())[0][:-3], x], "malformed"
+    yield "trailing bytes", [raw(good_header())[0] + b"\x00", x], "malformed"
+    yield "header is a list", [msgpack.packb([1, "report"])], "malformed"
+    yield "header is an int", [msgpack.packb(7)], "malformed"
+    yield "no protocol", raw({"type": "heartbeat", "arrays": []}), "malformed"
+    yield "protocol as str", raw(good_header(protocol="1")), "malformed"
+    yield "protocol as bool", raw(good_header(protocol=True)), "malformed"
+    yield "version 0", raw(good_header(protocol=0), x), "version"
+    yield "version 2", raw(good_header(protocol=2), x), "version"
+    yield "non-utf8 string", [b"\x81\xa8protocol\xa2\xff\xfe"], "malformed"
+    yield "non-str key", [msgpack.packb({1: 2})], "malformed"
+    yield "bytes key", raw({"protocol": 1, "type": "heartbeat", "arrays": [], b"k": 1}), "schema"
+    yield "extension type", [msgpack.packb({"protocol": 1, "t": msgpack.ExtType(5, b"x")})], "schema"
+    yield "empty extension", [msgpack.packb({"protocol": 1, "t": msgpack.ExtType(5, b"")})], "schema"
+    yield "timestamp", [msgpack.packb({"protocol": 1, "t": msgpack.Timestamp(1)})], "schema"
+    yield "unknown type", raw(good_header(type="shout"), x), "schema"
+    yield "type not str", raw(good_header(type=3), x), "malformed"
+    yield "unknown key", raw(good_header(pickle="cos\nsystem"), x), "schema"
+    yield "missing arrays", raw({k: v for k, v in good_header().items() if k != "arrays"}), "malformed"
+    yield "missing required id", raw({k: v for k, v in good_header().items() if k != "swarm"}, x), "schema"
+    yield "run not str", raw(good_header(run=5), x), "malformed"
+    yield "run empty", raw(good_header(run=""), x), "malformed"
+    yield "frame negative", raw(good_header(frame=-1), x), "malformed"
+    yield "frame float", raw(good_header(frame=1.0), x), "malformed"
+    yield "frame bool", raw(good_header(frame=True), x), "malformed"
+    yield "meta not a map", raw(good_header(meta=[1]), x), "malformed"
+    yield "meta bytes", raw(good_header(meta={"b": b"x"}), x), "schema"
+    yield "meta too deep", raw(good_header(meta={"a": [[[[[[[[[1]]]]]]]]]}), x), "limits"
+    yield "very deep", [b"\x81\xa1a" + b"\x91" * 3000 + b"\x00"], "malformed"
+    for dtype in ["|O", "O", ">f8", ">i4", "<c16", "<f2", "<U4", "|S4", "|V8", "<M8[s]", "float64", "f8",
+                  "[('a', '<f8')]", "<u8", "|i1"]:
+        yield f"dtype {dtype}", one(dtype, [6], x), "schema"
+    yield "dtype not str", one(8, [6], x), "malformed"
+    yield "shape mismatch", one("<f8", [7], x), "malformed"
+    yield "shape 0 vs bytes", one("<f8", [0], x), "malformed"
+    yield "huge shape", one("<f8", [2**40], x), "limits"
+    yield "huge product", one("|u1", [2**62] * 4, x), "limits"
+    yield "huge with zero", one("|u1", [0, 2**63], b""), "limits"
+    yield "negative dim", one("<f8", [-6], x), "malformed"
+    yield "float dim", one("<f8", [6.0], x), "malformed"
+    yield "shape not list", one("<f8", 6, x), "malformed"
+    yield "5 dims", one("<f8", [1, 1, 1, 2, 3], x), "limits"
+    yield "descriptor extra key", raw(good_header(arrays=[{**arr[0], "order": "F"}]), x), "malformed"
+    yield "descriptor not map", raw(good_header(arrays=["x"]), x), "malformed"
+    yield "duplicate names", raw(good_header(arrays=arr * 2), x, x), "schema"
+    yield "missing buffer", raw(good_header()), "malformed"
+    yield "extra buffer", raw(good_header(), x, x), "malformed"
+    yield "too many frames", raw(good_header(arrays=[]), *[b""] * 65), "limits"
+    yield "bool byte 2", one("|b1", [3], b"\x00\x01\x02"), "malformed"
+
+
+def test_hand_made_messages_decode_when_valid():
+    """The bases the hostile cases below alter, so each of those fails for its own fault only."""
+    assert P.decode(raw(good_header(), bytes(48))).arrays["x"].shape == (2, 3)
+    assert P.decode(one("<f8", [6], bytes(48))).arrays["x"].shape == (6,)
+    assert P.decode(one("<u1", [3], b"abc")).arrays["x"].dtype == np.uint8  # '<u1' read as '|u1'
+    assert P.decode(one("|b1", [3], b"\x00\x01\x01")).arrays["x"].tolist() == [False, True, True]
+    assert P.decode(one("|u1", [0, 5], b"")).arrays["x"].shape == (0, 5)
+
+
+@pytest.mark.parametrize("name, frames, kind", list(bad_cases()), ids=[c[0] for c in bad_cases()])
+def test_hostile_messages_are_refused_by_kind(name, frames, kind):
+    expect_error(frames, kind)
+
+
+def mutations(rng: np.random.Generator):
+    """Endless hostile multiparts derived from valid ones, each as (label, frames)."""
+    valid = [P.encode(a_report(3, 5)), P.encode(P.frame_msg("r1", 2, {"s0": np.ones((4, 6), np.uint8),
+                                                                     "m0": np.zeros((4, 6), bool)},
+                                                               np.zeros(34))),
+             P.encode(P.hello("w", meta={"cfg": {"a": [1, 2.5, None]}})), P.encode(P.heartbeat())]
+    valid = [[bytes(f) for f in frames] for frames in valid]
+    bad_values = [None, True, -1, 0, 2, 2**40, 2**64 - 1, -(2**63), 1.5, "", "x" * 300, "|O", ">f8", "<f8",
+                  [], [2**40], [-1], [1] * 6, {}, {"a": 1}, b"\x00", [[1]]]
+    while True:
+        frames = list(valid[rng.integers(len(valid))])
+        op = int(rng.integers(9))
+        if op == 0:  # random bytes
+            frames = [rng.bytes(int(rng.integers(0, 80))) for _ in range(rng.integers(0, 5))]
+        elif op == 1:  # truncated header or buffer
+            i = int(rng.integers(len(frames)))
+            frames[i] = frames[i][: int(rng.integers(0, len(frames[i]) + 1))]
+        elif op == 2:  # flipped bytes in a valid header
+            header = bytearray(frames[0])
+            for _ in range(rng.integers(1, 5)):
+                header[rng.integers(len(header))] = int(rng.integers(256))
+            frames[0] = bytes(header)
+        elif op in (3, 4, 5):  # a field of the header replaced by a hostile value
+            header = msgpack.unpackb(frames[0])
+            key = ["protocol", "type", "run", "frame", "stage", "iteration", "swarm", "meta", "arrays",
+                   "dtype", "shape", "name"][rng.integers(12)]
+            value = bad_values[rng.integers(len(bad_values))]
+            if key in ("dtype", "shape", "name") and header["arrays"]:
+                header["arrays"][rng.integers(len(header["arrays"]))][key] = value
+            else:
+                header[key] = value
+            frames[0] = msgpack.packb(header, use_bin_type=True)
+        elif op == 6:  # frames dropped or added
+            if rng.random() < 0.5 and len(frames) > 1:
+                del frames[rng.integers(1, len(frames))]
+            else:
+                frames += [rng.bytes(int(rng.integers(0, 64)))] * int(rng.integers(1, 70))
+        elif op == 7:  # a buffer resized
+            if len(frames) > 1:
+                i = int(rng.integers(1, len(frames)))
+                frames[i] = frames[i] + rng.bytes(int(rng.integers(1, 9)))
+        yield op, frames
+
+
+def test_fuzz_decode_only_ever_raises_protocol_errors():
+    rng = np.random.default_rng(20150601)
+    outcomes: dict[str, int] = {}
+    start = time.perf_counter()
+    for count, (op, frames) in enumerate(mutations(rng)):
+        if count == 3000:
+            break
+        try:
+            message = P.decode(frames)
+        except P.ProtocolError as error:
+            assert str(error) and len(str(error)) < 400  # one line for the log
+            outcomes[error.kind] = outcomes.get(error.kind, 0) + 1
+            continue
+        except Exception as error:  # pragma: no cover - the failure this test exists to catch
+            pytest.fail(f"case {count} (op {op}) raised {type(error).__name__}: {error}; "
+                        f"frames={frames!r:.300}")
+        # what decode accepts, encode reproduces exactly
+        again = P.decode(P.encode(message))
+        assert again.type == message.type and again.ids == message.ids and again.meta == message.meta
+        assert all(np.array_equal(again.arrays[n], a) for n, a in message.arrays.items())
+        outcomes["ok"] = outcomes.get("ok", 0) + 1
+    elapsed = time.perf_counter() - start
+    assert elapsed < 10, f"fuzz took {elapsed:.1f} s"
+    assert sum(outcomes.values()) == 3000
+    assert {"ok", "malformed", "version", "limits", "schema"} <= outcomes.keys(), outcomes
+
+
+# --------------------------------------------------------------------------- validate
+
+
+@pytest.fixture
+def expectations() -> P.Expectations:
+    state = {"positions": ("<f8", (None, 40)), "velocities": ("<f8", (None, 40)),
+             "pbest_positions": P.ArraySpec("<f8", (None, 40), finite=True),
+             "pbest_costs": {"dtype": np.float64, "shape": (None,)}, "best_position": ("<f8", (40,))}
+    return P.Expectations({
+        "report": {"arrays": state, "match": ("run", "frame", "stage", "iteration"),
+                   "meta": {"n_evals": int, "best_cost": float}},
+        "heartbeat": {}, "bye": {},
+    }, ids={"run": "r1", "frame": 3, "stage": 2, "iteration": 17})
+
+
+def test_validate_accepts_a_good_report(expectations):
+    message = P.decode(P.encode(a_report()))
+    assert P.validate(message, expectations) is message
+    P.validate(P.decode(P.encode(P.heartbeat())), expectations)
+    P.validate(message, expectations.at(iteration={16, 17}))
+    P.validate(message, expectations.at(iteration=range(10, 20)))
+    with pytest.raises(P.StaleMessage):
+        P.validate(message, expectations.at(iteration={15, 16}))
+    with pytest.raises(P.StaleMessage):
+        P.validate(message, expectations.at(iteration=range(17)))
+
+
+def replaced(message: P.Message, **arrays) -> P.Message:
+    new = {**message.arrays, **arrays}
+    return P.Message(message.type, **message.ids, arrays={k: v for k, v in new.items() if v is not None},
+                     meta=message.meta)
+
+
+@pytest.mark.parametrize("change, kind, words", [
+    (lambda m: replaced(m, positions=np.zeros((20, 39))), "schema", "shape"),
+    (lambda m: replaced(m, positions=np.zeros((20, 40, 1))), "schema", "shape"),
+    (lambda m: replaced(m, best_position=np.zeros(41)), "schema", "shape"),
+    (lambda m: replaced(m, positions=np.zeros((20, 40), np.float32)), "schema", "dtype"),
+    (lambda m: replaced(m, pbest_costs=np.zeros(20, np.int64)), "schema", "dtype"),
+    (lambda m: replaced(m, velocities=None), "schema", "without array"),
+    (lambda m: replaced(m, extra=np.zeros(1)), "schema", "unexpected arrays"),
+    (lambda m: replaced(m, pbest_positions=np.full((20, 40), np.nan)), "schema", "NaN"),
+    (lambda m: P.Message("report", **m.ids, arrays=m.arrays, meta={"best_cost": 1.0}), "schema", "n_evals"),
+    (lambda m: P.Message("report", **m.ids, arrays=m.arrays, meta={"best_cost": 1.0, "n_evals": True}),
+     "schema", "n_evals"),
+    (lambda m: P.Message("report", **m.ids, arrays=m.arrays, meta={"best_cost": "1", "n_evals": 1}),
+     "schema", "best_cost"),
+    (lambda m: P.Message("report", **{**m.ids, "frame": 2}, arrays=m.arrays, meta=m.meta), "stale", "frame"),
+    (lambda m: P.Message("report", **{**m.ids, "iteration": 16}, arrays=m.arrays, meta=m.meta),
+     "stale", "iteration"),
+    (lambda m: P.Message("report", **{**m.ids, "run": "r0"}, arrays=m.arrays, meta=m.meta), "stale", "run"),
+    (lambda m: P.Message("report", **{**m.ids, "stage": None}), "schema", "without id"),
+    (lambda m: P.hello("w"), "schema", "not expected"),
+], ids=lambda v: v if isinstance(v, str) else "")
+def test_validate_refuses(expectations, change, kind, words):
+    message = change(P.decode(P.encode(a_report())))
+    with pytest.raises(P.ProtocolError) as info:
+        P.validate(message, expectations)
+    assert info.value.kind == kind and words in str(info.value), str(info.value)
+
+
+def test_validate_stale_follows_the_current_ids(expectations):
+    message = P.decode(P.encode(a_report()))
+    with pytest.raises(P.StaleMessage):
+        P.validate(message, expectations.at(iteration=18))
+    P.validate(message, expectations.at(swarm=5))  # swarm is not matched by this spec
+    swarm_bound = P.Expectations({"report": P.TypeSpec(extra_arrays=True, match=("swarm",))},
+                                 ids={"swarm": 1})
+    P.validate(message, swarm_bound)
+    with pytest.raises(P.StaleMessage):
+        P.validate(message, swarm_bound.at(swarm=0))
+
+
+def test_expectations_refuse_bad_specs():
+    with pytest.raises(ValueError):
+        P.Expectations({"shout": {}})
+    with pytest.raises(ValueError):
+        P.TypeSpec(match=("epoch",))
+    with pytest.raises(ValueError):
+        P.ArraySpec("<c16")
+    with pytest.raises(ValueError, match="no current value"):
+        P.validate(P.step("r", 0, 0, 0), P.Expectations({"step": {"match": ("frame",)}}))

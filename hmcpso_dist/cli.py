@@ -10,6 +10,11 @@ from hmcpso_dist.cli_support import LazyGroup, common_options, configure_logging
 _COMMANDS = {
     "demo": "hmcpso_dist.commands.demo:command",
     "synth": "hmcpso_dist.commands.synth:command",
+    "track": "hmcpso_dist.commands.track:command",
+    "eval": "hmcpso_dist.commands.eval:command",
+    "maps": "hmcpso_dist.commands.maps:command",
+    "keys": "hmcpso_dist.commands.keys:command",
+    "experiment": "hmcpso_dist.commands.experiment:command",
     "bench": "hmcpso_dist.bench.group:command",
 }
 

@@ -145,7 +145,7 @@ class TrackSummary:
 def track(capture: Capture, config: TrackerConfig, out, *, frames: range | None = None, runner=None,
           source: FrameSource | None = None, force: bool = False, resume: bool = False,
           progress: Callable[[FrameRecord, int, int], None] | None = None,
-          run_info: dict | None = None) -> TrackSummary:
+          run_info: dict | None = None, inject: dict[int, np.ndarray] | None = None) -> TrackSummary:
     """Track ``frames`` of ``capture`` and write the result folder ``out``.
 
     Parameters
@@ -166,6 +166,9 @@ def track(capture: Capture, config: TrackerConfig, out, *, frames: range | None 
         ``progress(record, done, total)`` after each frame.
     run_info : dict, optional
         Extra entries for run.json (command line, runtime, workers).
+    inject : dict frame -> pose, optional
+        Start those frames' search from the given (wrong) pose instead of the
+        previous frame's best: the self-recovery experiment. Recorded in run.json.
 
     Returns
     -------
@@ -193,6 +196,8 @@ def track(capture: Capture, config: TrackerConfig, out, *, frames: range | None 
             continue
         prepared = source.prepare(k)
         runner.begin_frame(k, prepared.maps, prepared.fitness)
+        if inject and k in inject:
+            pose = np.asarray(inject[k], dtype=np.float64)
         t0 = time.perf_counter()
         outcome = search_frame(config, model, capture.cameras, prepared, pose, runner,
                                reference_cost(records, config.lost_history))
@@ -209,7 +214,7 @@ def track(capture: Capture, config: TrackerConfig, out, *, frames: range | None 
             progress(record, len(records), len(frames))
     source.close()
     info = {**(run_info or {}), **description, "seed": config.seed, "algorithm": config.algorithm,
-            "runtime": runner.description}
+            "runtime": runner.description, "injected_frames": sorted(inject or {})}
     result.finish(model, records, capture.fps, info)
     return TrackSummary(records, result, time.perf_counter() - started)
 

@@ -1,0 +1,51 @@
+"""Synthetic captures with ground truth: the body model, clothed and lit, in a textured room.
+
+``make_capture(out, motion="walk", n_frames=60, seed=0, n_cameras=4)`` writes a
+capture folder (DESIGN.md, "A capture on disk") that the tracker reads like a
+real recording -- HumanEva-II-like cameras (656 x 490 px, 60 Hz, about 3.5 m
+from the subject), lossless video, a clean background plate per camera, a
+calibration, ``capture.toml`` -- plus ground truth: ``gt/joints.trc`` (the 15
+virtual markers), ``gt/poses.csv`` and the true silhouette and shadow of every
+view (``gt/masks``, ``gt/shadows``). ``check_capture(out)`` reads it back and
+checks the markers against the silhouettes.
+
+Modules: :mod:`.rig` (cameras), :mod:`.scene` (room, textures, light),
+:mod:`.sensor` (vignetting, flicker gain, blur, noise), :mod:`.render` (the
+person's cone meshes, painter's rasteriser, floor shadow), :mod:`.sequence` (a
+whole rendered sequence), :mod:`.writer` (folders on disk), :mod:`.check`
+(reading one back against its ground truth).
+"""
+
+from hmcpso_dist.synth.check import CaptureCheck, check_capture
+from hmcpso_dist.synth.render import OUTFITS, Outfit, PersonMesh
+from hmcpso_dist.synth.rig import RIG_DEFAULTS, look_at, make_rig
+from hmcpso_dist.synth.scene import Plate, Scene, make_scene, render_plate
+from hmcpso_dist.synth.sensor import noise_seed, sensor
+from hmcpso_dist.synth.sequence import RENDERER_VERSION, SHADOW_MASK_DARKENING, SyntheticSequence, View
+from hmcpso_dist.synth.writer import MOTIONS, build_sequence, fit_rig, load_motion, make_capture
+
+__all__ = [
+    "MOTIONS",
+    "OUTFITS",
+    "RENDERER_VERSION",
+    "RIG_DEFAULTS",
+    "SHADOW_MASK_DARKENING",
+    "CaptureCheck",
+    "Outfit",
+    "PersonMesh",
+    "Plate",
+    "Scene",
+    "SyntheticSequence",
+    "View",
+    "build_sequence",
+    "check_capture",
+    "fit_rig",
+    "load_motion",
+    "look_at",
+    "make_capture",
+    "make_rig",
+    "make_scene",
+    "noise_seed",
+    "render_plate",
+    "sensor",
+]

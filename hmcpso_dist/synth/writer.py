@@ -1,0 +1,307 @@
+"""Writing a synthetic capture folder, and checking one against its ground truth.
+
+:func:`make_capture` turns a motion (a built-in name, a ``.bvh`` file or an
+array of poses) into a complete capture folder that :meth:`Capture.open` reads
+like a real recording, plus what only a synthetic capture can have: the true
+silhouette and shadow of every view. :func:`hmcpso_dist.synth.check.check_capture`
+reads one back and checks it.
+
+Layout written (DESIGN.md "A capture on disk", by :func:`capture.write_capture`,
+plus ``gt/masks`` and ``gt/shadows``)::
+
+    OUT/
+      calibration/Calib.toml      the rig (make_rig)
+      videos/camXX.avi            rendered footage (the capture writer's codec)
+      background/camXX.png        one clean plate per camera (independent noise)
+      capture.toml                fps, subject_height, model "34dof", [synthetic] table
+      gt/joints.trc               the 15 virtual markers (TRC, Pose2Sim axes)
+      gt/poses.csv                the true poses
+      gt/masks/camXX/000000.png   true person silhouette, 1-bit PNG (255 = person)
+      gt/shadows/camXX/000000.png true shadow mask, 1-bit PNG (255 = shadow)
+
+The whole folder is assembled beside ``OUT`` and renamed into place at the end,
+so an interrupted run never leaves a half capture at ``OUT``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+from collections.abc import Callable
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from hmcpso_dist.body import DOF_NAMES_34, MARKER_NAMES, BodyModel
+from hmcpso_dist.camera import Camera
+from hmcpso_dist.errors import CaptureError, HmcpsoError
+from hmcpso_dist.export import atomic_write_bytes
+from hmcpso_dist.synth.rig import make_rig
+from hmcpso_dist.synth.scene import make_scene
+from hmcpso_dist.synth.sequence import RENDERER_VERSION, SHADOW_MASK_DARKENING, SyntheticSequence
+
+__all__ = ["MOTIONS", "build_sequence", "make_capture", "load_motion", "fit_rig"]
+
+#: Built-in motion names (hmcpso_dist.motion.make_motion).
+MOTIONS = ("walk", "jog", "balance")
+
+_MARGIN_PX = 6  # every marker at least this far inside every image, else the rig steps back
+_MAX_RADIUS_M = 8.0
+
+
+def load_motion(motion, n_frames: int, fps: float, seed: int, height: float) -> tuple[np.ndarray, str]:
+    """The poses of a motion, and a label for it.
+
+    Parameters
+    ----------
+    motion : str, os.PathLike or np.ndarray
+        A built-in name (:data:`MOTIONS`), a ``.bvh`` file, or ``(n, 34)`` poses.
+    n_frames, fps, seed, height
+        As :func:`hmcpso_dist.motion.make_motion` takes them (frames, Hz, seed, metres).
+
+    Returns
+    -------
+    poses : np.ndarray, shape (n_frames, 34)
+    label : str
+        The name, the file's path, or ``"array"``.
+
+    Raises
+    ------
+    HmcpsoError
+        An unknown name, or a file that is missing or not a readable BVH.
+    """
+    if isinstance(motion, np.ndarray):
+        poses = np.atleast_2d(np.asarray(motion, dtype=np.float64))
+        if poses.shape[1] != len(DOF_NAMES_34):
+            raise ValueError(f"poses must be (n, {len(DOF_NAMES_34)}), got {poses.shape}")
+        return poses[:n_frames] if n_frames else poses, "array"
+    text = os.fspath(motion)
+    # A built-in name wins over a file of the same name in the working folder.
+    is_file = text not in MOTIONS and (text.lower().endswith(".bvh") or os.sep in text or Path(text).is_file())
+    if not is_file and text not in MOTIONS:
+        raise HmcpsoError(f"unknown motion {text!r}: use one of {', '.join(MOTIONS)} or a .bvh file")
+    if is_file and not Path(text).is_file():
+        raise HmcpsoError(f"{text}: motion file not found")
+    from hmcpso_dist.motion import make_motion  # lazily: BVH parsing is not needed to render arrays
+
+    try:
+        poses = make_motion(text, n_frames=n_frames, fps=fps, seed=seed, height=height)
+    except HmcpsoError:
+        raise
+    except Exception as exc:
+        if not is_file:
+            raise  # a built-in motion failing is our bug: let it show
+        # Whatever a malformed file makes the reader trip over, it is the file's fault.
+        raise HmcpsoError(f"{text}: not a readable BVH motion ({type(exc).__name__}: {exc})") from None
+    return np.atleast_2d(np.asarray(poses, dtype=np.float64)), text
+
+
+def fit_rig(markers: np.ndarray, n_cameras: int, size: tuple[int, int], seed: int, height: float) -> list[Camera]:
+    """A :func:`make_rig` rig aimed at the motion, stepped back until it sees all of it.
+
+    The cameras look at the middle of the pelvis trajectory, 0.55 x height up;
+    the radius starts at 3.5 m and grows by 0.25 m until every marker of every
+    frame projects at least 6 px inside every image (or 8 m is reached).
+
+    Parameters
+    ----------
+    markers : np.ndarray, shape (n_frames, n_markers, 3)
+        World metres.
+    n_cameras, size, seed
+        As :func:`make_rig`.
+    height : float
+        Subject height, metres.
+
+    Returns
+    -------
+    list[Camera]
+    """
+    lo, hi = markers[:, 0, :2].min(axis=0), markers[:, 0, :2].max(axis=0)
+    target = np.array([*(0.5 * (lo + hi)), 0.55 * height])
+    radius = 3.5
+    points = markers.reshape(-1, 3)
+    w, h = size
+    while True:
+        cameras = make_rig(n_cameras, size, seed, target=target, radius=radius)
+        ok = True
+        for camera in cameras:
+            uv, depth = camera.project(points)
+            inside = ((uv[:, 0] >= _MARGIN_PX) & (uv[:, 0] <= w - 1 - _MARGIN_PX)
+                      & (uv[:, 1] >= _MARGIN_PX) & (uv[:, 1] <= h - 1 - _MARGIN_PX) & (depth > 0.3))
+            ok &= bool(inside.all())
+        if ok or radius >= _MAX_RADIUS_M:
+            return cameras
+        radius += 0.25
+
+
+def _png_1bit(mask: np.ndarray) -> bytes:
+    ok, data = cv2.imencode(".png", mask.astype(np.uint8) * 255, [cv2.IMWRITE_PNG_BILEVEL, 1])
+    if not ok:
+        raise CaptureError("cannot encode a mask as PNG")
+    return data.tobytes()
+
+
+def _check_replaceable(out: Path, force: bool) -> None:
+    if not out.exists():
+        return
+    if not force:
+        raise HmcpsoError(f"{out}: already exists (pass --force to replace it)")
+    if not out.is_dir():
+        raise HmcpsoError(f"{out}: exists and is not a folder; refusing to replace it")
+    looks_like_capture = (out / "capture.toml").is_file() or (out / "calibration").is_dir()
+    if any(out.iterdir()) and not looks_like_capture:
+        raise HmcpsoError(f"{out}: is a folder that is not a capture; refusing to replace it, even with --force")
+
+
+def build_sequence(motion="walk", n_frames: int = 60, seed: int = 0, n_cameras: int = 4,
+                   size: tuple[int, int] = (656, 490), fps: float = 60.0, height: float = 1.75, *,
+                   noise_sigma: float = 2.5, flicker: float = 0.025) -> tuple[SyntheticSequence, str]:
+    """The sequence :func:`make_capture` renders, without writing anything.
+
+    Same parameters as :func:`make_capture`. The rig is :func:`fit_rig` on the
+    motion's markers, the room :func:`make_scene` (seed), grown to hold the rig.
+
+    Returns
+    -------
+    sequence : SyntheticSequence
+    label : str
+        The motion's name or file (see :func:`load_motion`).
+    """
+    body = BodyModel(height=height)
+    poses, label = load_motion(motion, int(n_frames), fps, seed, height)
+    markers = body.markers(poses)
+    cameras = fit_rig(markers, n_cameras, size, seed, height)
+    # The room must hold the rig: walls at least 1 m behind the farthest camera.
+    reach = max(float(np.abs(c.center[:2]).max()) for c in cameras) + 1.0
+    scene = make_scene(seed, half_size=(max(5.5, reach), max(5.0, reach)))
+    seq = SyntheticSequence(cameras, body, poses, seed=seed, fps=fps, scene=scene,
+                            noise_sigma=noise_sigma, flicker=flicker)
+    return seq, label
+
+
+def make_capture(
+    out,
+    motion="walk",
+    n_frames: int = 60,
+    seed: int = 0,
+    n_cameras: int = 4,
+    size: tuple[int, int] = (656, 490),
+    fps: float = 60.0,
+    height: float = 1.75,
+    write_masks: bool = True,
+    *,
+    force: bool = False,
+    video_format: str = "avi",
+    noise_sigma: float = 2.5,
+    flicker: float = 0.025,
+    progress: Callable[[int], None] | None = None,
+) -> Path:
+    """Render a motion and write it as a synthetic capture folder with ground truth.
+
+    Parameters
+    ----------
+    out : str or os.PathLike
+        The capture folder to create.
+    motion : str, os.PathLike or np.ndarray
+        ``"walk"``, ``"jog"``, ``"balance"``, a ``.bvh`` file, or ``(n, 34)`` poses.
+    n_frames : int
+        Frames to render (>= 1).
+    seed : int
+        Seeds the motion's variation, the rig, the room, the outfit, the flicker and the noise.
+    n_cameras : int
+        Cameras (>= 1), HumanEva-II-like (:func:`make_rig`).
+    size : tuple[int, int]
+        Image ``(width, height)``, px.
+    fps : float
+        Frame rate, Hz.
+    height : float
+        Subject height, metres.
+    write_masks : bool
+        Also write ``gt/masks`` and ``gt/shadows``.
+    force : bool
+        Replace an existing capture at ``out`` (a folder that is not a capture is never replaced).
+    video_format : str
+        Passed to :func:`capture.write_capture` (``"avi"`` lossless FFV1 by default).
+    noise_sigma : float
+        Sensor noise, grey levels.
+    flicker : float
+        Largest relative light gain change (0.025: +-2.5 %).
+    progress : callable, optional
+        Called with 1 after each rendered view (``click.progressbar.update``).
+
+    Returns
+    -------
+    Path
+        ``out``.
+
+    Raises
+    ------
+    HmcpsoError
+        ``out`` exists (without ``force``), or the motion is unknown or unreadable.
+    """
+    from hmcpso_dist.capture import GroundTruth, write_capture  # the capture writer pulls in OpenCV video I/O
+
+    out = Path(out)
+    n_frames = int(n_frames)
+    if n_frames < 1:
+        raise HmcpsoError(f"--frames must be at least 1, got {n_frames}")
+    if not (math.isfinite(fps) and fps > 0):
+        raise HmcpsoError(f"--fps must be a positive number, got {fps}")
+    _check_replaceable(out, force)
+    seq, label = build_sequence(motion, n_frames, seed, n_cameras, size, fps, height,
+                                noise_sigma=noise_sigma, flicker=flicker)
+    n_frames, cameras, scene, poses, markers = seq.n_frames, seq.cameras, seq.scene, seq.poses, seq.markers
+    stems = [f"cam{i + 1:02d}" for i in range(len(cameras))]
+
+    staging = out.absolute().with_name(f".{out.absolute().name}.synth-partial")
+    if staging.exists():
+        shutil.rmtree(staging)  # the leftover of an interrupted run
+    staging.mkdir(parents=True)
+    try:
+        if write_masks:
+            for kind in ("masks", "shadows"):
+                for stem in stems:
+                    (staging / kind / stem).mkdir(parents=True)
+
+        def footage(c: int):
+            for k in range(n_frames):
+                view = seq.render(k, c)
+                if write_masks:
+                    atomic_write_bytes(staging / "masks" / stems[c] / f"{k:06d}.png", _png_1bit(view.person))
+                    atomic_write_bytes(staging / "shadows" / stems[c] / f"{k:06d}.png", _png_1bit(view.shadow))
+                if progress is not None:
+                    progress(1)
+                yield view.image
+
+        synthetic = {
+            "motion": label, "seed": int(seed), "renderer": RENDERER_VERSION, "n_cameras": len(cameras),
+            "outfit": seq.outfit.name, "noise_sigma": float(noise_sigma), "flicker": float(flicker),
+            "shadow_depth": seq.shadow_depth, "shadow_mask_darkening": SHADOW_MASK_DARKENING,
+            "light_dir": [float(v) for v in scene.light_dir],
+        }
+        if write_masks:
+            synthetic["masks"] = "gt/masks/camXX/%06d.png"
+            synthetic["shadows"] = "gt/shadows/camXX/%06d.png"
+        capture_dir = staging / "capture"
+        write_capture(
+            capture_dir, cameras, [footage(c) for c in range(len(cameras))], fps,
+            background=[seq.background(c) for c in range(len(cameras))],
+            subject_height=height, model="34dof", extra_toml={"synthetic": synthetic},
+            truth=GroundTruth(marker_names=MARKER_NAMES, markers=markers, dof_names=DOF_NAMES_34, poses=poses),
+            video_format=video_format, overwrite=True,
+        )
+        if write_masks:
+            for kind in ("masks", "shadows"):
+                os.rename(staging / kind, capture_dir / "gt" / kind)
+        _check_replaceable(out, force)  # again: something may have appeared meanwhile
+        if out.exists():
+            old = staging / "old"
+            os.rename(out, old)
+            os.rename(capture_dir, out)
+        else:
+            os.rename(capture_dir, out)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return out

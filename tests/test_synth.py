@@ -8,6 +8,8 @@ The full-size, 4-camera path runs through ``hmcpso demo``.
 
 from __future__ import annotations
 
+import json
+
 import subprocess
 import sys
 
@@ -252,11 +254,14 @@ def test_synth_refuses_to_replace_a_folder_that_is_not_a_capture(tmp_path):
     assert (folder / "thesis.txt").read_text() == "do not delete"
 
 
-def test_demo_writes_and_checks_the_full_size_capture(tmp_path):
+def test_demo_renders_tracks_with_local_workers_and_reports_the_error(tmp_path):
     result = run_cli("demo", "--out", str(tmp_path / "demo"), "--frames", "3")
     assert result.returncode == 0, result.stderr
-    assert "tracker is not built yet" in result.stdout
-    with Capture.open(tmp_path / "demo") as capture:
+    assert "with a local master and 3 workers" in result.stdout
+    assert "all joints" in result.stdout and "mean 3D joint error" in result.stdout
+    with Capture.open(tmp_path / "demo" / "capture") as capture:
         assert len(capture.cameras) == 4 and capture.cameras[0].size == (656, 490) and capture.n_frames == 3
-    check = check_capture(tmp_path / "demo")
+    check = check_capture(tmp_path / "demo" / "capture")
     assert check.marker_inside >= 0.98
+    evaluation = json.loads((tmp_path / "demo" / "result" / "eval.json").read_text())
+    assert evaluation["n_frames"] == 3 and evaluation["mean_mm"] < 80.0

@@ -6,6 +6,9 @@ from hmcpso_dist.cli_support import LazyGroup
 
 _BENCHMARKS = {
     "fk": "hmcpso_dist.bench.fk:command",
+    "fitness": "hmcpso_dist.bench.fitness:command",
+    "barrier": "hmcpso_dist.bench.barrier:command",
+    "frame": "hmcpso_dist.bench.frame:command",
 }
 
 

@@ -1,12 +1,17 @@
-"""``hmcpso demo``: the built-in synthetic demo.
+"""``hmcpso demo``: the whole job on the built-in synthetic capture.
 
-The tracker is not built yet, so for now the demo does the part that exists:
-it writes the synthetic demo capture (a walk seen by 4 HumanEva-II-like
-cameras), reads it back and checks it, and says so.
+Renders a walk seen by 4 HumanEva-II-like cameras, tracks it with a local
+``hmcpso-master`` and three ``hmcpso-worker`` processes (or in this process with
+``--in-process``), and prints the error table against the ground truth.
+
+The master runs as a child process (``python -m master.cli``): the core package
+never imports the runtime (DESIGN.md, import direction).
 """
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -21,39 +26,48 @@ MIN_MARKERS_INSIDE = 0.98
 
 
 @click.command("demo")
-@click.option("--out", "out", type=click.Path(file_okay=False), default="hmcpso-demo/capture", show_default=True,
-              help="Where to write the demo capture (an earlier demo capture there is replaced).")
-@click.option("--frames", "n_frames", type=click.IntRange(min=1), default=30, show_default=True,
-              help="Frames of the walk to render.")
-def command(out, n_frames):
-    """Make the built-in synthetic capture, read it back and check it.
-
-    The tracker (H-MCPSO, local master and workers) is not built yet: only the
-    capture is made and checked, and nothing is tracked.
-    """
+@click.option("--out", "out", type=click.Path(file_okay=False), default="hmcpso-demo", show_default=True,
+              help="Folder for the demo capture and result (an earlier demo there is replaced).")
+@click.option("--frames", "n_frames", type=click.IntRange(min=2), default=20, show_default=True,
+              help="Frames of the walk to render and track.")
+@click.option("--workers", type=click.IntRange(min=1), default=3, show_default=True,
+              help="Local sub-swarm workers.")
+@click.option("--in-process", is_flag=True, help="Track in this process instead of with a master and workers.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Tracker seed.")
+def command(out, n_frames, workers, in_process, seed):
+    """Render the built-in synthetic walk, track it, and print the error table."""
+    from hmcpso_dist.commands.eval import evaluate_result
     from hmcpso_dist.commands.synth import LazyProgress
     from hmcpso_dist.synth import check_capture, make_capture
 
     out = Path(out)
+    capture, result = out / "capture", out / "result"
     start = time.perf_counter()
     with LazyProgress(n_frames * DEMO_CAMERAS, "rendering the demo capture") as progress:
-        make_capture(out, motion=DEMO_MOTION, n_frames=n_frames, seed=DEMO_SEED, n_cameras=DEMO_CAMERAS,
+        make_capture(capture, motion=DEMO_MOTION, n_frames=n_frames, seed=DEMO_SEED, n_cameras=DEMO_CAMERAS,
                      force=True, progress=progress.update)
-    made = time.perf_counter() - start
-    check = check_capture(out)
-    checked = time.perf_counter() - start - made
+    check = check_capture(capture)
     w, h = check.sizes[0]
-    click.echo(f"demo capture: {out}")
-    click.echo(f"  {check.n_cameras} cameras, {w}x{h} px, {check.n_frames} frames at {check.fps:g} fps "
-               f"({DEMO_MOTION}, seed {DEMO_SEED}), written in {made:.1f} s")
-    click.echo(f"  read back with Capture.open and decoded in {checked:.1f} s")
-    per_camera = ", ".join(f"{100 * f:.1f}" for f in check.per_camera_inside)
-    click.echo(f"  ground-truth markers inside the rendered person: {100 * check.marker_inside:.1f} % "
-               f"(per camera: {per_camera})")
-    click.echo(f"  person {check.person_pixels:.0f} px and shadow {check.shadow_pixels:.0f} px per view on average")
+    click.echo(f"demo capture: {capture} ({check.n_cameras} cameras, {w}x{h} px, {check.n_frames} frames at "
+               f"{check.fps:g} fps, {DEMO_MOTION}), rendered in {time.perf_counter() - start:.1f} s")
     if check.marker_inside < MIN_MARKERS_INSIDE:
-        raise HmcpsoError(f"{out}: only {100 * check.marker_inside:.1f} % of the ground-truth markers fall inside "
-                          f"the rendered person (need {100 * MIN_MARKERS_INSIDE:.0f} %)")
-    click.echo("capture OK.")
-    click.echo("The tracker is not built yet: only the synthetic capture was made and checked; "
-               "nothing was tracked and no result folder was written.")
+        raise HmcpsoError(f"{capture}: only {100 * check.marker_inside:.1f} % of the ground-truth markers fall "
+                          f"inside the rendered person (need {100 * MIN_MARKERS_INSIDE:.0f} %)")
+    started = time.perf_counter()
+    if in_process:
+        argv = [sys.executable, "-m", "hmcpso_dist.cli", "track", str(capture), "--out", str(result)]
+        how = "in one process"
+    else:
+        argv = [sys.executable, "-m", "master.cli", str(capture), "--out", str(result), "--local", str(workers)]
+        how = f"with a local master and {workers} workers"
+    click.echo(f"tracking {how}: {' '.join(argv[1:])}")
+    finished = subprocess.run([*argv, "--seed", str(seed), "--force"], check=False)
+    if finished.returncode != 0:
+        raise HmcpsoError(f"tracking the demo capture failed (exit {finished.returncode}); see the messages above")
+    elapsed = time.perf_counter() - started
+    table = evaluate_result(result, capture / "gt" / "joints.trc")
+    click.echo(table.format())
+    click.echo(f"H-MCPSO on the demo walk: mean 3D joint error {table.mean_mm:.1f} +- {table.std_mm:.1f} mm over "
+               f"{table.frame_numbers.size} frames, {elapsed / n_frames:.2f} s per frame (first frame includes "
+               f"the automatic initialisation)")
+    click.echo(f"result: {result} (joints.trc, poses.csv, run.json, eval.json, error_per_frame.png)")

@@ -1,0 +1,18 @@
+"""The internals of the pose likelihood (ALGORITHM.md §2, §5); the public face is :mod:`hmcpso_dist.fitness`.
+
+Modules
+-------
+``sampling``
+    The fixed sample plan: how many edge and interior samples each body part
+    carries, and where on its projected outline they lie.
+``inputs``
+    Packing the inputs into flat arrays: :class:`~hmcpso_dist.likelihood.inputs.FitnessMaps`
+    (the per-frame image maps, flattened for look-ups), camera constants and the
+    body model's kinematic tables.
+``reference``
+    The pure-numpy implementation: the definition of the maths, vectorised over
+    poses, cameras and samples; the fallback when numba is absent.
+``kernel``
+    The same maths as one compiled numba loop per pose (forward kinematics,
+    inter-penetration, projection, look-ups), imported only when first used.
+"""

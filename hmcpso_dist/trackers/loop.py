@@ -66,6 +66,12 @@ class PreparedFrame:
 class FrameSource:
     """Builds each frame's maps and fitness from a capture (in order, on demand).
 
+    The capture volume that bounds the silhouettes (maps.py) follows the
+    subject: frame ``k``'s box stands around the tracked root of frame ``k - 2``
+    (the calibration's default box before that). Two frames back, not one,
+    because the distributed master builds frame ``k + 1``'s maps while frame
+    ``k`` is searched; with this rule both runtimes build identical maps.
+
     Parameters
     ----------
     capture : Capture
@@ -74,6 +80,9 @@ class FrameSource:
         ``"bis_e"`` or ``"s_e"``.
     """
 
+    #: How many frames back the volume's centre comes from.
+    VOLUME_LAG = 2
+
     def __init__(self, capture: Capture, model: BodyModel, fitness_kind: str):
         from hmcpso_dist.maps import MapBuilder  # OpenCV-heavy: imported when a run starts
 
@@ -81,11 +90,28 @@ class FrameSource:
         self.model = model
         self.fitness_kind = fitness_kind
         self.builder = MapBuilder.from_capture(capture)
+        self.default_volume = self.builder.volume
+        self._roots: dict[int, np.ndarray] = {}
+        self._fitness = None
+
+    def observe(self, frame: int, pose: np.ndarray) -> None:
+        """Record a finished frame's pose (its root centres later frames' capture volume)."""
+        self._roots[frame] = np.asarray(pose[:3], dtype=np.float64).copy()
+
+    def volume_for(self, frame: int):
+        """The capture volume of ``frame``'s maps."""
+        from hmcpso_dist.imaging.volume import CaptureVolume
+
+        root = self._roots.get(frame - self.VOLUME_LAG)
+        if root is None:
+            return self.default_volume
+        return CaptureVolume.around(root, self.default_volume.half_extents)
 
     def prepare(self, frame: int) -> PreparedFrame:
         from hmcpso_dist.fitness import Fitness
 
         started = time.perf_counter()
+        self.builder.set_volume(self.volume_for(frame))
         maps = self.builder.build(frame, self.capture.frame(frame))
         fitness = Fitness(self.model, self.capture.cameras, maps, kind=self.fitness_kind)
         return PreparedFrame(frame, maps, fitness, maps.silhouettes, time.perf_counter() - started)
@@ -186,6 +212,8 @@ def track(capture: Capture, config: TrackerConfig, out, *, frames: range | None 
                    "frames": [frames.start, frames.stop, frames.step]}
     result.check_run(description)
     records = result.journaled() if resume else []
+    for record in records:
+        source.observe(record.frame, record.pose_array)
     done = {r.frame for r in records}
     if records and not done.issubset(set(frames)):
         raise ValueError(f"{result.journal}: journaled frames lie outside {frames}")
@@ -210,6 +238,7 @@ def track(capture: Capture, config: TrackerConfig, out, *, frames: range | None 
                              failures=failures)
         result.record(record)
         records.append(record)
+        source.observe(k, pose)
         if progress:
             progress(record, len(records), len(frames))
     source.close()

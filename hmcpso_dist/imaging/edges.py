@@ -1,0 +1,101 @@
+"""The edge map of ALGORITHM.md §4.
+
+As [PB] ``TrackingModel.cpp``: a 3 x 3 Sobel with weights +-1/8 and +-1/4 on the
+8-bit grey image, an edge where the squared gradient magnitude is at least 16
+(grey levels per px, squared); then, the §4 PROPOSAL: AND with the silhouette
+dilated by 5 px (edges of the cluttered background far from the subject only
+mislead the edge term, eq 10), a separable blur with [PB]'s 7-tap kernel
+(a Gaussian of sigma about 4 px, cut at 3 px), and division by the map's
+maximum, so that the map lies in [0, 1] with 1 on the strongest edge.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+__all__ = ["PB_KERNEL", "EDGE_THRESHOLD2", "gradient_edges", "edge_map"]
+
+#: [PB]'s separable smoothing kernel (symmetric, 7 taps, sums to 1).
+PB_KERNEL = np.array([0.1215, 0.1420, 0.1560, 0.1609, 0.1560, 0.1420, 0.1215], np.float32)
+PB_KERNEL = PB_KERNEL / PB_KERNEL.sum()
+#: Squared gradient magnitude (grey levels / px)^2 at and above which a pixel is an edge.
+EDGE_THRESHOLD2 = 16.0
+
+
+def gradient_edges(grey: np.ndarray, threshold2: float = EDGE_THRESHOLD2) -> np.ndarray:
+    """Binary edges: ``(gx^2 + gy^2) >= threshold2`` with the 1/8-weighted Sobel.
+
+    Parameters
+    ----------
+    grey : np.ndarray, (h, w) uint8
+    threshold2 : float
+        Squared magnitude threshold, (grey levels / px)^2.
+
+    Returns
+    -------
+    np.ndarray, (h, w) bool
+    """
+    # Integer Sobel ([-1 0 1; -2 0 2; -1 0 1]) is 8x the weighted one: compare
+    # against 64 * threshold2 in int32, exactly.
+    gx = cv2.Sobel(grey, cv2.CV_16S, 1, 0, ksize=3).astype(np.int32)
+    gy = cv2.Sobel(grey, cv2.CV_16S, 0, 1, ksize=3).astype(np.int32)
+    return gx * gx + gy * gy >= 64.0 * threshold2
+
+
+def edge_map(image: np.ndarray, silhouette: np.ndarray, dilate_px: int = 5,
+             kernel: np.ndarray | None = PB_KERNEL, sigma: float | None = None,
+             threshold2: float = EDGE_THRESHOLD2) -> np.ndarray:
+    """The §4 edge map of one view, as uint8 levels (value = level / 255).
+
+    Parameters
+    ----------
+    image : np.ndarray, (h, w, 3) uint8 BGR or (h, w) uint8 grey
+    silhouette : np.ndarray, (h, w)
+        Foreground where > 0.
+    dilate_px : int
+        Radius of the silhouette dilation, px.
+    kernel : np.ndarray, optional
+        Separable 1-D smoothing kernel (default [PB]'s 7 taps); ignored when ``sigma`` is given.
+    sigma : float, optional
+        Use a full Gaussian of this sigma (px, cut at 3 sigma) instead.
+    threshold2 : float
+        Squared gradient threshold.
+
+    Returns
+    -------
+    np.ndarray, (h, w) uint8
+        ``round(255 * blurred / max)``; all zero when there is no edge inside the
+        dilated silhouette.
+    """
+    grey = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    h, w = grey.shape
+    sil = np.asarray(silhouette) > 0
+    out = np.zeros((h, w), np.uint8)
+    if not sil.any():
+        return out
+    # Work inside the dilated silhouette's bounding box plus the blur's reach:
+    # everything outside is 0 after the AND and stays 0 beyond the kernel.
+    reach = (int(np.ceil(3 * sigma)) if sigma else len(kernel) // 2) + 1
+    rows = np.flatnonzero(sil.any(axis=1))
+    cols = np.flatnonzero(sil.any(axis=0))
+    pad = dilate_px + reach + 1
+    y0, y1 = max(0, rows[0] - pad), min(h, rows[-1] + pad + 1)
+    x0, x1 = max(0, cols[0] - pad), min(w, cols[-1] + pad + 1)
+    # One more pixel of image around the box keeps the Sobel exact at its border.
+    gy0, gy1, gx0, gx1 = max(0, y0 - 1), min(h, y1 + 1), max(0, x0 - 1), min(w, x1 + 1)
+    edges = gradient_edges(grey[gy0:gy1, gx0:gx1], threshold2)[y0 - gy0:y1 - gy0, x0 - gx0:x1 - gx0]
+    box = sil[y0:y1, x0:x1].astype(np.uint8)
+    if dilate_px > 0:
+        disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * dilate_px + 1, 2 * dilate_px + 1))
+        box = cv2.dilate(box, disk)
+    masked = (edges & (box > 0)).astype(np.float32)
+    if sigma:
+        blurred = cv2.GaussianBlur(masked, (0, 0), sigmaX=sigma, sigmaY=sigma, borderType=cv2.BORDER_CONSTANT)
+    else:
+        blurred = cv2.sepFilter2D(masked, -1, kernel, kernel, borderType=cv2.BORDER_CONSTANT)
+    top = float(blurred.max())
+    if top <= 0:
+        return out
+    out[y0:y1, x0:x1] = np.rint(blurred * (255.0 / top)).astype(np.uint8)
+    return out

@@ -1,0 +1,204 @@
+"""Learning a background from the video itself, when there are no clean plates (ALGORITHM.md §3.1).
+
+A temporal median fails when the subject stands on the same pixels for more
+than half the sequence (a balancing subject does: the real Pose2Sim
+capture's median holds the subject's torso and stance leg). The learned value
+is instead the per-pixel *mode* over time with a tolerance barely above the
+sensor noise: candidates are medians of consecutive groups of the sampled
+frames, and each pixel keeps the candidate that the most sampled frames agree
+with (every channel within the tolerance), the counts box-smoothed over a few
+pixels so that neighbours decide together. A static background repeats its
+value (up to the noise) in every frame that shows it, while even a "still"
+person drifts by more than that tolerance (sway, breathing, shading), so the
+background wins as soon as it is seen in more frames than any one value of
+the person, not only in more than half of them. The mean and variance then
+come from the frames that agree with the kept value.
+
+Measured (report of the maps issue): on the real capture the share of the
+subject's reference skeleton found in the silhouette is 0.86 against the
+median's 0.75, with a third of its false foreground; on a synthetic walk with
+true masks the IoU is 0.84 against 0.63 (OpenCV's MOG2 and KNN background
+images: 0.43 and 0.37; clean plates: 0.98). A subject who never leaves some
+pixels in the whole sequence cannot be learned away by any method: those
+pixels keep the subject's colour (holes the silhouette refinement partly fills).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+
+import cv2
+import numpy as np
+
+from hmcpso_dist.imaging.background import (
+    JITTER_PX,
+    WORK_LONG_SIDE,
+    BackgroundModel,
+    apply_gain,
+    downscale,
+    gain_field,
+    pixel_variance,
+    work_factor,
+)
+
+__all__ = ["sample_indices", "learn_backgrounds"]
+
+
+def sample_indices(n_frames: int, count: int, start: int = 0) -> np.ndarray:
+    """``count`` frame indices spread evenly over ``start .. start + n_frames - 1`` (all when fewer).
+
+    Returns
+    -------
+    np.ndarray, (min(count, n_frames),) int64, increasing, first and last included.
+    """
+    if n_frames < 1:
+        raise ValueError("need at least one frame")
+    if n_frames <= count:
+        return np.arange(start, start + n_frames, dtype=np.int64)
+    return start + np.unique(np.rint(np.linspace(0, n_frames - 1, count)).astype(np.int64))
+
+
+def _temporal_noise_sigma(frames: np.ndarray) -> float:
+    """Per-channel noise sigma from differences of consecutive samples, grey levels.
+
+    Differences of at most 20 levels (static pixels; motion is left out) are
+    averaged; for noise N(0, s^2) a difference of two frames has mean absolute
+    value ``2 s / sqrt(pi)``.
+    """
+    if len(frames) < 2:
+        return 0.0
+    d = np.abs(frames[1:].astype(np.int16) - frames[:-1].astype(np.int16))
+    d = d[d <= 20]
+    return float(d.mean() * math.sqrt(math.pi) / 2.0) if d.size else 0.0
+
+
+def _select_mode(work: np.ndarray, n_groups: int, tol: int, smooth: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per pixel, the group median that the most frames agree with (see the module docstring).
+
+    Parameters
+    ----------
+    work : np.ndarray, (n, h, w, 3) uint8
+        Gain-normalised working-resolution frames in time order.
+
+    Returns
+    -------
+    value : np.ndarray, (h, w, 3) uint8
+        The kept candidate.
+    support : np.ndarray, (h, w) float32
+        How many frames agree with it (smoothed).
+    """
+    n, h, w, _ = work.shape
+    groups = np.array_split(np.arange(n), min(n_groups, n))
+    best_support = np.full((h, w), -1.0, np.float32)
+    value = np.zeros((h, w, 3), np.uint8)
+    ones = np.ones((h, w), np.uint8)
+    for group in groups:
+        cand = np.median(work[group], axis=0).round().astype(np.uint8) if len(group) > 1 else work[group[0]]
+        lo, hi = cv2.subtract(cand, tol), cv2.add(cand, tol)
+        count = np.zeros((h, w), np.uint8)
+        for t in range(n):
+            cv2.add(count, ones, dst=count, mask=cv2.inRange(work[t], lo, hi))
+        support = count.astype(np.float32)
+        if smooth > 1:
+            support = cv2.blur(support, (smooth, smooth))
+        better = support > best_support
+        best_support[better] = support[better]
+        value[better] = cand[better]
+    return value, best_support
+
+
+def learn_backgrounds(
+    frames: Iterable[Sequence[np.ndarray]],
+    delta: float | Sequence[float] = 1.0,
+    n_groups: int = 12,
+    work_long_side: int = WORK_LONG_SIDE,
+    tolerance: float | None = None,
+    jitter_px: float = JITTER_PX,
+) -> list[BackgroundModel]:
+    """Learn every camera's background from sample frames of the video (no plates).
+
+    The frames are reduced to the working resolution (long side at most
+    ``work_long_side``, by an integer factor: averaging pixels lowers the
+    noise, the memory and the cost), the per-pixel mode is chosen there
+    (module docstring), and the mean and variance come from the frames that
+    agree with it.
+
+    Parameters
+    ----------
+    frames : iterable
+        The sample frames in time order (spread over the sequence, e.g. by
+        :func:`sample_indices`), each a sequence of per-camera ``(h, w, 3)``
+        uint8 BGR images at full size; read once.
+    delta : float or sequence of float
+        Risk factor of eq 11, one for all cameras or one per camera.
+    n_groups : int
+        Candidate values per pixel: medians of this many consecutive groups of samples.
+    work_long_side : int
+        Long side of the working resolution, px.
+    tolerance : float, optional
+        Agreement tolerance per channel, grey levels at working resolution;
+        default ``max(1, 0.8 sigma)`` (rounded) with sigma the temporal noise measured on
+        the samples (the real capture's compressed video: 1 level; the
+        synthetic captures' sigma = 2.5 noise: 2). Tighter tolerances than the
+        noise still work: only the agreement counts are compared.
+    jitter_px : float
+        Misregistration allowance at background edges, px of the working resolution.
+
+    Returns
+    -------
+    list of BackgroundModel
+        One per camera at its working resolution (:func:`work_shape`),
+        ``source="learned"``, one component each.
+    """
+    work: list[list[np.ndarray]] | None = None
+    for images in frames:
+        if work is None:
+            work = [[] for _ in images]
+        if len(images) != len(work):
+            raise ValueError("every sample frame needs one image per camera")
+        for c, im in enumerate(images):
+            im = np.asarray(im)
+            work[c].append(downscale(im, work_factor(im.shape[:2], work_long_side)))
+    if not work or not work[0]:
+        raise ValueError("need at least one sample frame to learn a background")
+    if len(work[0]) > 255:
+        raise ValueError(f"at most 255 sample frames, got {len(work[0])}")
+    n_cams = len(work)
+    deltas = [float(delta)] * n_cams if np.ndim(delta) == 0 else [float(d) for d in delta]
+    if len(deltas) != n_cams:
+        raise ValueError(f"{len(deltas)} risk factors for {n_cams} cameras")
+    models = []
+    for c in range(n_cams):
+        stack = np.stack(work[c])
+        work[c] = None  # free as we go
+        n, h, w, _ = stack.shape
+        # Light changes first (gain field against a rough median), so that a
+        # background pixel under changing light still agrees with itself.
+        reference = np.median(stack[:: max(1, n // 15)], axis=0).astype(np.uint8)
+        stack = np.stack([apply_gain(im, gain_field(im, reference)) for im in stack])
+        sigma = _temporal_noise_sigma(stack)
+        tol = int(round(max(1.0, 0.8 * sigma))) if tolerance is None else int(round(max(1.0, tolerance)))
+        smooth = 2 * max(1, round(3 * max(h, w) / 1000)) + 1
+        value, _ = _select_mode(stack, n_groups, tol, smooth)
+        # Mean and scatter of the frames that agree with the kept value.
+        lo, hi = cv2.subtract(value, tol), cv2.add(value, tol)
+        sums = np.zeros((h, w, 3), np.float64)
+        sqs = np.zeros((h, w, 3), np.float64)
+        count = np.zeros((h, w), np.uint8)
+        ones = np.ones((h, w), np.uint8)
+        for im in stack:
+            agree = cv2.inRange(im, lo, hi)
+            cv2.accumulate(im, sums, mask=agree)
+            cv2.accumulateSquare(im, sqs, mask=agree)
+            cv2.add(count, ones, dst=count, mask=agree)
+        k = count[..., None].astype(np.float64)
+        mean = np.where(k > 0, sums / np.maximum(k, 1), value)
+        scatter = np.where(k > 1, (sqs - k * mean**2) / np.maximum(k - 1, 1), 0.0)
+        # The scatter of agreeing frames is cut at the tolerance: use it where
+        # larger than the camera's noise, else the noise (measured on all frames);
+        # and a new frame differs from a mean of k frames by noise (1 + 1/k).
+        noise = np.maximum(scatter, sigma**2) * (1.0 + 1.0 / np.maximum(k, 1))
+        variances = pixel_variance(mean.astype(np.float32), noise, jitter_px)
+        models.append(BackgroundModel.from_moments(mean, variances, deltas[c], "learned"))
+    return models

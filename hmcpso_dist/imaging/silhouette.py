@@ -1,0 +1,163 @@
+"""Cleaning a raw foreground mask into the subject's silhouette (ALGORITHM.md §3.4 PROPOSAL).
+
+In order, on the eq-11 foreground minus the eq-12 shadows, inside the capture volume:
+
+1. opening (a disk of ``open_px``) removes speckle: isolated noisy pixels and
+   one-pixel-thin edge flicker of the background;
+2. closing (a disk of ``close_px``) bridges the small gaps that colours like
+   the background leave in the person (and that a shadow test cuts into dark clothes);
+3. connected components: drop those smaller than ``min_area`` (a fraction of
+   the image) and those far from the largest (more than ``max_gap`` of its
+   bounding-box height away, or smaller than ``min_relative`` of it):
+   what is kept is the subject's body and the limbs a colour gap detached;
+4. hole filling (learned backgrounds only, by default): background regions
+   enclosed by the silhouette and smaller than ``fill_holes`` of its area
+   become foreground. A background learned
+   from a sequence in which the subject stood still keeps some of the
+   subject's own colours in it (the real capture's torso): those pixels match
+   the background and leave holes inside an otherwise closed outline. The
+   space between the legs or an arm and the torso is a hole too but a larger
+   one; the cap keeps most of those open.
+
+Sizes are given relative to the image (``scale`` = long side / 1000 px), so
+the same parameters fit 656 x 490 and 1088 x 1920 views.
+The region-based active contour of [P]'s reference [40] is not used (see the
+report of this module's issue for the measurements).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+__all__ = ["FILL_HOLES_LEARNED", "RefineParams", "refine_silhouette", "fill_small_holes"]
+
+#: ``RefineParams.fill_holes`` for learned backgrounds (None resolves to it or to 0).
+FILL_HOLES_LEARNED = 0.10
+
+
+@dataclass(frozen=True)
+class RefineParams:
+    """Parameters of :func:`refine_silhouette`; lengths in px per 1000 px of the image's long side.
+
+    Attributes
+    ----------
+    open_px, close_px : float
+        Radii of the opening and closing disks (0: skip).
+    min_area : float
+        Smallest kept component, fraction of the image area.
+    min_relative : float
+        Smallest kept component, fraction of the largest one's area.
+    max_gap : float
+        Farthest kept component: gap between its bounding box and the largest
+        one's, in units of the largest one's bounding-box height.
+    keep_all : bool
+        Keep every component that passes ``min_area`` (no subject selection).
+    fill_holes : float or None
+        Largest filled hole, fraction of the silhouette's area (0: none). None:
+        :data:`FILL_HOLES_LEARNED` for a background learned from the video
+        (whose leftovers of a still subject leave holes), 0 with clean plates
+        (where every hole is real: filling cost 1-2 points of IoU on the
+        synthetic captures); resolved by :class:`hmcpso_dist.maps.MapBuilder`.
+    """
+
+    open_px: float = 1.0
+    close_px: float = 3.0
+    min_area: float = 2e-4
+    min_relative: float = 0.01
+    max_gap: float = 0.25
+    keep_all: bool = False
+    fill_holes: float | None = None
+
+
+def _disk(radius: int) -> np.ndarray:
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+
+
+def fill_small_holes(mask: np.ndarray, max_area: float) -> np.ndarray:
+    """Fill the background regions enclosed by ``mask`` with at most ``max_area`` pixels.
+
+    Parameters
+    ----------
+    mask : np.ndarray, (h, w) uint8
+        0 / nonzero.
+    max_area : float
+        px.
+
+    Returns
+    -------
+    np.ndarray, (h, w) uint8, 0 / 255
+    """
+    out = np.where(mask > 0, np.uint8(255), np.uint8(0))
+    if max_area <= 0 or not out.any():
+        return out
+    h, w = out.shape
+    # 4-connected background components that touch no border are holes (the
+    # foreground being 8-connected).
+    n, labels, stats, _ = cv2.connectedComponentsWithStats((out == 0).astype(np.uint8), connectivity=4)
+    x, y, bw, bh, area = (stats[:, i] for i in range(5))
+    hole = (x > 0) & (y > 0) & (x + bw < w) & (y + bh < h) & (area <= max_area)
+    hole[0] = False  # label 0: the silhouette itself
+    if hole.any():
+        out[hole[labels] & (out == 0)] = 255
+    return out
+
+
+def refine_silhouette(raw: np.ndarray, params: RefineParams = RefineParams()) -> np.ndarray:
+    """The subject's silhouette from a raw foreground mask (steps in the module docstring).
+
+    Parameters
+    ----------
+    raw : np.ndarray, (h, w) bool or uint8
+        Foreground where nonzero.
+    params : RefineParams
+
+    Returns
+    -------
+    np.ndarray, (h, w) uint8
+        0 / 255.
+    """
+    m = (np.asarray(raw) > 0).astype(np.uint8)
+    h, w = m.shape
+    scale = max(h, w) / 1000.0
+    r_open = int(round(params.open_px * scale))
+    r_close = int(round(params.close_px * scale))
+    if r_open > 0:
+        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disk(r_open))
+    if r_close > 0:
+        # Closing near the border would erode there (the outside counts as 0):
+        # pad, close, crop.
+        m = cv2.morphologyEx(cv2.copyMakeBorder(m, r_close, r_close, r_close, r_close, cv2.BORDER_CONSTANT, value=0),
+                             cv2.MORPH_CLOSE, _disk(r_close))[r_close:-r_close, r_close:-r_close]
+    # The rest works on the bounding box of what is left (speckle is gone).
+    bx, by, bw, bh = cv2.boundingRect(m)
+    out_full = np.zeros((h, w), np.uint8)
+    if bw == 0 or bh == 0:
+        return out_full
+    m = m[by:by + bh, bx:bx + bw]
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    if n <= 1:
+        return out_full
+    area = stats[1:, cv2.CC_STAT_AREA].astype(np.float64)
+    keep = area >= params.min_area * h * w
+    if not params.keep_all and keep.any():
+        big = int(np.argmax(area))
+        x0, y0, w0, h0 = (stats[1 + big, i] for i in range(4))
+        x, y, cw, ch = (stats[1:, i] for i in range(4))
+        gap_x = np.maximum(0, np.maximum(x0 - (x + cw), x - (x0 + w0)))
+        gap_y = np.maximum(0, np.maximum(y0 - (y + ch), y - (y0 + h0)))
+        near = np.maximum(gap_x, gap_y) <= params.max_gap * h0
+        keep &= near & (area >= params.min_relative * area[big])
+    lut = np.concatenate([[0], np.where(keep, 255, 0)]).astype(np.uint8)
+    out = lut[labels]
+    fill = FILL_HOLES_LEARNED if params.fill_holes is None else params.fill_holes
+    if fill > 0 and out.any():
+        # Holes are enclosed by the silhouette, so they lie inside its bounding
+        # box; a 1 px frame of background keeps the box edge from closing regions
+        # that are open to the rest of the image.
+        padded = cv2.copyMakeBorder(out, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
+        out = fill_small_holes(padded, fill * float((out > 0).sum()))[1:-1, 1:-1]
+    out_full[by:by + bh, bx:bx + bw] = out
+    return out_full

@@ -26,7 +26,7 @@ def _nice_ticks(low: float, high: float, count: int = 5) -> np.ndarray:
     raw = (high - low) / count
     magnitude = 10 ** math.floor(math.log10(raw))
     step = min((m * magnitude for m in (1, 2, 5, 10) if m * magnitude >= raw), default=raw)
-    return np.arange(math.floor(low / step) * step, high + step * 0.5, step)
+    return np.arange(math.floor(low / step) * step, math.ceil(high / step) * step + step * 0.5, step)
 
 
 def line_plot(path, series: Mapping[str, tuple[Sequence[float], Sequence[float]]], *, title: str, xlabel: str,
@@ -43,7 +43,7 @@ def line_plot(path, series: Mapping[str, tuple[Sequence[float], Sequence[float]]
     """
     width, height = size
     image = np.full((height, width, 3), 255, np.uint8)
-    left, right, top, bottom = 80, 20 + 170 * (len(series) > 1), 40, 60
+    left, right, top, bottom = 80, 20 + 170 * (len(series) > 1), 50, 60
     xs = np.concatenate([np.asarray(x, float) for x, _ in series.values()]) if series else np.zeros(1)
     ys = np.concatenate([np.asarray(y, float) for _, y in series.values()]) if series else np.zeros(1)
     ys = ys[np.isfinite(ys)]
@@ -79,9 +79,9 @@ def line_plot(path, series: Mapping[str, tuple[Sequence[float], Sequence[float]]
             ly = top + 20 + 22 * i
             cv2.line(image, (width - right + 10, ly - 5), (width - right + 35, ly - 5), colour, 3)
             cv2.putText(image, name[:18], (width - right + 40, ly), _FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(image, title, (left, 25), _FONT, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(image, title, (left, 20), _FONT, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
     cv2.putText(image, xlabel, (left + plot_w // 2 - 40, height - 15), _FONT, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(image, ylabel, (5, top - 10), _FONT, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(image, ylabel, (5, top - 8), _FONT, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
     ok, encoded = cv2.imencode(".png", image)
     atomic_write_bytes(path, encoded.tobytes())
 
@@ -96,7 +96,7 @@ def bar_plot(path, groups: Mapping[str, Mapping[str, tuple[float, float]]], *, t
     """
     width, height = size
     image = np.full((height, width, 3), 255, np.uint8)
-    left, right, top, bottom = 80, 190, 40, 50
+    left, right, top, bottom = 80, 190, 50, 50
     names = list(dict.fromkeys(bar for bars in groups.values() for bar in bars))
     tops = [m + (s if math.isfinite(s) else 0) for bars in groups.values() for m, s in bars.values() if math.isfinite(m)]
     ticks = _nice_ticks(0.0, max(tops, default=1.0))
@@ -128,7 +128,7 @@ def bar_plot(path, groups: Mapping[str, Mapping[str, tuple[float, float]]], *, t
         cv2.rectangle(image, (width - right + 10, ly - 12), (width - right + 30, ly), _COLOURS[b % len(_COLOURS)], -1)
         cv2.putText(image, name[:20], (width - right + 36, ly), _FONT, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
     cv2.rectangle(image, (left, top), (left + plot_w, top + plot_h), (0, 0, 0), 1)
-    cv2.putText(image, title, (left, 25), _FONT, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(image, ylabel, (5, top - 10), _FONT, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(image, title, (left, 20), _FONT, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(image, ylabel, (5, top - 8), _FONT, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
     ok, encoded = cv2.imencode(".png", image)
     atomic_write_bytes(path, encoded.tobytes())

@@ -1,11 +1,119 @@
-"""Entry point of `hmcpso-master`."""
+"""Entry point of `hmcpso-master` (also ``python -m master.cli``).
 
+Every option may also come from an ``HMCPSO_*`` environment variable
+(``HMCPSO_CAPTURE``, ``HMCPSO_OUT``, ``HMCPSO_BIND``, ``HMCPSO_EXPECT_WORKERS``,
+``HMCPSO_KEYS``, ...) or a ``--config`` TOML file, so a container needs no flags.
+"""
+
+from __future__ import annotations
+
+import os
+
+# One BLAS thread per process: a worker runs one sub-swarm of a few particles at a time, and
+# OpenBLAS's own threads would only contend with the other workers for the same cores.
+# Set before numpy is first imported; a value in the environment wins.
+for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_name, "1")
+
+import logging
+import signal
 import sys
 
 import click
 
+from hmcpso_dist.cli_support import common_options, configure_logging, run_main
+from hmcpso_dist.commands.track import make_config, parse_frames, tracker_options
+
+log = logging.getLogger("hmcpso.master")
+
+DEFAULT_BIND = "tcp://127.0.0.1:5750"  # = master.server.DEFAULT_BIND (not imported: keeps --help light)
+PSO_FAMILY = ("hmcpso", "mcpso", "pso", "hpso")
+
+
+@click.command("hmcpso-master", context_settings={"help_option_names": ["-h", "--help"]})
+@click.argument("capture_path", metavar="CAPTURE", type=click.Path(file_okay=False), envvar="HMCPSO_CAPTURE")
+@click.option("--out", required=True, type=click.Path(file_okay=False), help="Result folder to write.")
+@click.option("--local", "local", type=click.IntRange(min=1), default=None, metavar="N",
+              help="Start N workers on this machine (and stop them at the end).")
+@click.option("--expect-workers", type=click.IntRange(min=1), default=None, metavar="N",
+              help="Wait for N workers to join before the first frame.")
+@click.option("--bind", default=DEFAULT_BIND, show_default=True, metavar="tcp://ADDR:PORT",
+              help="Where to listen (port 0: any free port). A non-loopback address needs --keys or --insecure.")
+@click.option("--algorithm", type=click.Choice(PSO_FAMILY), default="hmcpso", show_default=True)
+@tracker_options
+@click.option("--keys", type=click.Path(file_okay=False), default=None, metavar="DIR",
+              help="CURVE keys of `hmcpso keys generate DIR`: only workers in DIR/workers/*.key may join.")
+@click.option("--insecure", is_flag=True, help="Allow a non-loopback bind without keys (anyone may join).")
+@click.option("--heartbeat-timeout", type=click.FloatRange(min=0.05), default=2.0, show_default=True,
+              help="A worker whose connection is silent this long (s) is lost.")
+@click.option("--stall-timeout", type=click.FloatRange(min=0.1), default=60.0, show_default=True,
+              help="A worker that owes a report and sends nothing this long (s) is lost.")
+@click.option("--join-timeout", type=click.FloatRange(min=0.1), default=60.0, show_default=True,
+              help="How long (s) to wait for the expected workers.")
+@click.option("--prefetch/--no-prefetch", default=True, show_default=True,
+              help="Build the next frame's maps while the current frame is searched.")
+@common_options
+def command(capture_path, out, local, expect_workers, bind, algorithm, seed, particles, subswarms, iterations,
+            fitness_kind, frames_text, force, resume, keys, insecure, heartbeat_timeout, stall_timeout,
+            join_timeout, prefetch, verbose, quiet):
+    """Track CAPTURE with sub-swarm workers and write the result folder OUT.
+
+    The poses are identical to `hmcpso track` with the same settings and seed,
+    whatever the number of workers and whatever fails on the way.
+    """
+    configure_logging(verbose, quiet)
+    if (local is None) == (expect_workers is None):
+        raise click.UsageError("give exactly one of --local N and --expect-workers N")
+    signal.signal(signal.SIGTERM, _interrupt)
+    config = make_config(algorithm, seed, particles, subswarms, iterations, fitness_kind)
+
+    from hmcpso_dist.body import BodyModel, layout_by_name
+    from hmcpso_dist.capture import Capture
+    from hmcpso_dist.trackers.loop import FrameSource, ProgressLine, track
+    from master.local import LocalWorkers
+    from master.prefetch import PrefetchSource
+    from master.runner import DistributedRunner
+    from master.server import MasterServer
+
+    with Capture.open(capture_path) as capture:
+        frames = parse_frames(frames_text, capture.start, capture.stop)
+        server = MasterServer(bind, keys=keys, insecure=insecure, heartbeat_timeout=heartbeat_timeout)
+        workers = runner = source = None
+        info = {"command": sys.argv}
+        try:
+            runner = DistributedRunner(server, config, capture.cameras, capture.model_name, capture.subject_height,
+                                       expect_workers=local or expect_workers, join_timeout=join_timeout,
+                                       stall_timeout=stall_timeout, info=info)
+            if local:
+                workers = LocalWorkers(local, server.endpoint, keys=keys, heartbeat_timeout=heartbeat_timeout,
+                                       master_timeout=max(3.0, 2 * heartbeat_timeout), quiet=verbose == 0)
+            model = BodyModel(height=capture.subject_height, layout=layout_by_name(capture.model_name))
+            source = FrameSource(capture, model, config.fitness)
+            if prefetch:
+                source = PrefetchSource(source, frames)
+            summary = track(capture, config, out, frames=frames, runner=runner, source=source, force=force,
+                            resume=resume, progress=ProgressLine(extra=runner.status), run_info=info)
+        finally:
+            if runner is not None:
+                runner.close()
+            if workers is not None:
+                workers.stop()
+            if source is not None:
+                source.close()
+            server.close()
+    drops = server.drop_summary()
+    click.echo(f"tracked {len(summary.records)} frames with {algorithm} over workers in {summary.wall_s:.1f} s "
+               f"({runner.pool.joined} joined, {runner.pool.lost} lost, {sum(drops.values())} messages dropped) -> {out}")
+
+
+def _interrupt(signum, _frame):
+    raise KeyboardInterrupt
+
 
 def main(args=None) -> None:
     """Console-script entry point."""
-    click.echo("hmcpso-master: the distributed service is not built yet; use `hmcpso track`.", err=True)
-    sys.exit(1)
+    run_main(command, args=args, prog_name="hmcpso-master")
+
+
+if __name__ == "__main__":
+    main()

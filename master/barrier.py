@@ -1,0 +1,100 @@
+"""The barrier of one stage as pure bookkeeping: which reports are in, what may run next.
+
+Within a stage a sub-swarm's iteration ``t + 1`` reads only its own state
+(eq 1-2), and the master's iteration ``t`` reads the sub-swarms' states after
+``t`` (eq 3-5, p^S_g). So as soon as every sub-swarm has reported ``t`` the
+master *releases* ``t + 1`` (sends ``step t+1``) and only then computes its own
+iteration ``t``, while the workers compute ``t + 1`` (DESIGN.md, "Data flow").
+:class:`StageBarrier` keeps the counters that say when each of those may
+happen; :mod:`master.runner` does the sending and the computing.
+
+Iteration 0 is the initialisation: it is released by the ``stage`` message
+itself and the master's own iteration 0 needs nothing from the sub-swarms.
+"""
+
+from __future__ import annotations
+
+
+class StageBarrier:
+    """Counters of one stage's barrier.
+
+    Parameters
+    ----------
+    n_subswarms : int
+        Sub-swarms ``0 .. n_subswarms - 1``.
+    iterations : int
+        Iterations of the stage, the initialisation (0) included.
+    has_master : bool
+        Whether the master swarm runs too (False for PSO/HPSO plans).
+
+    Attributes
+    ----------
+    reported : list of int
+        Per sub-swarm, the last iteration whose state the master holds (-1: none yet).
+    released : int
+        The highest iteration the sub-swarms were told to run.
+    master_done : int
+        The master swarm's last computed iteration (-1: none yet).
+    """
+
+    def __init__(self, n_subswarms: int, iterations: int, has_master: bool):
+        if n_subswarms < 1 or iterations < 1:
+            raise ValueError("a barrier needs at least one sub-swarm and one iteration")
+        self.n_subswarms = n_subswarms
+        self.iterations = iterations
+        self.has_master = has_master
+        self.reported = [-1] * n_subswarms
+        self.released = 0
+        self.master_done = -1 if has_master else iterations - 1
+
+    def expects(self, swarm: int, iteration: int) -> bool:
+        """True when a report of ``swarm`` at ``iteration`` is the next one wanted from it."""
+        return (0 <= swarm < self.n_subswarms and iteration == self.reported[swarm] + 1
+                and iteration <= self.released)
+
+    def record(self, swarm: int, iteration: int) -> None:
+        """The state of ``swarm`` after ``iteration`` has arrived (checked with :meth:`expects`)."""
+        if not self.expects(swarm, iteration):
+            raise ValueError(f"report of swarm {swarm} at iteration {iteration} is not expected "
+                             f"(reported {self.reported[swarm] if 0 <= swarm < self.n_subswarms else '-'}, "
+                             f"released {self.released})")
+        self.reported[swarm] = iteration
+
+    def complete(self, iteration: int) -> bool:
+        """Every sub-swarm has reported ``iteration``."""
+        return min(self.reported) >= iteration
+
+    def can_release(self) -> bool:
+        """The sub-swarms may be sent ``step released + 1``."""
+        return self.released < self.iterations - 1 and self.complete(self.released)
+
+    def release(self) -> int:
+        """Mark the next iteration released; returns it."""
+        if not self.can_release():
+            raise ValueError(f"iteration {self.released + 1} cannot be released yet")
+        self.released += 1
+        return self.released
+
+    def master_due(self) -> int | None:
+        """The master's next iteration when it can be computed now, else None.
+
+        Iteration 0 any time; ``t >= 1`` once every sub-swarm reported ``t``.
+        """
+        t = self.master_done + 1
+        if t >= self.iterations:
+            return None
+        return t if t == 0 or self.complete(t) else None
+
+    def master_computed(self, iteration: int) -> None:
+        if iteration != self.master_done + 1:
+            raise ValueError(f"master iteration {iteration} out of order (done {self.master_done})")
+        self.master_done = iteration
+
+    def owes(self, swarm: int) -> bool:
+        """``swarm`` has been released an iteration it has not reported yet."""
+        return self.reported[swarm] < self.released
+
+    @property
+    def done(self) -> bool:
+        """Every swarm, the master included, has its final iteration."""
+        return self.complete(self.iterations - 1) and self.master_done == self.iterations - 1

@@ -1,0 +1,207 @@
+"""The master's worker pool: who has joined, and what to do with every message that arrives.
+
+:class:`WorkerPool` turns the server's traffic into decisions: a valid
+``hello`` of this protocol version joins (``welcome``); a hello of another
+version is answered with a ``reject`` naming the versions the master speaks; a
+closed connection, a ``bye`` or a repeated hello loses the worker; a ``report``
+from a worker goes to the runner; anything else is dropped and counted by kind
+(:meth:`master.server.MasterServer.drop`). Every decision is logged: joins,
+losses, rejections, drops.
+
+The rules of who is alive and who owns what are :mod:`master.registry`'s; the
+barrier is :mod:`master.runner`'s, which hears of every loss through
+``on_lost`` so that it can hand the lost worker's sub-swarms on.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+
+from hmcpso_dist import protocol
+from hmcpso_dist.errors import HmcpsoError
+from hmcpso_dist.protocol import Expectations, Message, MessageType
+from master.registry import Registry, WorkerInfo
+from master.server import Incoming, MasterServer, show_identity
+
+log = logging.getLogger("hmcpso.master")
+
+POLL_MS = 50  # longest single wait for traffic; every wait loop re-checks its deadline
+MAX_NAME = 128
+ANSWER_EVERY_S = 1.0  # a peer that floods gets at most one answer (reject / bye) a second
+_LOGGED_REJECTIONS = 20
+
+#: What a worker may send outside a stage (reports are checked by the runner's stage expectations).
+BASE_SPECS = {
+    "hello": {"meta": {"name": str, "versions": list}},
+    "heartbeat": {},
+    "bye": {},
+}
+
+
+class WorkerPool:
+    """The live workers of one run and the handling of their messages.
+
+    Parameters
+    ----------
+    server : MasterServer
+    run_id : str
+    welcome_config : dict
+        Plain data for every ``welcome`` (settings, cameras, body).
+    on_report : callable(WorkerInfo, Message, now)
+        Called with every report from a joined worker.
+    on_lost : callable(WorkerInfo, reason)
+        Called once per lost worker, after it left the registry.
+    """
+
+    def __init__(self, server: MasterServer, run_id: str, welcome_config: dict,
+                 on_report: Callable[[WorkerInfo, Message, float], None],
+                 on_lost: Callable[[WorkerInfo, str], None]):
+        self.server = server
+        self.run_id = run_id
+        self.welcome_config = welcome_config
+        self.on_report = on_report
+        self.on_lost = on_lost
+        self.registry = Registry()
+        self.expectations = Expectations(BASE_SPECS)
+        self.started = False  # the first frame went out: a new worker gets work at the next one
+        self.joined = self.lost = self.rejected = 0
+        self._answered: dict[bytes, float] = {}
+
+    def __len__(self) -> int:
+        return len(self.registry)
+
+    @property
+    def workers(self) -> list[WorkerInfo]:
+        return self.registry.workers
+
+    def name(self, identity: bytes | None) -> str:
+        """A worker's name for logs; ``"the master"`` for None."""
+        info = self.registry.get(identity) if identity is not None else None
+        return info.name if info else "the master"
+
+    # ------------------------------------------------------------------ traffic
+
+    def service(self, timeout_ms: float) -> None:
+        """Handle whatever arrived, waiting up to ``timeout_ms`` for it: joins, losses, reports."""
+        messages, closed = self.server.poll(timeout_ms)
+        for fd in closed:
+            info = self.registry.disconnected(fd)
+            if info is not None:
+                self.lose(info, "connection closed or heartbeat timed out")
+        now = time.monotonic()
+        for incoming in messages:
+            self._handle(incoming, now)
+
+    def wait_for(self, want: int, timeout: float) -> None:
+        """Block until ``want`` workers have joined; raise after ``timeout`` s."""
+        if want <= 0:
+            return
+        deadline = time.monotonic() + timeout
+        if len(self.registry) < want:
+            log.info("waiting up to %.0f s for %d worker(s) on %s", timeout, want, self.server.endpoint)
+        while len(self.registry) < want:
+            if time.monotonic() > deadline:
+                raise HmcpsoError(f"only {len(self.registry)} of {want} workers joined {self.server.endpoint} "
+                                  f"within {timeout:.0f} s (--join-timeout)")
+            self.service(POLL_MS)
+
+    def _handle(self, incoming: Incoming, now: float) -> None:
+        identity = incoming.identity
+        if incoming.message is None:  # another protocol version
+            error = incoming.version_error
+            self.server.drop("version", identity, error.detail)
+            if error.message_type == "hello" and self._may_answer(identity, now):
+                self._reject_version(identity, error.received, incoming.name)
+            return
+        message = incoming.message
+        mtype = message.type
+        if mtype == MessageType.HELLO:
+            self._hello(incoming, now)
+            return
+        info = self.registry.get(identity)
+        if info is None:
+            self.server.drop("sender", identity, f"{mtype.value} from a peer that has not joined")
+            if mtype in (MessageType.REPORT, MessageType.HEARTBEAT) and self._may_answer(identity, now):
+                self.server.send(identity, protocol.bye("not registered with this run: say hello to rejoin"))
+            return
+        if incoming.fd is not None and info.fd != incoming.fd:
+            info.fd = incoming.fd  # ROUTER_HANDOVER: the worker came back on a new connection
+        if mtype == MessageType.REPORT:
+            self.on_report(info, message, now)
+            return
+        try:
+            protocol.validate(message, self.expectations)
+        except protocol.ProtocolError as exc:
+            self.server.drop(exc.kind, identity, exc.detail)
+            return
+        self.registry.seen(identity, now)
+        if mtype == MessageType.BYE:
+            reason = message.meta.get("reason")
+            self.lose(info, f"left ({reason if isinstance(reason, str) else 'no reason'})"[:200])
+
+    def _hello(self, incoming: Incoming, now: float) -> None:
+        identity, message = incoming.identity, incoming.message
+        try:
+            protocol.validate(message, self.expectations)
+        except protocol.ProtocolError as exc:
+            self.server.drop(exc.kind, identity, exc.detail)
+            return
+        name, versions = message.meta["name"], message.meta["versions"]
+        if not 0 < len(name) <= MAX_NAME or not name.isprintable():
+            self.server.drop("schema", identity, "hello with an unusable name")
+            return
+        if protocol.PROTOCOL_VERSION not in versions:
+            self._reject_version(identity, versions, name)
+            return
+        previous = self.registry.get(identity)
+        if previous is not None:
+            self.lose(previous, "said hello again (restarted or reconnected)")
+        info = self.registry.join(identity, name, incoming.fd, now)
+        self.joined += 1
+        self.server.send(identity, protocol.welcome(self.run_id, None, self.welcome_config))
+        log.info("worker %s joined from %s (%d alive); it gets work at the %s frame", info.label,
+                 incoming.peer or "?", len(self.registry), "next" if self.started else "first")
+
+    def _may_answer(self, identity: bytes, now: float) -> bool:
+        if now - self._answered.get(identity, -1e9) < ANSWER_EVERY_S:
+            return False
+        if len(self._answered) > 1024:
+            self._answered.clear()
+        self._answered[identity] = now
+        return True
+
+    def _reject_version(self, identity: bytes, theirs, name: str | None) -> None:
+        speaks = ", ".join(str(v) for v in protocol.SUPPORTED_VERSIONS)
+        self.rejected += 1
+        if self.rejected <= _LOGGED_REJECTIONS:
+            log.warning("rejected worker %s: it speaks protocol version(s) %s, the master speaks %s",
+                        name or show_identity(identity)[:MAX_NAME], theirs, speaks)
+        self.server.send(identity, protocol.reject(f"protocol version {theirs} is not supported; "
+                                                   f"the master speaks {speaks}"))
+
+    # ------------------------------------------------------------------ losses
+
+    def lose(self, info: WorkerInfo, reason: str) -> None:
+        """Forget a worker (once) and tell the runner."""
+        if self.registry.remove(info.identity) is None:
+            return
+        self.lost += 1
+        self.on_lost(info, reason)
+
+    def check_stalls(self, owing: set[bytes], stall_timeout: float) -> None:
+        """Lose the workers in ``owing`` that have been silent for ``stall_timeout`` s."""
+        for info in self.registry.stalled(time.monotonic(), owing, stall_timeout):
+            self.lose(info, f"owes a report and sent nothing for {stall_timeout:.0f} s (stalled)")
+            self.server.send(info.identity, protocol.bye("declared lost: stalled"))
+
+    def close(self, reason: str) -> None:
+        """Say bye to every worker (they exit) and log the drop counts."""
+        message = protocol.encode(protocol.bye(reason))
+        for info in self.registry.workers:
+            self.server.send(info.identity, message)
+        drops = self.server.drop_summary()
+        if drops:
+            log.warning("dropped %d invalid message(s) during the run: %s", sum(drops.values()),
+                        ", ".join(f"{k} {v}" for k, v in drops.items()))

@@ -1,0 +1,494 @@
+"""The distributed stage runner: the same interface as ``trackers.loop.LocalRunner``, over workers.
+
+``track()`` drives :class:`DistributedRunner` unchanged:
+
+* ``begin_frame(frame, maps, fitness)`` decides who owns which sub-swarm this
+  frame (:func:`master.registry.assign_frame`) and sends every live worker the
+  frame's maps once, zero-copy (``FrameMaps.to_buffers()``);
+* ``run(plan)`` runs one stage: a ``stage`` message (``StagePlan.pack()``) to the
+  owners, their iteration-0 reports, then for ``t = 1 ..`` a ``step t`` /
+  ``report t`` barrier. As soon as every sub-swarm has reported ``t`` the master
+  sends ``step t+1`` and only then computes its own iteration ``t``
+  (``advance_master`` with p^S_g of the sub-swarms after ``t``) while the
+  workers compute ``t + 1`` (:mod:`master.barrier`). The outcome is
+  ``outcome_of(plan, [sub-swarm states..., master state])``: the numbers are
+  those of ``run_stage`` in one process, bit for bit;
+* ``end_frame(frame)`` returns the workers used and the failures seen.
+
+Failures (DESIGN.md): every report carries the full sub-swarm state, and the
+master keeps the latest one. When a worker is lost (its connection closed or
+timed out, or it owes a report and has been silent for ``stall_timeout``), each
+of its sub-swarms continues from its last reported state on a standby, else on
+the least loaded survivor, else in the master itself
+(:func:`master.registry.takeover_owner`); the new owner gets a ``stage``
+message carrying that state and the step it owes. A sub-swarm's iteration is a
+pure function of its state and its ids, so the poses do not change.
+
+Every message from a worker is validated (:func:`hmcpso_dist.protocol.validate`
+against the stage's shapes and ids, then the barrier's own rules: the sender
+owns the swarm, the iteration is the next one); anything else is counted by
+kind (``MasterServer.drops``) and dropped.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import secrets
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hmcpso_dist import protocol
+from hmcpso_dist.protocol import ArraySpec, Expectations, Message, MessageType
+from hmcpso_dist.swarm import STATE_FIELDS, SwarmState, best_of_states
+from hmcpso_dist.trackers.stages import (
+    StageOutcome,
+    StagePlan,
+    advance_master,
+    advance_subswarm,
+    init_state,
+    outcome_of,
+    stage_fitness,
+)
+from master.barrier import StageBarrier
+from master.pool import BASE_SPECS, POLL_MS, WorkerPool
+from master.registry import WorkerInfo, assign_frame, takeover_owner
+from master.server import MasterServer
+
+log = logging.getLogger("hmcpso.master")
+
+RESUME_PREFIX = "resume_"
+
+
+def subswarm_count(config) -> int:
+    """Sub-swarms of a run: ``config.subswarms`` for H-MCPSO and MCPSO, one for PSO and HPSO."""
+    return config.subswarms if config.algorithm in ("hmcpso", "mcpso") else 1
+
+
+def cameras_meta(cameras) -> list[dict]:
+    """Cameras as plain values for the ``welcome`` (float64 values travel exactly in msgpack)."""
+    return [{"name": c.name, "size": [int(c.size[0]), int(c.size[1])], "K": np.asarray(c.K).ravel().tolist(),
+             "dist": np.asarray(c.dist).ravel().tolist(), "R": np.asarray(c.R).ravel().tolist(),
+             "t": np.asarray(c.t).ravel().tolist()} for c in cameras]
+
+
+class _Reported:
+    """A sub-swarm state as reported: the validated arrays, with what ``best_of_states`` reads."""
+
+    __slots__ = ("arrays", "iteration")
+
+    def __init__(self, arrays: dict[str, np.ndarray], iteration: int):
+        self.arrays = arrays
+        self.iteration = iteration
+
+    @property
+    def best_cost(self) -> float:
+        costs = self.arrays["pbest_costs"]
+        return float(costs[int(np.argmin(costs))])
+
+    @property
+    def best_position(self) -> np.ndarray:
+        return self.arrays["pbest_positions"][int(np.argmin(self.arrays["pbest_costs"]))]
+
+    def state(self) -> SwarmState:
+        return SwarmState.unpack(self.arrays)
+
+
+def _as_reported(state: SwarmState, iteration: int) -> _Reported:
+    return _Reported(state.pack(), iteration)
+
+
+@dataclass
+class _Stage:
+    plan: StagePlan
+    barrier: StageBarrier
+    expectations: Expectations
+    fitness: object
+    states: list
+    master_state: SwarmState | None = None
+    evaluations: int = 0
+
+
+@dataclass
+class RunnerStats:
+    """Seconds spent by the master, summed over the run (the frame benchmark's split)."""
+
+    wait_s: float = 0.0  # blocked at the barrier, waiting for reports
+    master_s: float = 0.0  # the master's own swarm steps and any sub-swarm it runs itself
+    eval_s: float = 0.0  # of master_s: the fitness evaluations
+    worker_eval_s: float = 0.0  # the workers' evaluations, as they report them
+    stages: int = 0
+    barriers: int = 0
+    counts: Counter = field(default_factory=Counter)
+
+
+class DistributedRunner:
+    """Runs stages across sub-swarm workers (see the module docstring).
+
+    Parameters
+    ----------
+    server : MasterServer
+    config : TrackerConfig
+    cameras : sequence of Camera
+        The capture's cameras, sent to every worker in its ``welcome``.
+    model_name : str
+        ``"34dof"`` or ``"31dof"``.
+    subject_height : float
+        Metres.
+    expect_workers : int
+        Workers to wait for before the first frame (``--expect-workers``, ``--local``).
+    join_timeout : float
+        Seconds to wait for them.
+    stall_timeout : float
+        A worker that owes a report and has sent nothing for this long is lost.
+    info : dict, optional
+        Updated in place with :meth:`run_info` after every frame (pass the
+        ``run_info`` given to ``track()``, which writes it into run.json at the end).
+    """
+
+    def __init__(self, server: MasterServer, config, cameras, model_name: str, subject_height: float, *,
+                 expect_workers: int = 0, join_timeout: float = 60.0, stall_timeout: float = 60.0,
+                 info: dict | None = None):
+        self.server = server
+        self.info = info
+        self.config = config
+        self.seed = config.seed
+        self.n_subswarms = subswarm_count(config)
+        self.expect_workers = expect_workers
+        self.join_timeout = join_timeout
+        self.stall_timeout = stall_timeout
+        self.run_id = f"{os.getpid():x}-{secrets.token_hex(4)}"
+        welcome_config = {
+            "tracker": config.to_dict(),
+            "model": model_name,
+            "subject_height": float(subject_height),
+            "cameras": cameras_meta(cameras),
+            "heartbeat_timeout": server.heartbeat_timeout,
+        }
+        self.pool = WorkerPool(server, self.run_id, welcome_config, self._report, self._on_lost)
+        self.owners: dict[int, bytes | None] = {}
+        self.frame: int | None = None
+        self.fitness = None
+        self.stage: _Stage | None = None
+        self.stats = RunnerStats()
+        self.frame_failures: list[str] = []
+        self.frame_workers: set[str] = set()
+        self.failures: list[str] = []
+        self.per_frame: list[dict] = []
+        self._frame_start: dict[str, float] | None = None
+        self._waited_for_workers = False
+
+    # ------------------------------------------------------------------ interface of LocalRunner
+
+    @property
+    def description(self) -> str:
+        return f"distributed ({self.n_subswarms} sub-swarms over workers, protocol {protocol.PROTOCOL_VERSION})"
+
+    def begin_frame(self, frame: int, maps, pose_fitness) -> None:
+        """Assign this frame's sub-swarms and send every live worker the frame's maps once."""
+        self.pool.service(0)
+        if not self._waited_for_workers:
+            self._waited_for_workers = True
+            self.pool.wait_for(self.expect_workers, self.join_timeout)
+        self.pool.started = True
+        self.frame = frame
+        self.fitness = pose_fitness
+        self.frame_failures = []
+        self.frame_workers = set()
+        self._frame_start = self._timing()
+        description, arrays = maps.to_buffers()
+        for info in self.pool.workers:
+            info.swarms = set()
+        for info in self.pool.workers:
+            frames = protocol.encode(Message(MessageType.FRAME, run=self.run_id, frame=frame, arrays=dict(arrays),
+                                             meta={"maps": description}))
+            if self.server.send(info.identity, frames, copy=False):  # zero-copy: the maps' own buffers
+                info.ready_frame = frame
+            else:
+                self.pool.lose(info, "could not be sent the frame")
+        workers = [w for w in self.pool.workers if w.ready_frame == frame]
+        owners = assign_frame(self.n_subswarms, self.owners, workers)
+        if owners != self.owners:
+            log.info("frame %d: %s", frame, self._describe(owners))
+        self.owners = owners
+        for info in self.pool.workers:
+            info.swarms = {s for s, owner in owners.items() if owner == info.identity}
+
+    def run(self, plan: StagePlan) -> StageOutcome:
+        """Run one stage over the workers; the same outcome as ``run_stage(plan, seed, fitness)``."""
+        if plan.frame != self.frame:
+            raise ValueError(f"stage of frame {plan.frame} while frame {self.frame} is loaded")
+        for s in range(plan.n_subswarms):  # a plan may have more sub-swarms than the frame's assignment
+            if s not in self.owners:
+                self._give(s, takeover_owner(self.pool.workers, self.frame))
+        stage = self._start(plan)
+        barrier = stage.barrier
+        stall_check = time.monotonic()
+        while not barrier.done:
+            worked = False
+            if barrier.can_release():
+                self._release(stage, barrier.release())
+                worked = True
+            due = barrier.master_due()
+            if due is not None:
+                self._master_iteration(stage, due)
+                worked = True
+            if self._run_local(stage):
+                worked = True
+            if worked:
+                self.pool.service(0)
+                continue
+            started = time.perf_counter()
+            self.pool.service(POLL_MS)
+            self.stats.wait_s += time.perf_counter() - started
+            now = time.monotonic()
+            if now - stall_check > 0.1:
+                stall_check = now
+                self._check_stalls(stage)
+        states = [s.state() if isinstance(s, _Reported) else s for s in stage.states]
+        if plan.has_master:
+            states.append(stage.master_state)
+        self.stage = None
+        self.stats.stages += 1
+        self.stats.barriers += plan.iterations
+        for s, owner in self.owners.items():
+            self.frame_workers.add(self.pool.name(owner) if owner is not None else "master")
+        return outcome_of(plan, states, stage.evaluations)
+
+    def end_frame(self, frame: int) -> tuple[list[str], list[str]]:
+        """``(workers used, failures seen)`` during the frame."""
+        self.pool.service(0)
+        now = self._timing()
+        start = self._frame_start or {k: 0.0 for k in now}
+        self.per_frame.append({"frame": frame, **{k: now[k] - start[k] for k in now}})
+        if self.info is not None:
+            self.info["distributed"] = self.run_info()
+        return sorted(self.frame_workers), list(self.frame_failures)
+
+    def _timing(self) -> dict[str, float]:
+        st = self.stats
+        return {"eval_s": st.eval_s + st.worker_eval_s, "worker_eval_s": st.worker_eval_s,
+                "barrier_wait_s": st.wait_s, "master_work_s": st.master_s}
+
+    # ------------------------------------------------------------------ status
+
+    def status(self) -> str:
+        """One line for the progress display."""
+        n = len(self.pool)
+        owning = {o for o in self.owners.values() if o is not None}
+        line = f"workers {n} alive ({sum(1 for w in self.pool.workers if w.identity not in owning)} standby)"
+        if self.pool.lost:
+            line += f", {self.pool.lost} lost"
+        dropped = sum(self.server.drops.values())
+        if dropped:
+            line += f", {dropped} msgs dropped"
+        return line
+
+    def run_info(self) -> dict:
+        """What run.json should record of the distributed run."""
+        return {
+            "run_id": self.run_id,
+            "protocol": protocol.PROTOCOL_VERSION,
+            "workers_joined": self.pool.joined,
+            "workers_lost": self.pool.lost,
+            "workers_rejected": self.pool.rejected,
+            "failures": list(self.failures),
+            "dropped_messages": self.server.drop_summary(),
+            "timing_s": {"barrier_wait": self.stats.wait_s, "master_work": self.stats.master_s,
+                         "master_eval": self.stats.eval_s, "worker_eval": self.stats.worker_eval_s},
+            "timing_per_frame": list(self.per_frame),
+        }
+
+    def close(self, reason: str = "run finished") -> None:
+        """Tell every worker the run is over (they exit)."""
+        self.pool.close(reason)
+
+    # ------------------------------------------------------------------ workers
+
+    def _describe(self, owners) -> str:
+        parts = [f"sub-swarm {s} on {self.pool.name(owners[s])}" for s in sorted(owners)]
+        standby = [w.name for w in self.pool.workers if w.identity not in set(owners.values())]
+        if standby:
+            parts.append(f"standby {', '.join(standby)}")
+        return "; ".join(parts)
+
+    def _on_lost(self, info: WorkerInfo, reason: str) -> None:
+        """A worker left the pool: hand its sub-swarms on, from their last reported states."""
+        where = f"frame {self.frame}"
+        if self.stage is not None:
+            plan = self.stage.plan
+            where += f" stage {plan.stage} ({plan.label}) iteration {self.stage.barrier.released}"
+        orphans = sorted(s for s, owner in self.owners.items() if owner == info.identity)
+        silent = time.monotonic() - info.last_seen
+        text = f"worker {info.name} lost at {where}: {reason} (silent {silent:.2f} s)"
+        if not orphans:
+            log.warning("%s (it owned no sub-swarm)", text)
+            self.frame_failures.append(text)
+            self.failures.append(text)
+            return
+        moves = []
+        for s in orphans:
+            new = takeover_owner(self.pool.workers, self.frame) if self.frame is not None else None
+            self._give(s, new)
+            moves.append((s, new))
+            if self.stage is not None:
+                self._resume_on(s, new)
+        detail = ", ".join(f"sub-swarm {s} -> {self.pool.name(new)}" for s, new in moves)
+        log.warning("%s; %s", text, detail)
+        self.frame_failures.append(f"{text}; {detail}")
+        self.failures.append(f"{text}; {detail}")
+
+    def _give(self, swarm: int, owner: bytes | None) -> None:
+        self.owners[swarm] = owner
+        if owner is not None:
+            self.pool.registry.get(owner).swarms.add(swarm)
+
+    def _lose(self, identity: bytes, reason: str) -> None:
+        info = self.pool.registry.get(identity)
+        if info is not None:
+            self.pool.lose(info, reason)
+
+    def _check_stalls(self, stage: _Stage) -> None:
+        owing = {self.owners[s] for s in range(stage.plan.n_subswarms)
+                 if self.owners.get(s) is not None and stage.barrier.owes(s)}
+        self.pool.check_stalls(owing, self.stall_timeout)
+
+    # ------------------------------------------------------------------ the stage
+
+    def _start(self, plan: StagePlan) -> _Stage:
+        n, d = plan.subswarm_particles, plan.dimensions
+        shapes = SwarmState.shapes(n, d)
+        specs = dict(BASE_SPECS)
+        specs["report"] = {
+            "arrays": {name: ArraySpec("<f8", shapes[name], finite=name != "pbest_costs") for name in STATE_FIELDS},
+            "match": ("run", "frame", "stage"),
+            "meta": {"best_cost": float, "n_evals": int},
+        }
+        expectations = Expectations(specs, ids={"run": self.run_id, "frame": plan.frame, "stage": plan.stage})
+        barrier = StageBarrier(plan.n_subswarms, plan.iterations, plan.has_master)
+        fitness = stage_fitness(plan, self._timed_fitness)
+        stage = _Stage(plan, barrier, expectations, fitness, [None] * plan.n_subswarms)
+        self.stage = stage
+        meta, arrays = plan.pack()
+        by_owner: dict[bytes, list[int]] = {}
+        for s in range(plan.n_subswarms):
+            owner = self.owners.get(s)
+            if owner is not None:
+                by_owner.setdefault(owner, []).append(s)
+        failed = []
+        for owner, swarms in by_owner.items():
+            message = Message(MessageType.STAGE, run=self.run_id, frame=plan.frame, stage=plan.stage,
+                              arrays=dict(arrays), meta={"plan": meta, "swarms": swarms, "resume_iteration": -1})
+            if not self.server.send(owner, message):
+                failed.append(owner)
+        for owner in failed:
+            self._lose(owner, "could not be sent the stage")
+        return stage
+
+    def _resume_on(self, swarm: int, owner: bytes | None) -> None:
+        """Continue ``swarm`` of the running stage on ``owner`` from its last reported state."""
+        stage = self.stage
+        if owner is None:
+            return  # _run_local catches it up
+        reported = stage.barrier.reported[swarm]
+        meta, arrays = stage.plan.pack()
+        arrays = dict(arrays)
+        if reported >= 0:
+            arrays.update({RESUME_PREFIX + k: v for k, v in stage.states[swarm].arrays.items()})
+        message = Message(MessageType.STAGE, run=self.run_id, frame=stage.plan.frame, stage=stage.plan.stage,
+                          arrays=arrays, meta={"plan": meta, "swarms": [swarm], "resume_iteration": reported})
+        ok = self.server.send(owner, message)
+        if ok and stage.barrier.released > reported >= 0:
+            ok = self.server.send(owner, protocol.step(self.run_id, stage.plan.frame, stage.plan.stage,
+                                                       stage.barrier.released, swarm=swarm))
+        if not ok:
+            self._lose(owner, "could not be sent a sub-swarm to continue")
+
+    def _release(self, stage: _Stage, t: int) -> None:
+        """Send ``step t`` to every worker that owns a sub-swarm (encoded once)."""
+        plan = stage.plan
+        frames = protocol.encode(protocol.step(self.run_id, plan.frame, plan.stage, t))
+        owners = {self.owners[s] for s in range(plan.n_subswarms) if self.owners.get(s) is not None}
+        failed = [o for o in owners if not self.server.send(o, frames)]
+        for owner in failed:
+            self._lose(owner, "could not be sent a step")
+
+    def _report(self, info: WorkerInfo, message: Message, now: float) -> None:
+        stage = self.stage
+        identity = info.identity
+        if stage is None:
+            self.server.drop("stale", identity, f"report of frame {message.frame} stage {message.stage} "
+                                                "outside a stage")
+            return
+        try:
+            protocol.validate(message, stage.expectations)
+        except protocol.ProtocolError as exc:
+            self.server.drop(exc.kind, identity, exc.detail)
+            return
+        s, t = message.swarm, message.iteration
+        plan = stage.plan
+        if s is None or not 0 <= s < plan.n_subswarms or self.owners.get(s) != identity:
+            self.server.drop("sender", identity, f"report of sub-swarm {s}, which it does not own")
+            return
+        if not stage.barrier.expects(s, t):
+            self.server.drop("stale", identity, f"report of sub-swarm {s} iteration {t}, expected "
+                                                f"{stage.barrier.reported[s] + 1}")
+            return
+        if message.meta["n_evals"] != plan.subswarm_particles:
+            self.server.drop("schema", identity, f"report with n_evals {message.meta['n_evals']}, "
+                                                 f"expected {plan.subswarm_particles}")
+            return
+        costs = message.arrays["pbest_costs"]
+        if np.isnan(costs).any() or (costs == -np.inf).any():
+            self.server.drop("schema", identity, "report with NaN or -inf pbest costs")
+            return
+        self.pool.registry.seen(identity, now)
+        eval_s = message.meta.get("eval_s")
+        if isinstance(eval_s, float) and 0 <= eval_s < 1e6:
+            self.stats.worker_eval_s += eval_s
+        stage.states[s] = _Reported(message.arrays, t)
+        stage.barrier.record(s, t)
+        stage.evaluations += plan.subswarm_particles
+
+    def _master_iteration(self, stage: _Stage, t: int) -> None:
+        started = time.perf_counter()
+        plan = stage.plan
+        if t == 0:
+            stage.master_state, n = init_state(plan, plan.master_id, self.seed, stage.fitness)
+        else:
+            cost, position = best_of_states(stage.states)
+            stage.master_state, n = advance_master(plan, t, stage.master_state, cost, position, self.seed,
+                                                   stage.fitness)
+        stage.evaluations += n
+        stage.barrier.master_computed(t)
+        self.stats.master_s += time.perf_counter() - started
+
+    def _run_local(self, stage: _Stage) -> bool:
+        """Catch up the sub-swarms the master runs itself (no worker left for them)."""
+        barrier, plan = stage.barrier, stage.plan
+        worked = False
+        for s in range(plan.n_subswarms):
+            if self.owners.get(s) is not None:
+                continue
+            while barrier.owes(s):
+                started = time.perf_counter()
+                t = barrier.reported[s] + 1
+                if t == 0:
+                    state, n = init_state(plan, s, self.seed, stage.fitness)
+                else:
+                    state, n = advance_subswarm(plan, s, t, stage.states[s].state(), self.seed, stage.fitness)
+                stage.states[s] = _as_reported(state, t)
+                barrier.record(s, t)
+                stage.evaluations += n
+                self.stats.master_s += time.perf_counter() - started
+                worked = True
+        return worked
+
+    def _timed_fitness(self, poses: np.ndarray) -> np.ndarray:
+        started = time.perf_counter()
+        costs = self.fitness(poses)
+        self.stats.eval_s += time.perf_counter() - started
+        return costs

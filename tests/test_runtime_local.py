@@ -1,0 +1,80 @@
+"""`hmcpso-master --local N` writes the very poses.csv of the in-process tracker, byte for byte."""
+
+from __future__ import annotations
+
+import re
+
+import pytest
+
+from test_runtime_support import (  # noqa: F401  (procs is a fixture)
+    ITERATIONS,
+    SEED,
+    Proc,
+    env,
+    make_tiny_capture,
+    procs,
+    run_json,
+    track_in_process,
+)
+
+
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory):
+    return make_tiny_capture(tmp_path_factory.mktemp("capture") / "cap", n_frames=3)
+
+
+@pytest.fixture(scope="module")
+def reference_folder(capture, tmp_path_factory):
+    out = tmp_path_factory.mktemp("ref") / "out"
+    track_in_process(capture, out)
+    return out
+
+
+@pytest.fixture(scope="module")
+def reference(reference_folder):
+    return (reference_folder / "poses.csv").read_bytes()
+
+
+def test_local3_equals_in_process_byte_for_byte(capture, reference, reference_folder, procs, tmp_path):
+    out = tmp_path / "out"
+    master = procs.master(capture, out, "--local", 3, "--bind", "tcp://127.0.0.1:0")
+    assert master.wait(60) == 0, master.text()
+    assert (out / "poses.csv").read_bytes() == reference
+    log = master.text()
+    assert len(re.findall(r"worker local-\d \(\S+\) joined", log)) == 3
+    assert re.search(r"frame 3/3 .* fps .*workers 3 alive \(0 standby\)", log)  # the progress line
+    info = run_json(out)
+    assert info["distributed"]["workers_joined"] == 3 and info["distributed"]["failures"] == []
+    assert all(set(f["workers"]) == {"local-0", "local-1", "local-2"} for f in info["frames"])
+    assert info["distributed"]["dropped_messages"] == {}
+    assert info["evaluations_per_frame"] == run_json(reference_folder)["evaluations_per_frame"]
+
+
+def test_settings_from_environment_and_a_standby(capture, reference, procs, tmp_path):
+    """A container sets HMCPSO_* variables only; the fourth worker waits as a standby."""
+    out = tmp_path / "out"
+    environ = env(HMCPSO_CAPTURE=capture, HMCPSO_OUT=out, HMCPSO_LOCAL=4, HMCPSO_BIND="tcp://127.0.0.1:0",
+                  HMCPSO_SEED=SEED, HMCPSO_ITERATIONS=ITERATIONS)
+    master = Proc(["-m", "master.cli"], tmp_path / "master.log", environ)
+    procs.all.append(master)
+    assert master.wait(60) == 0, master.text()
+    assert (out / "poses.csv").read_bytes() == reference
+    assert re.search(r"standby local-\d", master.text())
+    info = run_json(out)
+    assert info["distributed"]["workers_joined"] == 4
+    assert all(len(f["workers"]) == 3 for f in info["frames"])  # the standby never ran a sub-swarm
+
+
+def test_hpso_plans_without_master_swarm(capture, procs, tmp_path):
+    """One sub-swarm and no master swarm (HPSO): the same code path, the same poses."""
+    from hmcpso_dist.capture import Capture
+    from hmcpso_dist.trackers.config import TrackerConfig
+    from hmcpso_dist.trackers.loop import track
+
+    with Capture.open(capture) as cap:
+        track(cap, TrackerConfig(algorithm="hpso", seed=SEED, iterations=ITERATIONS), tmp_path / "ref")
+    out = tmp_path / "out"
+    master = procs.master(capture, out, "--local", 2, "--bind", "tcp://127.0.0.1:0", "--algorithm", "hpso")
+    assert master.wait(60) == 0, master.text()
+    assert (out / "poses.csv").read_bytes() == (tmp_path / "ref" / "poses.csv").read_bytes()
+    assert re.search(r"standby local-\d", master.text())

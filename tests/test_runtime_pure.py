@@ -1,0 +1,182 @@
+"""The runtime's pure rules, without sockets: liveness, ownership, barrier bookkeeping,
+endpoints, key files, the prefetching frame source."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+
+from hmcpso_dist.commands.keys import generate_keys, master_keys, worker_keys
+from hmcpso_dist.errors import HmcpsoError
+from master.barrier import StageBarrier
+from master.prefetch import PrefetchSource
+from master.registry import Registry, assign_frame, takeover_owner
+from master.server import is_loopback, parse_endpoint
+
+
+def registry_of(*names, now=0.0):
+    reg = Registry()
+    for i, name in enumerate(names):
+        reg.join(name.encode(), name, fd=10 + i, now=now)
+    return reg
+
+
+# ---------------------------------------------------------------- registry
+
+
+def test_disconnect_maps_fd_back_to_the_worker_and_stall_needs_owing_and_silence():
+    reg = registry_of("a", "b", "c")
+    assert reg.disconnected(11).name == "b"
+    assert reg.disconnected(99) is None
+    reg.seen(b"a", now=5.0)
+    stalled = reg.stalled(now=6.5, owing=[b"a", b"b"], stall_timeout=2.0)
+    assert [w.name for w in stalled] == ["b"]  # a spoke 1.5 s ago; c owes nothing
+    assert reg.stalled(now=6.5, owing=[b"c"], stall_timeout=10.0) == []
+    reg.seen(b"a", now=7.0, fd=42)  # came back on a new connection
+    assert reg.disconnected(42).name == "a" and reg.disconnected(10) is None
+
+
+def test_rejoin_is_a_new_worker_at_the_back_of_the_queue():
+    reg = registry_of("a", "b")
+    reg.join(b"a", "a", fd=20, now=1.0)
+    assert [w.name for w in reg.workers] == ["b", "a"]
+    assert reg.remove(b"b").name == "b" and reg.remove(b"b") is None
+    assert len(reg) == 1
+
+
+def test_assign_frame_keeps_owners_fills_from_standbys_then_least_loaded_then_master():
+    reg = registry_of("a", "b", "c", "d")
+    w = reg.workers
+    first = assign_frame(3, {}, w)
+    assert first == {0: b"a", 1: b"b", 2: b"c"}  # d is a standby
+    survivors = [x for x in w if x.name != "b"]
+    assert assign_frame(3, first, survivors) == {0: b"a", 1: b"d", 2: b"c"}
+    two = [x for x in w if x.name in ("a", "c")]
+    assert assign_frame(3, first, two) == {0: b"a", 1: b"a", 2: b"c"}
+    assert assign_frame(3, first, []) == {0: None, 1: None, 2: None}
+    # a survivor that ran two sub-swarms gives one back when a worker returns
+    back = assign_frame(3, {0: b"a", 1: b"a", 2: b"c"}, [x for x in w if x.name in ("a", "c", "d")])
+    assert back == {0: b"a", 1: b"d", 2: b"c"}
+
+
+def test_takeover_prefers_a_ready_standby_then_the_least_loaded_ready_worker():
+    reg = registry_of("a", "b", "c")
+    for x in reg.workers:
+        x.ready_frame = 4
+    reg.get(b"a").swarms = {0}
+    reg.get(b"b").swarms = {1, 2}
+    assert takeover_owner(reg.workers, 4) == b"c"
+    reg.get(b"c").swarms = {3}
+    assert takeover_owner(reg.workers, 4) == b"a"
+    reg.get(b"a").ready_frame = 3  # joined after frame 4's maps went out
+    assert takeover_owner(reg.workers, 4) == b"c"
+    assert takeover_owner([], 4) is None
+
+
+# ---------------------------------------------------------------- barrier
+
+
+def test_barrier_releases_next_iteration_before_the_master_computes_this_one():
+    b = StageBarrier(n_subswarms=2, iterations=3, has_master=True)
+    assert b.master_due() == 0 and not b.can_release()  # master init needs nothing
+    b.master_computed(0)
+    assert b.expects(0, 0) and not b.expects(0, 1) and not b.expects(2, 0)
+    b.record(0, 0)
+    assert not b.can_release() and b.master_due() is None
+    b.record(1, 0)
+    assert b.can_release() and b.release() == 1
+    assert b.master_due() is None  # iteration 1 of the master needs the sub-swarms' 1
+    assert b.owes(0) and b.owes(1)
+    b.record(1, 1)
+    with pytest.raises(ValueError):
+        b.record(1, 1)  # a repeated report
+    b.record(0, 1)
+    assert b.can_release() and b.release() == 2 and not b.can_release()
+    assert b.master_due() == 1  # computed while the workers run 2
+    b.master_computed(1)
+    b.record(0, 2)
+    b.record(1, 2)
+    assert not b.done and b.master_due() == 2
+    b.master_computed(2)
+    assert b.done and not b.can_release()
+
+
+def test_barrier_without_master_is_done_when_the_subswarms_are():
+    b = StageBarrier(1, 2, has_master=False)
+    assert b.master_due() is None
+    b.record(0, 0)
+    b.release()
+    b.record(0, 1)
+    assert b.done
+
+
+# ---------------------------------------------------------------- endpoints and keys
+
+
+@pytest.mark.parametrize("endpoint, host, port, loop", [
+    ("tcp://127.0.0.1:5750", "127.0.0.1", 5750, True),
+    ("tcp://localhost:0", "localhost", 0, True),
+    ("tcp://10.213.4.1:*", "10.213.4.1", 0, False),
+    ("tcp://0.0.0.0:5750", "0.0.0.0", 5750, False),
+])
+def test_parse_endpoint(endpoint, host, port, loop):
+    assert parse_endpoint(endpoint) == (host, port)
+    assert is_loopback(endpoint) is loop
+
+
+@pytest.mark.parametrize("bad", ["127.0.0.1:5750", "ipc:///tmp/x", "tcp://:5750", "tcp://h:99999", "tcp://h:x"])
+def test_parse_endpoint_rejects(bad):
+    with pytest.raises(HmcpsoError):
+        parse_endpoint(bad)
+
+
+def test_keys_generate_layout_and_loading(tmp_path):
+    written = generate_keys(tmp_path, ["w1", "w2"])
+    assert {p.relative_to(tmp_path).as_posix() for p in written} == {
+        "master.key", "master.key_secret", "workers/w1.key", "w1.key_secret", "workers/w2.key", "w2.key_secret"}
+    assert (tmp_path / "w1.key_secret").stat().st_mode & 0o077 == 0
+    public, secret, allowed = master_keys(tmp_path)
+    w1_public, w1_secret, master_public = worker_keys(tmp_path, "w1")
+    assert master_public == public and w1_public in allowed and len(allowed) == 2
+    with pytest.raises(HmcpsoError, match="already there"):
+        generate_keys(tmp_path, ["w1"])
+    with pytest.raises(HmcpsoError, match="not found"):
+        worker_keys(tmp_path, "w3")
+
+
+# ---------------------------------------------------------------- prefetch
+
+
+class _Source:
+    """Stands in for the capture-backed FrameSource: records which thread built which frame."""
+
+    def __init__(self):
+        self.built = []
+        self.closed = False
+
+    def prepare(self, k):
+        from hmcpso_dist.trackers.loop import PreparedFrame
+
+        self.built.append((k, threading.current_thread().name))
+        time.sleep(0.05)
+        return PreparedFrame(k, maps=f"maps{k}", fitness=None, silhouettes=[], maps_s=0.05)
+
+    def close(self):
+        self.closed = True
+
+
+def test_prefetch_builds_the_next_frame_in_the_background_in_order():
+    source = _Source()
+    pre = PrefetchSource(source, [3, 4, 5])
+    first = pre.prepare(3)
+    assert first.maps == "maps3" and first.maps_s >= 0.04  # nothing was ready yet
+    time.sleep(0.15)  # "searching" frame 3 while 4 is built
+    second = pre.prepare(4)
+    assert second.maps == "maps4" and second.maps_s < 0.03
+    assert pre.prepare(5).maps == "maps5"
+    pre.close()
+    assert [k for k, _ in source.built] == [3, 4, 5]
+    assert all(name.startswith("hmcpso-prefetch") for _, name in source.built)
+    assert source.closed and pre.prefetched == 2

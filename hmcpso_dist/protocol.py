@@ -204,7 +204,16 @@ class Message:
         return f"Message({self.type.value!r}{ids}, arrays={{{arrays}}}, meta={self.meta!r})"
 
 
+_TYPE_BY_VALUE: dict[str, MessageType] = {m.value: m for m in MessageType}
+
+
 def _message_type(value: Any) -> MessageType:
+    try:
+        mtype = _TYPE_BY_VALUE.get(value)  # = MessageType(value), without the enum machinery
+    except TypeError:  # unhashable: MessageType(value) refuses it too
+        mtype = None
+    if mtype is not None:
+        return mtype
     try:
         return MessageType(value)
     except (TypeError, ValueError):
@@ -242,15 +251,58 @@ def encode(message: Message, limits: Limits = DEFAULT_LIMITS) -> list[bytes | me
         array = _wire_array(name, value)
         descriptors.append({"name": name, "dtype": array.dtype.str, "shape": list(array.shape)})
         buffers.append(memoryview(array.reshape(-1).view(np.uint8)))
-    header: dict[str, Any] = {"protocol": message.protocol, "type": _message_type(message.type).value}
+    mtype = message.type if type(message.type) is MessageType else _message_type(message.type)
+    header: dict[str, Any] = {"protocol": message.protocol, "type": mtype.value}
     header.update(message.ids)
     header["arrays"] = descriptors
-    if message.meta:
-        header["meta"] = _plain(message.meta, limits, "meta", 0)
-    _parse_header(header, limits)  # the same checks the receiver will make
+    meta = message.meta
+    if meta:
+        meta = header["meta"] = _plain(meta, limits, "meta", 0)
+    # The checks the receiver's _parse_header will make, on what was just built: the meta
+    # is plain already (checked by _plain with the same limits) and each descriptor comes
+    # from a wire array, so only its name and sizes are left to check (not re-parsed).
+    _check_outgoing(header, mtype, meta, message.arrays, descriptors, limits)
     packed = msgpack.packb(header, use_bin_type=True)
     _check_sizes(len(packed), [b.nbytes for b in buffers], limits)
     return [packed, *buffers]
+
+
+def _check_outgoing(header: dict, mtype: MessageType, meta: Any, arrays: Mapping, descriptors: list,
+                    limits: Limits) -> None:
+    """:func:`_parse_header`'s rules for a header :func:`encode` built itself (same kinds, same order)."""
+    protocol = header["protocol"]
+    if type(protocol) is not int:
+        raise MalformedMessage(f"header 'protocol' must be an integer, got {protocol!r}"[:200])
+    if protocol not in SUPPORTED_VERSIONS:
+        raise UnsupportedVersion(protocol, SUPPORTED_VERSIONS, mtype.value)
+    for key in ID_NAMES:
+        value = header.get(key)
+        if value is None:
+            continue
+        if key == "run":
+            if not isinstance(value, str) or not 0 < len(value) <= limits.max_name_len:
+                raise MalformedMessage(f"id 'run' must be a string of 1 to {limits.max_name_len} "
+                                       f"characters, got {value!r}"[:200])
+        elif type(value) is not int or not 0 <= value <= _MAX_ID:
+            raise MalformedMessage(f"id {key!r} must be a non-negative integer, got {value!r}"[:200])
+    missing = [k for k in REQUIRED_IDS[mtype] if header.get(k) is None]
+    if missing:
+        raise SchemaError(f"{mtype.value} message without ids {missing}")
+    if len(descriptors) > limits.max_buffers:
+        raise LimitExceeded(f"{len(descriptors)} arrays, over the limit of {limits.max_buffers}")
+    max_bytes = limits.max_buffer_bytes
+    for desc in descriptors:
+        name, shape = desc["name"], desc["shape"]
+        if not isinstance(name, str) or not 0 < len(name) <= limits.max_name_len:
+            raise MalformedMessage(f"array name must be a string of 1 to {limits.max_name_len} characters")
+        if len(shape) > limits.max_ndim:
+            raise LimitExceeded(f"array {name!r}: {len(shape)} dimensions, over the limit of {limits.max_ndim}")
+        nbytes = math.prod(shape) * WIRE_DTYPES[desc["dtype"]].itemsize
+        if nbytes > max_bytes or max(shape, default=0) > max_bytes:
+            raise LimitExceeded(f"array {name!r}: shape {shape} needs {nbytes} bytes, "
+                                f"over the limit of {max_bytes}"[:300])
+    if meta and not isinstance(meta, dict):
+        raise MalformedMessage("header 'meta' must be a map")
 
 
 def _wire_array(name: str, value: Any) -> np.ndarray:
@@ -420,7 +472,37 @@ def _parse_header(header: Any, limits: Limits):
     return mtype, ids, specs, _plain(meta, limits, "meta", 0), protocol
 
 
+#: Accepted descriptors, per Limits object: (name, dtype name, *shape) -> parsed spec. Only
+#: exact str/int/list types are looked up (True == 1 must not hit a cached 1), so a hit
+#: is a descriptor that passed every check below with these very limits.
+_DESCRIPTOR_CACHE: dict[int, tuple[Limits, dict]] = {}
+_DESCRIPTOR_CACHE_SIZE = 1024
+
+
 def _parse_descriptor(desc: Any, limits: Limits):
+    if type(desc) is dict and len(desc) == 3:
+        name, dtype_name, shape = desc.get("name"), desc.get("dtype"), desc.get("shape")
+        if type(name) is str and type(dtype_name) is str and type(shape) is list and len(shape) <= 8:
+            for n in shape:
+                if type(n) is not int:
+                    break
+            else:
+                entry = _DESCRIPTOR_CACHE.get(id(limits))
+                if entry is None or entry[0] is not limits:
+                    entry = _DESCRIPTOR_CACHE[id(limits)] = (limits, {})
+                cache = entry[1]
+                key = (name, dtype_name, *shape)
+                spec = cache.get(key)
+                if spec is None:
+                    spec = _parse_descriptor_checked(desc, limits)
+                    if len(cache) >= _DESCRIPTOR_CACHE_SIZE:
+                        cache.clear()
+                    cache[key] = spec
+                return spec
+    return _parse_descriptor_checked(desc, limits)
+
+
+def _parse_descriptor_checked(desc: Any, limits: Limits):
     if not isinstance(desc, dict) or desc.keys() != _ARRAY_KEYS:
         raise MalformedMessage(f"array descriptor must be a map of exactly name, dtype, shape: "
                                f"{desc!r}"[:200])
@@ -450,6 +532,13 @@ def _parse_descriptor(desc: Any, limits: Limits):
 
 def _plain(value: Any, limits: Limits, where: str, depth: int) -> Any:
     """``value`` as plain msgpack data (numpy scalars -> Python, tuples -> lists), or raise."""
+    kind = type(value)
+    if kind is float:  # fast path for the exact common types; subclasses take the general path
+        return value
+    if kind is int:
+        if not -(2**63) <= value < 2**64:
+            raise SchemaError(f"{where}: integer {value} does not fit 64 bits")
+        return value
     if isinstance(value, np.generic) and value.dtype.kind in "biuf":
         value = value.item()  # e.g. an n_evals summed by numpy
     if value is None or isinstance(value, (bool, str)):
@@ -501,6 +590,9 @@ class ArraySpec:
         object.__setattr__(self, "dtype", dtype)
         if self.shape is not None:
             object.__setattr__(self, "shape", tuple(self.shape))
+        # a shape without wildcards is checked by one tuple comparison (not a field: no eq/repr)
+        exact = self.shape is not None and None not in self.shape
+        object.__setattr__(self, "_exact_shape", self.shape if exact else None)
 
 
 @dataclass(frozen=True)
@@ -581,7 +673,7 @@ def validate(message: Message, expectations: Expectations) -> Message:
     ValueError
         When a spec matches an id that ``expectations.ids`` lacks (a bug of the caller).
     """
-    mtype = _message_type(message.type)
+    mtype = message.type if type(message.type) is MessageType else _message_type(message.type)
     spec = expectations.specs.get(mtype)
     if spec is None:
         raise SchemaError(f"{mtype.value} message not expected here")
@@ -612,6 +704,12 @@ def validate(message: Message, expectations: Expectations) -> Message:
 
 
 def _check_array(mtype: MessageType, name: str, array: np.ndarray, spec: ArraySpec) -> None:
+    exact = spec._exact_shape
+    if exact is not None and type(array) is np.ndarray and array.dtype == spec.dtype and array.shape == exact:
+        # the common case, a wire array of the expected dtype and shape: only the values are left
+        if spec.finite and array.dtype.kind == "f" and not np.isfinite(array).all():
+            raise SchemaError(f"{mtype.value} array {name!r}: holds NaN or infinite values")
+        return
     where = f"{mtype.value} array {name!r}"
     if array.dtype != spec.dtype:
         raise SchemaError(f"{where}: dtype {array.dtype.str}, expected {spec.dtype.str}")

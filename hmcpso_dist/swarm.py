@@ -65,6 +65,7 @@ dimensions and ``inf`` on the stage's own.
 
 from __future__ import annotations
 
+import functools
 import math
 import operator
 from collections.abc import Callable, Mapping, Sequence
@@ -103,7 +104,9 @@ def sanitize_costs(costs) -> np.ndarray:
     numpy.ndarray, shape (n,), float64
     """
     costs = np.array(costs, dtype=np.float64, copy=True)
-    costs[~np.isfinite(costs)] = np.inf
+    finite = np.isfinite(costs)
+    if not finite.all():  # the common all-finite case skips the masked write
+        costs[~finite] = np.inf
     return costs
 
 
@@ -148,6 +151,22 @@ class SwarmState:
         if np.any(np.isnan(self.pbest_costs)) or np.any(self.pbest_costs == -np.inf):
             raise ValueError("pbest_costs holds NaN or -inf (non-finite costs must be +inf)")
 
+    @classmethod
+    def _trusted(cls, positions: np.ndarray, velocities: np.ndarray, pbest_positions: np.ndarray,
+                 pbest_costs: np.ndarray) -> SwarmState:
+        """A state over arrays this module has just computed (fresh float64 C-order arrays of the
+        right shapes, costs already sanitised): they are made read-only in place, not copied or
+        re-validated (the per-iteration cost of ``__post_init__``). Only the finiteness of the
+        moved particles is still checked, so an overflow fails as loudly as before.
+        Everything that comes from outside (``unpack``, callers) goes through ``__init__``."""
+        if not (np.isfinite(positions).all() and np.isfinite(velocities).all()):
+            raise ValueError("positions or velocities hold a non-finite value")
+        state = object.__new__(cls)
+        for name, array in zip(STATE_FIELDS, (positions, velocities, pbest_positions, pbest_costs)):
+            array.setflags(write=False)
+            object.__setattr__(state, name, array)
+        return state
+
     @property
     def n_particles(self) -> int:
         return self.positions.shape[0]
@@ -159,7 +178,7 @@ class SwarmState:
     @property
     def best_index(self) -> int:
         """Index of the swarm's best particle, ``np.argmin(pbest_costs)``: ties go to the lowest index."""
-        return int(np.argmin(self.pbest_costs))
+        return int(self.pbest_costs.argmin())  # = np.argmin, without its wrapper
 
     @property
     def best_position(self) -> np.ndarray:
@@ -222,6 +241,10 @@ def rng_for(seed: int, frame: int, stage: int, swarm: int, iteration: int) -> np
     numpy.random.Generator
         ``default_rng(SeedSequence([seed, frame, stage, swarm, iteration]))``.
     """
+    ids = [seed, frame, stage, swarm, iteration]
+    if all(type(v) is int and v >= 0 for v in ids):  # the common case: plain non-negative ints
+        # what default_rng(SeedSequence) builds, without its type dispatch: the same stream
+        return np.random.Generator(np.random.PCG64(np.random.SeedSequence(ids)))
     ids = []
     for name, value in (("seed", seed), ("frame", frame), ("stage", stage), ("swarm", swarm), ("iteration", iteration)):
         if isinstance(value, bool):
@@ -268,9 +291,18 @@ def omega_for_iteration(t, g_max: int, omega_max: float = OMEGA_MAX):
     c starts at 0 and is incremented after each update ([MM] ``pso.cpp``), so the
     first update uses ``omega_max``. Iteration 0 is the initialisation and has no omega.
     """
+    if type(t) is int and type(g_max) is int and type(omega_max) is float:
+        if t < 1:
+            raise ValueError("omega_for_iteration: updates are numbered from 1 (0 is the initialisation)")
+        return _omega_cached(t, g_max, omega_max)  # called once per swarm step: memoised, same value
     t = np.asarray(t)
     if np.any(t < 1):
         raise ValueError("omega_for_iteration: updates are numbered from 1 (0 is the initialisation)")
+    return inertia(t - 1, g_max, omega_max)
+
+
+@functools.lru_cache(maxsize=4096)
+def _omega_cached(t: int, g_max: int, omega_max: float) -> float:
     return inertia(t - 1, g_max, omega_max)
 
 
@@ -346,11 +378,12 @@ class Bounds:
 
     def clip(self, positions) -> np.ndarray:
         """Positions clamped into ``[lower, upper]``, shape as given (..., dimensions)."""
-        return np.clip(positions, self.lower, self.upper)
+        # = np.clip (lower <= upper), without its Python-level wrapper: same values, NaN included
+        return np.minimum(np.maximum(positions, self.lower), self.upper)
 
     def clamp_velocity(self, velocities) -> np.ndarray:
         """Velocities clamped into ``[-vmax, vmax]`` per component, shape (n, dimensions)."""
-        return np.clip(velocities, -self.vmax, self.vmax)
+        return np.minimum(np.maximum(velocities, -self.vmax), self.vmax)
 
     def confine(self, positions, velocities) -> tuple[np.ndarray, np.ndarray]:
         """Confine the flight (§1, §10): clamp positions, zero the clamped velocity components.
@@ -389,6 +422,11 @@ def evaluate(fitness: Fitness, positions: np.ndarray) -> np.ndarray:
     The positions are passed read-only, so a fitness cannot alter what is recorded.
     """
     positions = np.array(positions, dtype=np.float64, order="C", copy=True)
+    return _evaluate_owned(fitness, positions)
+
+
+def _evaluate_owned(fitness: Fitness, positions: np.ndarray) -> np.ndarray:
+    """:func:`evaluate` of a fresh float64 C-order array nobody else holds: made read-only, not copied."""
     positions.setflags(write=False)
     costs = np.asarray(fitness(positions))
     if costs.shape != (positions.shape[0],):
@@ -465,8 +503,8 @@ def init_swarm(center, sigma, n: int, bounds: Bounds, rng: np.random.Generator, 
     positions = bounds.clip(center + sigma * rng.standard_normal((n, d)))
     if keep_center:
         positions[0] = bounds.clip(center)
-    costs = evaluate(fitness, positions)
-    state = SwarmState(positions, np.zeros((n, d)), positions, costs)
+    costs = _evaluate_owned(fitness, positions)  # fresh from clip: read-only from here on
+    state = SwarmState._trusted(positions, np.zeros((n, d)), positions, costs)
     return state, n
 
 
@@ -474,9 +512,11 @@ def _fly(state: SwarmState, velocities: np.ndarray, bounds: Bounds, fitness: Fit
     """Clamp v, move, confine, evaluate, update pbest: the end shared by eq 2 and eq 4."""
     velocities = bounds.clamp_velocity(velocities)
     positions, velocities = bounds.confine(state.positions + velocities, velocities)
-    costs = evaluate(fitness, positions)
-    pbest_positions, pbest_costs = compute_pbest(state.pbest_positions, state.pbest_costs, positions, costs)
-    return SwarmState(positions, velocities, pbest_positions, pbest_costs), state.n_particles
+    costs = _evaluate_owned(fitness, positions)  # fresh from confine: read-only from here on
+    improved = costs < state.pbest_costs  # compute_pbest, on costs already sanitised
+    pbest_positions = np.where(improved[:, None], positions, state.pbest_positions)
+    pbest_costs = np.where(improved, costs, state.pbest_costs)
+    return SwarmState._trusted(positions, velocities, pbest_positions, pbest_costs), state.n_particles
 
 
 def subswarm_step(state: SwarmState, omega: float, rng: np.random.Generator, bounds: Bounds,
@@ -529,7 +569,9 @@ def migration(slave_best_cost: float, master_best_cost: float) -> float:
     0 if ``Gbest_S < Gbest_M`` (a better slave pulls the master fully), 0.5 if
     equal (both ``+inf`` included), 1 if ``Gbest_S > Gbest_M``. NaN counts as ``+inf``.
     """
-    s, m = sanitize_costs([slave_best_cost, master_best_cost])
+    s, m = float(slave_best_cost), float(master_best_cost)
+    s = s if math.isfinite(s) else math.inf  # NaN, +-inf -> +inf, as sanitize_costs
+    m = m if math.isfinite(m) else math.inf
     if s < m:
         return 0.0
     if s == m:

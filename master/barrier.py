@@ -10,6 +10,17 @@ happen; :mod:`master.runner` does the sending and the computing.
 
 Iteration 0 is the initialisation: it is released by the ``stage`` message
 itself and the master's own iteration 0 needs nothing from the sub-swarms.
+
+Streaming (``streaming=True``, what :mod:`master.runner` uses): since a
+sub-swarm's iterations within a stage need nothing from the master, every
+iteration is released with the ``stage`` message itself; a worker runs its
+iterations back to back and streams one ``report`` per iteration, and no
+``step`` message is needed. The master still takes every report in order, per
+sub-swarm, computes its own iteration ``t`` once all reports of ``t`` are in,
+and keeps the latest reported state of each sub-swarm for a take-over. This
+departs from the DESIGN's step/report lock-step on the wire (fewer messages
+and no idle round trip per iteration), not from its results: the poses are
+the same bit for bit.
 """
 
 from __future__ import annotations
@@ -26,6 +37,8 @@ class StageBarrier:
         Iterations of the stage, the initialisation (0) included.
     has_master : bool
         Whether the master swarm runs too (False for PSO/HPSO plans).
+    streaming : bool
+        Release every iteration at once (see the module docstring).
 
     Attributes
     ----------
@@ -37,14 +50,15 @@ class StageBarrier:
         The master swarm's last computed iteration (-1: none yet).
     """
 
-    def __init__(self, n_subswarms: int, iterations: int, has_master: bool):
+    def __init__(self, n_subswarms: int, iterations: int, has_master: bool, streaming: bool = False):
         if n_subswarms < 1 or iterations < 1:
             raise ValueError("a barrier needs at least one sub-swarm and one iteration")
         self.n_subswarms = n_subswarms
         self.iterations = iterations
         self.has_master = has_master
         self.reported = [-1] * n_subswarms
-        self.released = 0
+        self.released = iterations - 1 if streaming else 0
+        self.streaming = streaming
         self.master_done = -1 if has_master else iterations - 1
 
     def expects(self, swarm: int, iteration: int) -> bool:

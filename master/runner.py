@@ -15,6 +15,17 @@
   those of ``run_stage`` in one process, bit for bit;
 * ``end_frame(frame)`` returns the workers used and the failures seen.
 
+Streaming (a departure from the DESIGN's step-by-step barrier on the wire, not
+from its results): the ``stage`` message says ``stream: true`` and releases
+every iteration of the stage at once (:class:`master.barrier.StageBarrier`
+with ``streaming=True``). Within a stage a sub-swarm's update ``t + 1`` uses
+only its own state (eq 1-2), so each worker runs its iterations back to back
+and streams ``report t`` for every ``t`` without waiting for a ``step``; the
+master still takes every report of every iteration in order, computes its
+own iteration ``t`` as soon as all sub-swarms reported ``t``, and keeps the
+latest reported state of each for a take-over. No ``step`` message is sent
+in a stage (only after a take-over, for a worker that may not stream).
+
 Failures (DESIGN.md): every report carries the full sub-swarm state, and the
 master keeps the latest one. When a worker is lost (its connection closed or
 timed out, or it owes a report and has been silent for ``stall_timeout``), each
@@ -87,11 +98,11 @@ class _Reported:
     @property
     def best_cost(self) -> float:
         costs = self.arrays["pbest_costs"]
-        return float(costs[int(np.argmin(costs))])
+        return float(costs[int(costs.argmin())])  # = np.argmin: ties to the lowest index
 
     @property
     def best_position(self) -> np.ndarray:
-        return self.arrays["pbest_positions"][int(np.argmin(self.arrays["pbest_costs"]))]
+        return self.arrays["pbest_positions"][int(self.arrays["pbest_costs"].argmin())]
 
     def state(self) -> SwarmState:
         return SwarmState.unpack(self.arrays)
@@ -110,6 +121,15 @@ class _Stage:
     states: list
     master_state: SwarmState | None = None
     evaluations: int = 0
+    # streaming: the sub-swarms' reports of each iteration the master has yet to compute
+    # (``states`` holds only the latest, which may be further along): t -> [per sub-swarm]
+    pending: dict = field(default_factory=dict)
+
+    def keep(self, swarm: int, reported: _Reported) -> None:
+        """Hold ``reported`` as the latest state of ``swarm`` and, for the master's step, by iteration."""
+        self.states[swarm] = reported
+        if self.plan.has_master and reported.iteration > self.barrier.master_done:
+            self.pending.setdefault(reported.iteration, [None] * self.plan.n_subswarms)[swarm] = reported
 
 
 @dataclass
@@ -368,7 +388,7 @@ class DistributedRunner:
             "meta": {"best_cost": float, "n_evals": int},
         }
         expectations = Expectations(specs, ids={"run": self.run_id, "frame": plan.frame, "stage": plan.stage})
-        barrier = StageBarrier(plan.n_subswarms, plan.iterations, plan.has_master)
+        barrier = StageBarrier(plan.n_subswarms, plan.iterations, plan.has_master, streaming=True)
         fitness = stage_fitness(plan, self._timed_fitness)
         stage = _Stage(plan, barrier, expectations, fitness, [None] * plan.n_subswarms)
         self.stage = stage
@@ -381,7 +401,8 @@ class DistributedRunner:
         failed = []
         for owner, swarms in by_owner.items():
             message = Message(MessageType.STAGE, run=self.run_id, frame=plan.frame, stage=plan.stage,
-                              arrays=dict(arrays), meta={"plan": meta, "swarms": swarms, "resume_iteration": -1})
+                              arrays=dict(arrays), meta={"plan": meta, "swarms": swarms, "resume_iteration": -1,
+                                                         "stream": True})
             if not self.server.send(owner, message):
                 failed.append(owner)
         for owner in failed:
@@ -399,7 +420,8 @@ class DistributedRunner:
         if reported >= 0:
             arrays.update({RESUME_PREFIX + k: v for k, v in stage.states[swarm].arrays.items()})
         message = Message(MessageType.STAGE, run=self.run_id, frame=stage.plan.frame, stage=stage.plan.stage,
-                          arrays=arrays, meta={"plan": meta, "swarms": [swarm], "resume_iteration": reported})
+                          arrays=arrays, meta={"plan": meta, "swarms": [swarm], "resume_iteration": reported,
+                                               "stream": stage.barrier.streaming})
         ok = self.server.send(owner, message)
         if ok and stage.barrier.released > reported >= 0:
             ok = self.server.send(owner, protocol.step(self.run_id, stage.plan.frame, stage.plan.stage,
@@ -442,24 +464,25 @@ class DistributedRunner:
                                                  f"expected {plan.subswarm_particles}")
             return
         costs = message.arrays["pbest_costs"]
-        if np.isnan(costs).any() or (costs == -np.inf).any():
+        if not costs.min() > -np.inf:  # one reduction: a NaN (min is NaN) or a -inf fails it
             self.server.drop("schema", identity, "report with NaN or -inf pbest costs")
             return
         self.pool.registry.seen(identity, now)
         eval_s = message.meta.get("eval_s")
         if isinstance(eval_s, float) and 0 <= eval_s < 1e6:
             self.stats.worker_eval_s += eval_s
-        stage.states[s] = _Reported(message.arrays, t)
+        stage.keep(s, _Reported(message.arrays, t))
         stage.barrier.record(s, t)
         stage.evaluations += plan.subswarm_particles
 
     def _master_iteration(self, stage: _Stage, t: int) -> None:
         started = time.perf_counter()
         plan = stage.plan
+        reports = stage.pending.pop(t, None)
         if t == 0:
             stage.master_state, n = init_state(plan, plan.master_id, self.seed, stage.fitness)
         else:
-            cost, position = best_of_states(stage.states)
+            cost, position = best_of_states(reports)  # the sub-swarms' states after t, not later
             stage.master_state, n = advance_master(plan, t, stage.master_state, cost, position, self.seed,
                                                    stage.fitness)
         stage.evaluations += n
@@ -480,7 +503,7 @@ class DistributedRunner:
                     state, n = init_state(plan, s, self.seed, stage.fitness)
                 else:
                     state, n = advance_subswarm(plan, s, t, stage.states[s].state(), self.seed, stage.fitness)
-                stage.states[s] = _as_reported(state, t)
+                stage.keep(s, _as_reported(state, t))
                 barrier.record(s, t)
                 stage.evaluations += n
                 self.stats.master_s += time.perf_counter() - started

@@ -12,6 +12,11 @@ answers, in one thread:
   ``init_state`` (iteration 0) for the others and reports;
 * ``step t``: ``advance_subswarm`` for each owned sub-swarm, one ``report`` each
   (full state, best cost, evaluation count);
+* streaming: a ``stage`` whose meta says ``stream: true`` releases all its
+  iterations at once (see :mod:`master.runner`): the worker runs them back to
+  back, iteration by iteration over its sub-swarms, and sends ``report t`` for
+  every ``t`` without waiting for a ``step`` (a sub-swarm's update reads only
+  its own state within a stage, so the numbers are the same);
 * ``reject`` / ``bye``: it prints why and exits.
 
 Liveness is libzmq's: the DEALER runs ZMTP heartbeats (``ZMQ_HEARTBEAT_*``),
@@ -413,13 +418,29 @@ class Worker:
                 raise ValueError(f"take-over state of shape {state.positions.shape}")
             self.states[swarms[0]] = (resume, state)
             log.info("continuing sub-swarm %d of frame %d stage %d from iteration %d", swarms[0], *key, resume)
-            return
-        for s in swarms:
-            self._maybe_die(0)
-            self.eval_s = 0.0
-            state, n = init_state(plan, s, self.run_info.seed, self.stage_fitness)
-            self.states[s] = (0, state)
-            self._report(s, 0, state, n)
+        else:
+            for s in swarms:
+                self._maybe_die(0)
+                self.eval_s = 0.0
+                state, n = init_state(plan, s, self.run_info.seed, self.stage_fitness)
+                self.states[s] = (0, state)
+                self._report(s, 0, state, n)
+        if meta.get("stream") is True:
+            self._stream(swarms)
+
+    def _stream(self, swarms: list[int]) -> None:
+        """Run ``swarms`` to the end of the stage, reporting every iteration (streaming)."""
+        plan = self.plan
+        for t in range(1, plan.iterations):
+            for s in swarms:
+                done, state = self.states[s]
+                if done != t - 1:
+                    continue  # a resumed sub-swarm further along
+                self._maybe_die(t)
+                self.eval_s = 0.0
+                state, n = advance_subswarm(plan, s, t, state, self.run_info.seed, self.stage_fitness)
+                self.states[s] = (t, state)
+                self._report(s, t, state, n)
 
     def _on_step(self, message: Message) -> None:
         t = message.iteration

@@ -53,7 +53,7 @@ class Sizes:
                 f"each, {self.cameras} cameras at {w}x{h}, 60 Hz; {self.runs} runs (seeds) per configuration")
 
 
-DEFAULT_SIZES = Sizes(frames=30, runs=5, cameras=4, image_size=(656, 490))
+DEFAULT_SIZES = Sizes(frames=100, runs=5, cameras=4, image_size=(656, 490))  # about 35 min on 2 cores
 QUICK_SIZES = Sizes(frames=6, runs=2, cameras=4, image_size=(328, 246))
 
 

@@ -18,7 +18,7 @@ def command() -> None:
               help="Folder for captures, runs, paper.md and plots (an interrupted run continues).")
 @click.option("--runs", type=click.IntRange(min=1), default=None, help="Runs (seeds) per configuration [5; quick 2].")
 @click.option("--frames", type=click.IntRange(min=3), default=None,
-              help="Frames per capture [30; quick 6].")
+              help="Frames per capture [100; quick 6].")
 @click.option("--quick", is_flag=True, help="A few-minute version: fewer frames and runs, smaller images.")
 @click.option("--processes", type=click.IntRange(min=1), default=None, help="Runs in parallel [cores, at most 2].")
 def paper(out, runs, frames, quick, processes):

@@ -1,9 +1,10 @@
 """H-MCPSO tracks a short synthetic capture in one process, under a stated error bound.
 
-Measured on this capture (walk, 10 frames, 4 cameras 328x246, capture seed 4,
-tracker seed 1): 32.7 mm mean eq-15 error. The bound leaves margin for other
-platforms' floating point, not for a broken tracker: a wrong heading or a
-tracker that does not follow gives well over 100 mm.
+Measured on this capture (walk, 10 frames, 4 cameras 328x246, capture seed 4):
+44.0 mm mean eq-15 error with tracker seed 1 (the seed used here), 19.5 mm with
+seed 2. The bound leaves margin for other platforms' floating point, not for a
+broken tracker: a wrong heading or a tracker that does not follow gives well
+over 100 mm.
 """
 
 from __future__ import annotations

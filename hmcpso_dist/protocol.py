@@ -267,14 +267,10 @@ def encode(message: Message, limits: Limits = DEFAULT_LIMITS) -> list[bytes | me
     return [packed, *buffers]
 
 
-def _check_outgoing(header: dict, mtype: MessageType, meta: Any, arrays: Mapping, descriptors: list,
-                    limits: Limits) -> None:
-    """:func:`_parse_header`'s rules for a header :func:`encode` built itself (same kinds, same order)."""
-    protocol = header["protocol"]
-    if type(protocol) is not int:
-        raise MalformedMessage(f"header 'protocol' must be an integer, got {protocol!r}"[:200])
-    if protocol not in SUPPORTED_VERSIONS:
-        raise UnsupportedVersion(protocol, SUPPORTED_VERSIONS, mtype.value)
+def _checked_ids(header: Mapping, limits: Limits) -> dict:
+    """The ids a header sets (None ones left out), each checked: ``run`` a short string, the rest
+    non-negative integers; raises :class:`MalformedMessage` otherwise."""
+    ids = {}
     for key in ID_NAMES:
         value = header.get(key)
         if value is None:
@@ -285,7 +281,20 @@ def _check_outgoing(header: dict, mtype: MessageType, meta: Any, arrays: Mapping
                                        f"characters, got {value!r}"[:200])
         elif type(value) is not int or not 0 <= value <= _MAX_ID:
             raise MalformedMessage(f"id {key!r} must be a non-negative integer, got {value!r}"[:200])
-    missing = [k for k in REQUIRED_IDS[mtype] if header.get(k) is None]
+        ids[key] = value
+    return ids
+
+
+def _check_outgoing(header: dict, mtype: MessageType, meta: Any, arrays: Mapping, descriptors: list,
+                    limits: Limits) -> None:
+    """:func:`_parse_header`'s rules for a header :func:`encode` built itself (same kinds, same order)."""
+    protocol = header["protocol"]
+    if type(protocol) is not int:
+        raise MalformedMessage(f"header 'protocol' must be an integer, got {protocol!r}"[:200])
+    if protocol not in SUPPORTED_VERSIONS:
+        raise UnsupportedVersion(protocol, SUPPORTED_VERSIONS, mtype.value)
+    ids = _checked_ids(header, limits)
+    missing = [k for k in REQUIRED_IDS[mtype] if k not in ids]
     if missing:
         raise SchemaError(f"{mtype.value} message without ids {missing}")
     if len(descriptors) > limits.max_buffers:
@@ -439,18 +448,7 @@ def _parse_header(header: Any, limits: Limits):
     if not isinstance(header.get("type"), str):
         raise MalformedMessage("header 'type' must be a string")
     mtype = _message_type(header["type"])
-    ids = {}
-    for key in ID_NAMES:
-        value = header.get(key)
-        if value is None:
-            continue
-        if key == "run":
-            if not isinstance(value, str) or not 0 < len(value) <= limits.max_name_len:
-                raise MalformedMessage(f"id 'run' must be a string of 1 to {limits.max_name_len} "
-                                       f"characters, got {value!r}"[:200])
-        elif type(value) is not int or not 0 <= value <= _MAX_ID:
-            raise MalformedMessage(f"id {key!r} must be a non-negative integer, got {value!r}"[:200])
-        ids[key] = value
+    ids = _checked_ids(header, limits)
     missing = [k for k in REQUIRED_IDS[mtype] if k not in ids]
     if missing:
         raise SchemaError(f"{mtype.value} message without ids {missing}")

@@ -95,13 +95,46 @@ def test_initialisation_budget_is_bounded_and_recorded():
     fitness = CountingBowl(target_pose())
     truncated = MODEL.neutral_pose(root=(0.2, -0.1, None))
     outcome = run_frame(config, fitness, start=truncated, initialise=True)
-    expected_extra = (config.init_yaws * config.particles * config.iterations
-                      + config.init_keep * config.init_passes * config.evaluations_per_frame)
+    budget = schedules.initialisation_budget(config, MODEL.layout)
     assert outcome.initialised
-    assert outcome.extra_evaluations == expected_extra
-    assert outcome.evaluations == fitness.evaluations == expected_extra + 3600
+    assert 0 < outcome.extra_evaluations <= budget
+    assert outcome.evaluations == fitness.evaluations == outcome.extra_evaluations + 3600
     yaw = MODEL.layout.index("pelvis_z")
     assert abs(outcome.pose[yaw] - target_pose()[yaw]) < 0.1  # found the heading from yaw 0 (target at 0.4)
+
+
+def test_initialisation_budget_at_the_defaults_is_the_documented_one():
+    # per round: 8 headings x 600 + 4 hypotheses x (2 + 3 x 4 template stages + legs swapped) x 600
+    # + 2 survivors x (1 wide + 1 refinement pass) x 3600; two rounds
+    assert schedules.initialisation_budget(TrackerConfig(), MODEL.layout) == 2 * (4800 + 4 * 15 * 600 + 4 * 3600)
+    fewer = TrackerConfig(init_mirror=False, init_passes=1, init_refine_passes=0, init_restarts=1)
+    assert schedules.initialisation_budget(fewer, MODEL.layout) == 8 * 600 + 2 * 15 * 600
+
+
+def test_initialisation_tries_the_mirror_heading_of_each_kept_heading():
+    config = TrackerConfig()
+    schedule = schedules.initialisation_schedule(config, MODEL.layout, 0, MODEL.neutral_pose())
+    fitness = CountingBowl(target_pose())
+    plan, labels, yaws = next(schedule), [], {}
+    try:
+        while True:
+            labels.append(plan.label)
+            if plan.label.startswith("init/") and plan.label.endswith("/root") and "pass0" in plan.label:
+                yaws[plan.label.split("/")[1]] = plan.center[list(plan.dims).index(MODEL.layout.index("pelvis_z"))]
+            plan = schedule.send(run_stage(plan, config.seed, fitness))
+    except StopIteration as stop:
+        outcome = stop.value
+    heads = sorted(yaws)
+    assert len(heads) == 4 and sum(h.endswith("m") for h in heads) == 2
+    for head in heads:
+        if head.endswith("m"):
+            turn = (yaws[head] - yaws[head[:-1]]) % (2 * np.pi)
+            assert abs(turn - np.pi) < 1e-9
+    assert all(-np.pi <= y < np.pi for y in yaws.values())
+    # the two best hypotheses of each round get the second pass
+    assert sum("pass1" in label for label in labels if label.startswith("init/")) == 2 * 6
+    assert sum("pass1" in label for label in labels) == config.init_restarts * 2 * 6
+    assert outcome.evaluations == fitness.evaluations <= schedules.initialisation_budget(config, MODEL.layout)
 
 
 @pytest.mark.parametrize("algorithm", ["hmcpso", "mcpso", "hpso", "apf"])

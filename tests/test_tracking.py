@@ -1,41 +1,83 @@
-"""H-MCPSO tracks a short synthetic capture in one process, under a stated error bound.
+"""H-MCPSO on synthetic captures: accuracy at the paper's budget, automatic initialisation.
 
-Measured on this capture (walk, 10 frames, 4 cameras 328x246, capture seed 4):
-44.0 mm mean eq-15 error with tracker seed 1 (the seed used here), 19.5 mm with
-seed 2. The bound leaves margin for other platforms' floating point, not for a
-broken tracker: a wrong heading or a tracker that does not follow gives well
-over 100 mm.
+Real files end to end: a rendered capture folder (4 cameras, 328x246), the map
+builder, the likelihood and the in-process tracker writing a result folder,
+scored against the capture's ground truth (eq 15). The captures are small so
+that this file stays within its time budget; the bounds come from measurements
+with margin (see each test), the paper-size figures are in the tracker report.
 """
 
 from __future__ import annotations
 
 import json
+import time
 
+import numpy as np
 import pytest
 
+from hmcpso_dist.body import LAYOUT_34
 from hmcpso_dist.capture import Capture
+from hmcpso_dist.export import read_poses_csv
 from hmcpso_dist.metrics import error_table
 from hmcpso_dist.synth import make_capture
 from hmcpso_dist.trackers.config import TrackerConfig
 from hmcpso_dist.trackers.loop import track
+from hmcpso_dist.trackers.schedules import initialisation_budget
 
-MEAN_ERROR_BOUND_MM = 60.0
+SIZE = (328, 246)
+# Measured (capture seed 4, tracker seed 0): 25.2 mm mean, worst frame 29.7 mm; tracker seeds
+# 1 and 2 gave 32.5 and 17.1 mm. A wrong heading gives 180-240 mm, a tracker that does not
+# follow well over 100 mm; the bounds leave room for other platforms' floating point.
+SEED_WALK = 4
+WALK_BOUND_MM = 45.0
+JOG_FRAME5_BOUND_MM = 60.0
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def walk_capture(tmp_path_factory):
-    path = tmp_path_factory.mktemp("tracking") / "walk"
-    make_capture(path, motion="walk", n_frames=10, seed=4, n_cameras=4, size=(328, 246))
-    return path
+    """10 frames of walking, 4 cameras, capture seed SEED_WALK."""
+    return make_capture(tmp_path_factory.mktemp("walk") / "capture", motion="walk", n_frames=10, seed=SEED_WALK,
+                        size=SIZE)
 
 
-def test_hmcpso_tracks_a_short_walk_under_the_bound(walk_capture, tmp_path):
-    with Capture.open(walk_capture) as capture:
-        summary = track(capture, TrackerConfig(seed=1), tmp_path / "result")
-        table = error_table(tmp_path / "result" / "joints.trc", capture.truth_trc)
-    assert table.frame_numbers.size == 10
-    assert table.mean_mm < MEAN_ERROR_BOUND_MM, table.format()
-    assert max(table.frame_mean_mm) < 2 * MEAN_ERROR_BOUND_MM
-    run = json.loads((tmp_path / "result" / "run.json").read_text())
-    assert run["evaluations_per_frame"][1:] == [3600] * 9
-    assert summary.records[0].initialised and summary.records[0].extra_evaluations > 0
+@pytest.fixture(scope="session")
+def jog_capture(tmp_path_factory):
+    """6 frames of jogging, capture seed 1 (one initialisation round once came out with the heading turned by pi here)."""
+    return make_capture(tmp_path_factory.mktemp("jog") / "capture", motion="jog", n_frames=6, seed=1, size=SIZE)
+
+
+def _track(capture_path, out, config):
+    """Track the whole capture in process; ``(records, per-frame mean error mm, wall s)``."""
+    capture = Capture.open(capture_path)
+    try:
+        started = time.perf_counter()
+        summary = track(capture, config, out, force=True)
+        wall = time.perf_counter() - started
+    finally:
+        capture.close()
+    table = error_table(out / "joints.trc", capture_path / "gt" / "joints.trc")
+    return summary.records, np.asarray(table.frame_mean_mm), wall
+
+
+def test_hmcpso_tracks_a_walk_within_the_bound_at_3600_evaluations_a_frame(walk_capture, tmp_path):
+    config = TrackerConfig(seed=0)
+    records, per_frame, wall = _track(walk_capture, tmp_path / "result", config)
+    assert [r.evaluations - r.extra_evaluations for r in records] == [3600] * 10
+    assert records[0].initialised and 0 < records[0].extra_evaluations <= initialisation_budget(config, LAYOUT_34)
+    assert all(r.extra_evaluations == 0 and not r.lost for r in records[1:])
+    assert json.loads((tmp_path / "result" / "run.json").read_text())["algorithm"] == "hmcpso"
+    assert per_frame.mean() < WALK_BOUND_MM, per_frame.round(1)
+    assert per_frame.max() < 60.0, per_frame.round(1)
+
+
+def test_initialisation_does_not_pick_the_flipped_heading_on_a_jog(jog_capture, tmp_path):
+    records, per_frame, _ = _track(jog_capture, tmp_path / "result", TrackerConfig(seed=0))
+    # the flipped heading (pelvis turned by pi) is about 300 mm off and stays so
+    assert per_frame[5] < JOG_FRAME5_BOUND_MM, per_frame.round(1)
+    assert per_frame[:6].min() < JOG_FRAME5_BOUND_MM
+    truth = Capture.open(jog_capture).truth_trc
+    assert truth is not None
+    yaw = LAYOUT_34.index("pelvis_z")
+    true_yaw = read_poses_csv(jog_capture / "gt" / "poses.csv")[3][0, yaw]
+    turn = (records[0].pose[yaw] - true_yaw + np.pi) % (2 * np.pi) - np.pi
+    assert abs(turn) < np.pi / 2, turn

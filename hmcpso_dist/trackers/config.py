@@ -44,13 +44,68 @@ class TrackerConfig:
         what a body can do in one frame (about 2.5 m/s and 15 rad/s at 60 Hz,
         with margin) and also sets ``vmax``.
     init_yaws : int
-        Heading hypotheses tried on the first frame (automatic initialisation).
+        Heading hypotheses scanned on the first frame (automatic initialisation,
+        :func:`~hmcpso_dist.trackers.schedules.initialisation`), each a root-only stage.
     init_keep : int
-        Best headings refined with full hierarchical passes.
+        Best headings of that scan kept as hypotheses.
+    init_mirror : bool
+        Also try each kept heading turned by pi (not in [P]; see below).
     init_passes : int
-        Wide hierarchical passes per kept heading.
+        Wide hierarchical passes: the first for every hypothesis, with every
+        limb stage run from each limb template (``schedules.INIT_*_TEMPLATES``),
+        the others for the ``init_survivors`` best.
+    init_survivors : int
+        Hypotheses kept for the second and later wide passes.
     init_sigma_translation, init_sigma_angle : float
-        Spread of the initialisation passes (§10 PROPOSAL: root +-300 mm, limbs +-0.5 rad).
+        Spread of the scan and the wide passes (§10 PROPOSAL: root +-300 mm, limbs +-0.5 rad).
+    init_window_translation, init_window_angle : float
+        Search half-width of the scan and the wide passes.
+    init_template_sigma : float
+        Spread of the limb DOFs around a limb template (rad).
+    init_secondary_sigma, init_secondary_window : float
+        Spread and half-width of the axial twists, clavicles and wrists
+        (``schedules.INIT_SECONDARY_DOFS``) during the wide passes (rad).
+    init_refine_passes : int
+        Narrow passes on the best hypothesis, every DOF free.
+    init_refine_sigma_translation, init_refine_sigma_angle, init_refine_window_translation, init_refine_window_angle : float
+        Their spread and half-width.
+
+    Departures from ALGORITHM.md §10's initialisation PROPOSAL (measured on
+    synthetic captures, 4 cameras 328x246, walk / jog / balance, capture
+    seeds 1-10, tracker seed 0: frames until the mean joint error is below
+    60 mm, within 5 frames):
+
+    * The PROPOSAL's "2 best of 8 headings, 2 wide passes each" (19 200
+      evaluations) succeeded on 7/10 walk, 2/10 jog, 6/10 balance. The
+      front/back mirror of the true heading often wins the root-only scan (a
+      neutral body is nearly symmetric; on the lead's jog the found pose had
+      the pelvis turned by pi, cost 0.403 against 0.271 for the truth), and a
+      stage around the neutral pose reaches neither bent elbows nor raised
+      limbs.
+    * Mirrors (``init_mirror``) alone: 10/10 walk, 2/10 jog, 6/10 balance.
+      With the limb templates: 10/10, 10/10, 8/10. With the twists held
+      (``init_secondary_*``) as well: 10/10 on all three, and the frame-0 error
+      fell from 30.7 / 35.1 / 36.0 to 26.2 / 28.6 / 36.0 mm (walk / jog / balance).
+    * That round is seed-sensitive: with tracker seed 1 it gave 8/10, 9/10,
+      10/10, and on capture seeds 11-20 (seeds 0 / 1) walk 10/10 / 8/10. The
+      failures are search failures (the pose found costs more than the true
+      one; typically the heading is off by 70-100 degrees), so
+      ``init_restarts = 2`` independent rounds, lowest cost kept: 10/10 on all
+      three motions for capture seeds 1-10 with tracker seeds 0 and 1, and on
+      capture seeds 11-20 with tracker seed 1; with seed 0 walk 9/10 (capture
+      12: 59.5 mm at frame 3, 66 mm at frame 5), jog and balance 10/10. That is
+      119 of 120 runs. Keeping 4 headings per round instead (all 8 headings
+      with their mirrors, a similar budget) gave 8/10 and 9/10 on the worst sets.
+    * Not kept (no gain, same captures): more or finer headings (16), extra
+      narrow passes, a joint 34-DOF refinement stage (8000 evaluations), the
+      root as an own or soft DOF of the limb stages, legs before arms, joint
+      two-leg / two-arm template stages.
+
+    Budget: at most :func:`~hmcpso_dist.trackers.schedules.initialisation_budget`
+    (110 400 evaluations at these values, about 31 regular frames; about 3 s at
+    328x246), recorded as the first frame's extra evaluations.
+    init_restarts : int
+        Independent rounds of the initialisation; the lowest cost wins.
     lost_factor, lost_min_cost : float
         A frame whose best cost exceeds ``lost_factor`` times the median of the
         recent costs (and ``lost_min_cost``) counts as lost and is searched again
@@ -78,11 +133,22 @@ class TrackerConfig:
     window_angle: float = 0.5
     init_yaws: int = 8
     init_keep: int = 2
+    init_mirror: bool = True
     init_passes: int = 2
-    init_sigma_translation: float = 0.10
+    init_survivors: int = 2
+    init_restarts: int = 2
+    init_sigma_translation: float = 0.03
     init_sigma_angle: float = 0.25
-    init_window_translation: float = 0.40
+    init_window_translation: float = 0.10
     init_window_angle: float = 1.2
+    init_template_sigma: float = 0.5
+    init_secondary_sigma: float = 0.03
+    init_secondary_window: float = 0.1
+    init_refine_passes: int = 1
+    init_refine_sigma_translation: float = 0.03
+    init_refine_sigma_angle: float = 0.10
+    init_refine_window_translation: float = 0.20
+    init_refine_window_angle: float = 0.6
     lost_factor: float = 2.0
     lost_min_cost: float = 0.35
     lost_history: int = 15
@@ -103,6 +169,10 @@ class TrackerConfig:
             raise ValueError("need subswarms >= 1, particles >= subswarms + 1 and iterations >= 2")
         if self.seed < 0:
             raise ValueError("seed must be >= 0")
+        if min(self.init_yaws, self.init_keep, self.init_survivors, self.init_restarts) < 1 \
+                or min(self.init_passes, self.init_refine_passes) < 0:
+            raise ValueError("need init_yaws, init_keep, init_survivors, init_restarts >= 1 "
+                             "and init_passes, init_refine_passes >= 0")
 
     @property
     def subswarm_particles(self) -> int:

@@ -142,17 +142,189 @@ def _regular_pass(config, layout, frame, best, stage_ids, tally, prefix=""):
         window_a=config.window_angle, prefix=prefix))
 
 
+#: Limb starts of the initialisation's first wide pass (§10 PROPOSAL "truncated pose",
+#: extended): ``(x, y, z, hinge)`` of the shoulder and elbow / hip and knee, radians, left-side
+#: convention (the right side mirrors x and z, body.py). A stage from the neutral pose with
+#: spread 0.25 rad finds neither a jogger's elbows (about 1.6 rad) nor a balancing subject's
+#: abducted arms (about 1.5 rad) and raised thigh (hip 0.9, knee 1.1); see TrackerConfig.
+INIT_ARM_TEMPLATES = (
+    (0.0, 0.3, 0.0, 1.0),   # hanging slightly forward, elbow bent: walking and jogging swing
+    (1.4, 0.0, 0.0, 0.3),   # abducted to the side: balancing
+    (0.0, 1.2, 0.0, 0.6),   # raised forward
+)
+INIT_LEG_TEMPLATES = (
+    (0.0, 0.2, 0.0, 0.6),   # slightly forward, knee bent: stance and swing
+    (0.1, 0.9, 0.0, 1.1),   # thigh raised: standing on the other leg, high knee
+    (0.0, -0.15, 0.0, 0.9),  # behind, knee bent: push-off
+)
+_ARM_JOINTS = ("shoulder_x", "shoulder_y", "shoulder_z", "elbow_y")
+_LEG_JOINTS = ("hip_x", "hip_y", "hip_z", "knee_y")
+
+#: DOFs (name suffixes) held near their start during the initialisation's wide passes: the
+#: axial twists, clavicles and wrists. Left free, they let limbs make up for a wrong heading
+#: (a hip or shoulder turned about its axis hides a pelvis yaw off by 0.2-0.5 rad) and the
+#: wrong heading then survives every later pass. Freed again in the refinement pass.
+INIT_SECONDARY_DOFS = ("clavicle_x", "clavicle_y", "shoulder_z", "wrist_y", "hip_z", "torso_z")
+
+
+def _limb_templates(layout: BodyLayout, stage: int) -> list[dict[int, float]]:
+    """The template starts of hierarchy stage ``stage`` (2-5: L arm, R arm, L leg, R leg) as
+    ``{dof index: value}``; DOFs the layout lacks are left out."""
+    side = "l_" if stage in (2, 4) else "r_"
+    joints, templates = (_ARM_JOINTS, INIT_ARM_TEMPLATES) if stage in (2, 3) else (_LEG_JOINTS, INIT_LEG_TEMPLATES)
+    out = []
+    for template in templates:
+        values = {}
+        for joint, value in zip(joints, template):
+            name = side + joint
+            if name in layout.dof_names:
+                values[layout.index(name)] = -value if side == "r_" and not joint.endswith("_y") else value
+        out.append(values)
+    return out
+
+
+def _swapped_legs(layout: BodyLayout, pose: np.ndarray) -> np.ndarray:
+    """``pose`` with the left and right leg angles exchanged (x and z mirrored, body.py)."""
+    out = pose.copy()
+    for name in layout.dof_names:
+        if name.startswith("l_") and name.replace("l_", "r_", 1) in layout.dof_names \
+                and name[2:].startswith(("hip", "knee", "ankle")):
+            left, right = layout.index(name), layout.index("r_" + name[2:])
+            sign = 1.0 if name.endswith("_y") else -1.0
+            out[left], out[right] = sign * pose[right], sign * pose[left]
+    return out
+
+
+def _secondary(layout: BodyLayout, dims) -> np.ndarray:
+    """Mask over ``dims`` of the :data:`INIT_SECONDARY_DOFS`."""
+    return np.array([layout.dof_names[i].endswith(INIT_SECONDARY_DOFS) for i in dims], dtype=bool)
+
+
+def _initialisation_pass(config: TrackerConfig, layout: BodyLayout, frame: int, best: np.ndarray,
+                         stage_ids: Iterator[int], tally: _Tally, prefix: str, *, sigma_t: float, sigma_a: float,
+                         window_t: float, window_a: float, templates: bool, restrict: bool,
+                         yaw_window: float | None = None):
+    """Six stages as :func:`_hierarchical_pass`, for the initialisation.
+
+    ``templates``: each limb stage runs once from every limb template (limb
+    spread ``init_template_sigma``) and keeps the best of those and the pose
+    it started from; then a both-legs stage starts from the legs exchanged
+    (spread ``init_sigma_angle``) and is kept when better: the first leg
+    fitted sometimes takes the other's image leg. ``restrict``: the
+    :data:`INIT_SECONDARY_DOFS` start within ``init_secondary_sigma`` and stay
+    within ``init_secondary_window`` of their current value. ``yaw_window``:
+    half-width of the pelvis yaw (default ``window_a``). Returns ``(pose, cost)``.
+    """
+    cost = math.inf
+    stages = hierarchy_stages(layout)
+    parents = soft_parent_dims(layout)
+    sizes = dict(n_subswarms=config.subswarms, subswarm_particles=config.subswarm_particles,
+                 master_particles=config.master_particles, iterations=config.iterations, g_max=config.iterations)
+
+    def limits(own, sig_a):
+        sigma, window = _sigma_and_window(layout, own, sigma_t, sig_a, window_t, window_a)
+        secondary = _secondary(layout, own) if restrict else np.zeros(len(own), dtype=bool)
+        window = np.where(secondary, np.minimum(window, config.init_secondary_window), window)
+        sigma = np.where(secondary, np.minimum(sigma, config.init_secondary_sigma), sigma)
+        return sigma, window, secondary
+
+    yaw_index = layout.index("pelvis_z")
+    for k, own in enumerate(stages):
+        sigma, window, secondary = limits(own, sigma_a)
+        if yaw_window is not None and yaw_index in own:
+            window[own.index(yaw_index)] = min(window[own.index(yaw_index)], yaw_window)
+        starts = [("", best, sigma)]
+        stage_best = None
+        if templates and k >= 2:
+            limb_sigma = np.where(secondary, sigma, config.init_template_sigma)
+            starts = []
+            for n, values in enumerate(_limb_templates(layout, k)):
+                start = best.copy()
+                for i, value in values.items():
+                    start[i] = value
+                starts.append((f"/t{n}", start, limb_sigma))
+            stage_best = (best, cost)  # the pose the stage started from (scored by the stage before)
+        for suffix, start, start_sigma in starts:
+            plan = make_plan(layout, frame, next(stage_ids), prefix + STAGE_LABELS[k] + suffix, own, parents[k],
+                             start, start_sigma, window, **sizes)
+            outcome = yield plan
+            tally.add(plan, outcome)
+            if stage_best is None or outcome.best_cost < stage_best[1]:
+                stage_best = (outcome.best_pose, outcome.best_cost)
+        best, cost = stage_best
+    if templates:
+        legs = stages[4] + stages[5]
+        sigma, window, _ = limits(legs, sigma_a)
+        plan = make_plan(layout, frame, next(stage_ids), prefix + "legs_swapped", legs, parents[4],
+                         _swapped_legs(layout, best), sigma, window, **sizes)
+        outcome = yield plan
+        tally.add(plan, outcome)
+        if outcome.best_cost < cost:
+            best, cost = outcome.best_pose, outcome.best_cost
+    return best, cost
+
+
+def _wrap(angle: float) -> float:
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def initialisation_budget(config: TrackerConfig, layout: BodyLayout) -> int:
+    """The most evaluations :func:`initialisation` spends (fewer when a kept heading's mirror
+    lies next to another kept heading)."""
+    per_stage = config.particles * config.iterations
+    template_pass = 2 + sum(len(_limb_templates(layout, k)) for k in range(2, 6)) + 1
+    hypotheses = min(config.init_keep, config.init_yaws) * (2 if config.init_mirror else 1)
+    total = config.init_yaws * per_stage
+    if config.init_passes > 0:
+        survivors = min(config.init_survivors, hypotheses)
+        total += hypotheses * template_pass * per_stage
+        total += (config.init_passes - 1 + config.init_refine_passes) * survivors * 6 * per_stage
+    return config.init_restarts * total
+
+
 def initialisation(config: TrackerConfig, layout: BodyLayout, frame: int, truncated_pose: np.ndarray,
                    stage_ids: Iterator[int], tally: _Tally, prefix: str = "init"):
-    """Automatic initialisation (§10, Fig 4 of [P]): a bounded search from a truncated pose.
+    """Automatic initialisation (§10, Fig 4 of [P]): ``init_restarts`` independent rounds of
+    :func:`initialisation_round` (their stage ids differ, so do their random numbers); the
+    lowest cost wins.
 
-    1. ``init_yaws`` heading hypotheses, evenly spread over a full turn from
-       the truncated pose's yaw, each a root-only stage with a wide spread.
-    2. The ``init_keep`` best headings each get ``init_passes`` wide
-       hierarchical passes; the best result wins.
+    A round that fails ends in a pose whose cost is above the true pose's (a
+    search failure, not a likelihood one), and the failures of two rounds are
+    nearly independent: restarts buy more than a wider round of the same budget
+    (see TrackerConfig). Returns ``(pose, cost)``.
+    """
+    best = None
+    for r in range(config.init_restarts):
+        pose, cost = yield from initialisation_round(config, layout, frame, truncated_pose, stage_ids, tally,
+                                                     prefix if r == 0 else f"{prefix}{r}")
+        if best is None or cost < best[1]:
+            best = (pose, cost)
+    return best
 
-    Budget: ``init_yaws * 600 + init_keep * init_passes * 3600`` evaluations at
-    the paper's sizes, recorded per frame as extra evaluations.
+
+def initialisation_round(config: TrackerConfig, layout: BodyLayout, frame: int, truncated_pose: np.ndarray,
+                         stage_ids: Iterator[int], tally: _Tally, prefix: str = "init"):
+    """One round of the automatic initialisation: a bounded search from a truncated pose.
+
+    1. Heading scan: ``init_yaws`` headings evenly spread over a full turn from
+       the truncated pose's yaw, each a root-only stage with a wide spread
+       (``init_sigma_*``, yaw within +-pi/init_yaws of its heading).
+    2. Hypotheses: the ``init_keep`` best headings and, with ``init_mirror``,
+       each one turned by pi (pelvis tilts negated). With the limbs still neutral
+       a root-only stage hardly tells front from back (a neutral body is nearly
+       symmetric), so the mirror of the true heading often scores best; the
+       limbs decide it, once fitted.
+    3. ``init_passes`` wide hierarchical passes (``init_sigma_*``,
+       ``init_window_*``, the :data:`INIT_SECONDARY_DOFS` held near their start):
+       every hypothesis gets the first, in which each limb stage starts from
+       every limb template (:data:`INIT_ARM_TEMPLATES`, :data:`INIT_LEG_TEMPLATES`)
+       and the legs are also tried exchanged; the ``init_survivors`` best get
+       each further one (successive halving: the cost decides the heading).
+    4. ``init_refine_passes`` narrower passes (``init_refine_*``, every DOF free)
+       on the best hypothesis.
+
+    Budget: at most :func:`initialisation_budget` / ``init_restarts`` evaluations
+    (55 200 at the defaults), recorded per frame as extra evaluations.
 
     Returns
     -------
@@ -160,35 +332,87 @@ def initialisation(config: TrackerConfig, layout: BodyLayout, frame: int, trunca
     cost : float
     """
     yaw_index = layout.index("pelvis_z")
+    tilt = [layout.index(name) for name in ("pelvis_x", "pelvis_y")]
     root_dims = hierarchy_stages(layout)[0]
-    candidates = []
+    sizes = dict(n_subswarms=config.subswarms, subswarm_particles=config.subswarm_particles,
+                 master_particles=config.master_particles, iterations=config.iterations, g_max=config.iterations)
+    scanned = []
     for j in range(config.init_yaws):
         start = np.array(truncated_pose, dtype=np.float64)
-        start[yaw_index] = truncated_pose[yaw_index] + 2.0 * math.pi * j / config.init_yaws
+        # wrapped: the yaw limits are +-2 pi, and a recovery starts from any yaw in [-pi, pi)
+        start[yaw_index] = _wrap(truncated_pose[yaw_index] + 2.0 * math.pi * j / config.init_yaws)
         sigma, window = _sigma_and_window(layout, root_dims, config.init_sigma_translation, config.init_sigma_angle,
                                           config.init_window_translation, config.init_window_angle)
         yaw_position = root_dims.index(yaw_index)
         window[yaw_position] = min(window[yaw_position], math.pi / config.init_yaws)
         plan = make_plan(layout, frame, next(stage_ids), f"{prefix}/yaw{j}", root_dims, (), start, sigma, window,
-                         n_subswarms=config.subswarms, subswarm_particles=config.subswarm_particles,
-                         master_particles=config.master_particles, iterations=config.iterations,
-                         g_max=config.iterations)
+                         **sizes)
         outcome = yield plan
         tally.add(plan, outcome)
-        candidates.append((outcome.best_cost, j, outcome.best_pose))
-    candidates.sort(key=lambda item: (item[0], item[1]))
-    best_pose, best_cost = candidates[0][2], candidates[0][0]
-    for _, j, pose in candidates[: config.init_keep]:
-        cost = math.inf
-        for p in range(config.init_passes):
-            pose, cost = yield from _hierarchical_pass(
-                config, layout, frame, pose, stage_ids, tally, sigma_t=config.init_sigma_translation,
-                sigma_a=config.init_sigma_angle, root_sigma_t=config.init_sigma_translation,
-                window_t=config.init_window_translation, window_a=config.init_window_angle,
-                prefix=f"{prefix}/yaw{j}/pass{p}/")
-        if cost < best_cost:
-            best_pose, best_cost = pose, cost
+        scanned.append((outcome.best_cost, j, outcome.best_pose))
+    scanned.sort(key=lambda item: (item[0], item[1]))
+    hypotheses: list[tuple[str, np.ndarray]] = []
+
+    def add(label: str, pose: np.ndarray) -> bool:
+        """Add a hypothesis unless one already heads within pi / init_yaws of it."""
+        if any(abs(_wrap(h[1][yaw_index] - pose[yaw_index])) < math.pi / config.init_yaws for h in hypotheses):
+            return False
+        hypotheses.append((label, pose))
+        return True
+
+    kept = 0
+    for _, j, pose in scanned:
+        if kept == config.init_keep:
+            break
+        if add(f"yaw{j}", pose):  # a heading next to a kept one's mirror is that mirror: skipped
+            kept += 1
+            if config.init_mirror:
+                mirrored = pose.copy()
+                mirrored[yaw_index] = _wrap(pose[yaw_index] + math.pi)
+                mirrored[tilt] = -pose[tilt]
+                add(f"yaw{j}m", mirrored)
+    if config.init_passes == 0:
+        best_cost, _, best_pose = scanned[0]
+    else:
+        pool = [(math.inf, n, label, pose) for n, (label, pose) in enumerate(hypotheses)]
+        for r in range(config.init_passes):
+            if r > 0:
+                pool = _survivors(pool, config.init_survivors, yaw_index)
+            results = []
+            for _, n, label, pose in pool:
+                pose, cost = yield from _initialisation_pass(
+                    config, layout, frame, pose, stage_ids, tally, f"{prefix}/{label}/pass{r}/",
+                    sigma_t=config.init_sigma_translation, sigma_a=config.init_sigma_angle,
+                    window_t=config.init_window_translation, window_a=config.init_window_angle,
+                    templates=r == 0, restrict=True, yaw_window=math.pi / config.init_yaws)
+                results.append((cost, n, label, pose))
+            pool = results
+        pool = _survivors(pool, config.init_survivors, yaw_index)
+        for p in range(config.init_refine_passes):
+            results = []
+            for _, n, label, pose in pool:
+                pose, cost = yield from _initialisation_pass(
+                    config, layout, frame, pose, stage_ids, tally, f"{prefix}/{label}/refine{p}/",
+                    sigma_t=config.init_refine_sigma_translation, sigma_a=config.init_refine_sigma_angle,
+                    window_t=config.init_refine_window_translation, window_a=config.init_refine_window_angle,
+                    templates=False, restrict=False)
+                results.append((cost, n, label, pose))
+            pool = results
+        best_cost, _, _, best_pose = min(pool, key=lambda item: (item[0], item[1]))
     return best_pose, best_cost
+
+
+def _survivors(pool: list, n: int, yaw_index: int) -> list:
+    """The ``n`` best of ``(cost, order, label, pose)`` hypotheses, the best one facing the other way
+    (more than pi/2 from the best) among them: front and back are told apart by the limbs'
+    fit, which the later passes make more reliable than the first."""
+    ranked = sorted(pool, key=lambda item: (item[0], item[1]))
+    chosen = ranked[:1]
+    opposite = [h for h in ranked[1:] if abs(_wrap(h[3][yaw_index] - ranked[0][3][yaw_index])) > math.pi / 2]
+    if n > 1 and opposite:
+        chosen.append(opposite[0])
+    chosen += [h for h in ranked[1:] if all(h is not c for c in chosen)][: n - len(chosen)]
+    return sorted(chosen, key=lambda item: item[1])
 
 
 def hmcpso_schedule(config: TrackerConfig, layout: BodyLayout, frame: int, start_pose: np.ndarray, *,

@@ -773,6 +773,12 @@ def step(run: str, frame: int, stage: int, iteration: int, swarm: int | None = N
                    swarm=swarm, meta=dict(meta or {}))
 
 
+#: Arrays of a ``report`` besides the sub-swarm state: the sub-swarm's best cost ``(m,)`` and
+#: position ``(m, d)`` after each of the ``m`` iterations ``iteration - m + 1 .. iteration`` the
+#: report covers (a worker may report every few iterations; the master's step reads only these).
+TRAIL_COSTS, TRAIL_POSITIONS = "trail_costs", "trail_positions"
+
+
 def report(run: str, frame: int, stage: int, iteration: int, swarm: int, state: Mapping[str, np.ndarray],
            best_cost: float, n_evals: int, meta: Mapping[str, Any] | None = None) -> Message:
     """Worker -> master: the full sub-swarm ``state`` (any named arrays, e.g. positions

@@ -61,18 +61,21 @@ class StageBarrier:
         self.streaming = streaming
         self.master_done = -1 if has_master else iterations - 1
 
-    def expects(self, swarm: int, iteration: int) -> bool:
-        """True when a report of ``swarm`` at ``iteration`` is the next one wanted from it."""
+    def expects(self, swarm: int, iteration: int, last: int | None = None) -> bool:
+        """True when a report of ``swarm`` covering iterations ``iteration .. last`` (default:
+        ``iteration`` alone) is the next one wanted from it."""
+        last = iteration if last is None else last
         return (0 <= swarm < self.n_subswarms and iteration == self.reported[swarm] + 1
-                and iteration <= self.released)
+                and iteration <= last <= self.released)
 
-    def record(self, swarm: int, iteration: int) -> None:
-        """The state of ``swarm`` after ``iteration`` has arrived (checked with :meth:`expects`)."""
-        if not self.expects(swarm, iteration):
-            raise ValueError(f"report of swarm {swarm} at iteration {iteration} is not expected "
+    def record(self, swarm: int, iteration: int, last: int | None = None) -> None:
+        """The state of ``swarm`` after ``last`` (default ``iteration``) and its bests after
+        ``iteration .. last`` have arrived (checked with :meth:`expects`)."""
+        if not self.expects(swarm, iteration, last):
+            raise ValueError(f"report of swarm {swarm} at iterations {iteration}..{last} is not expected "
                              f"(reported {self.reported[swarm] if 0 <= swarm < self.n_subswarms else '-'}, "
                              f"released {self.released})")
-        self.reported[swarm] = iteration
+        self.reported[swarm] = iteration if last is None else last
 
     def complete(self, iteration: int) -> bool:
         """Every sub-swarm has reported ``iteration``."""

@@ -52,10 +52,12 @@ PSO_FAMILY = ("hmcpso", "mcpso", "pso", "hpso")
               help="How long (s) to wait for the expected workers.")
 @click.option("--prefetch/--no-prefetch", default=True, show_default=True,
               help="Build the next frame's maps while the current frame is searched.")
+@click.option("--report-every", type=click.IntRange(min=1), default=None, metavar="N",
+              help="Iterations a worker runs between two reports [5]. The poses do not depend on it.")
 @common_options
 def command(capture_path, out, local, expect_workers, bind, algorithm, seed, particles, subswarms, iterations,
             fitness_kind, frames_text, force, resume, keys, insecure, heartbeat_timeout, stall_timeout,
-            join_timeout, prefetch, verbose, quiet):
+            join_timeout, prefetch, report_every, verbose, quiet):
     """Track CAPTURE with sub-swarm workers and write the result folder OUT.
 
     The poses are identical to `hmcpso track` with the same settings and seed,
@@ -72,7 +74,7 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
     from hmcpso_dist.trackers.loop import FrameSource, ProgressLine, track
     from master.local import LocalWorkers
     from master.prefetch import PrefetchSource
-    from master.runner import DistributedRunner
+    from master.runner import DEFAULT_REPORT_EVERY, DistributedRunner
     from master.server import MasterServer
 
     with Capture.open(capture_path) as capture:
@@ -83,7 +85,8 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
         try:
             runner = DistributedRunner(server, config, capture.cameras, capture.model_name, capture.subject_height,
                                        expect_workers=local or expect_workers, join_timeout=join_timeout,
-                                       stall_timeout=stall_timeout, info=info)
+                                       stall_timeout=stall_timeout, info=info,
+                                       report_every=report_every or DEFAULT_REPORT_EVERY)
             if local:
                 workers = LocalWorkers(local, server.endpoint, keys=keys, heartbeat_timeout=heartbeat_timeout,
                                        master_timeout=max(3.0, 2 * heartbeat_timeout), quiet=verbose == 0)

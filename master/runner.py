@@ -53,7 +53,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hmcpso_dist import protocol
-from hmcpso_dist.protocol import ArraySpec, Expectations, Message, MessageType
+from hmcpso_dist.protocol import TRAIL_COSTS, TRAIL_POSITIONS, ArraySpec, Expectations, Message, MessageType
 from hmcpso_dist.swarm import STATE_FIELDS, SwarmState, best_of_states
 from hmcpso_dist.trackers.stages import (
     StageOutcome,
@@ -68,6 +68,9 @@ from master.barrier import StageBarrier
 from master.pool import BASE_SPECS, POLL_MS, WorkerPool
 from master.registry import WorkerInfo, assign_frame, takeover_owner
 from master.server import MasterServer
+
+#: ``report_every`` default: `hmcpso bench frame` on 2 cores (see the closing note of the runtime issue).
+DEFAULT_REPORT_EVERY = 5
 
 log = logging.getLogger("hmcpso.master")
 
@@ -105,7 +108,18 @@ class _Reported:
         return self.arrays["pbest_positions"][int(self.arrays["pbest_costs"].argmin())]
 
     def state(self) -> SwarmState:
-        return SwarmState.unpack(self.arrays)
+        return SwarmState.unpack({name: self.arrays[name] for name in STATE_FIELDS})
+
+
+class _Best:
+    """One entry of a report's trail: a sub-swarm's best after one iteration (what
+    ``best_of_states`` reads)."""
+
+    __slots__ = ("best_cost", "best_position")
+
+    def __init__(self, best_cost: float, best_position: np.ndarray):
+        self.best_cost = best_cost
+        self.best_position = best_position
 
 
 def _as_reported(state: SwarmState, iteration: int) -> _Reported:
@@ -125,11 +139,18 @@ class _Stage:
     # (``states`` holds only the latest, which may be further along): t -> [per sub-swarm]
     pending: dict = field(default_factory=dict)
 
-    def keep(self, swarm: int, reported: _Reported) -> None:
-        """Hold ``reported`` as the latest state of ``swarm`` and, for the master's step, by iteration."""
+    def keep(self, swarm: int, reported: _Reported, trail: list | None = None) -> None:
+        """Hold ``reported`` as the latest state of ``swarm`` and, for the master's step, the
+        sub-swarm's bests by iteration: ``trail`` lists them for the iterations up to
+        ``reported.iteration`` (default: that iteration's alone, read from the state)."""
         self.states[swarm] = reported
-        if self.plan.has_master and reported.iteration > self.barrier.master_done:
-            self.pending.setdefault(reported.iteration, [None] * self.plan.n_subswarms)[swarm] = reported
+        if not self.plan.has_master:
+            return
+        trail = trail or [reported]
+        first = reported.iteration - len(trail) + 1
+        for t, best in enumerate(trail, start=first):
+            if t > self.barrier.master_done:
+                self.pending.setdefault(t, [None] * self.plan.n_subswarms)[swarm] = best
 
 
 @dataclass
@@ -164,6 +185,11 @@ class DistributedRunner:
         Seconds to wait for them.
     stall_timeout : float
         A worker that owes a report and has sent nothing for this long is lost.
+    report_every : int
+        Iterations a streaming worker runs between two reports (the last one of
+        a stage is always reported). Fewer messages cost the master and the
+        workers less; a take-over recomputes at most this many iterations. The
+        poses do not depend on it.
     info : dict, optional
         Updated in place with :meth:`run_info` after every frame (pass the
         ``run_info`` given to ``track()``, which writes it into run.json at the end).
@@ -171,7 +197,10 @@ class DistributedRunner:
 
     def __init__(self, server: MasterServer, config, cameras, model_name: str, subject_height: float, *,
                  expect_workers: int = 0, join_timeout: float = 60.0, stall_timeout: float = 60.0,
-                 info: dict | None = None):
+                 report_every: int = DEFAULT_REPORT_EVERY, info: dict | None = None):
+        if report_every < 1:
+            raise ValueError("report_every must be >= 1")
+        self.report_every = int(report_every)
         self.server = server
         self.info = info
         self.config = config
@@ -382,8 +411,11 @@ class DistributedRunner:
         n, d = plan.subswarm_particles, plan.dimensions
         shapes = SwarmState.shapes(n, d)
         specs = dict(BASE_SPECS)
+        arrays_spec = {name: ArraySpec("<f8", shapes[name], finite=name != "pbest_costs") for name in STATE_FIELDS}
+        arrays_spec[TRAIL_COSTS] = ArraySpec("<f8", (None,))
+        arrays_spec[TRAIL_POSITIONS] = ArraySpec("<f8", (None, d), finite=True)
         specs["report"] = {
-            "arrays": {name: ArraySpec("<f8", shapes[name], finite=name != "pbest_costs") for name in STATE_FIELDS},
+            "arrays": arrays_spec,
             "match": ("run", "frame", "stage"),
             "meta": {"best_cost": float, "n_evals": int},
         }
@@ -402,7 +434,7 @@ class DistributedRunner:
         for owner, swarms in by_owner.items():
             message = Message(MessageType.STAGE, run=self.run_id, frame=plan.frame, stage=plan.stage,
                               arrays=dict(arrays), meta={"plan": meta, "swarms": swarms, "resume_iteration": -1,
-                                                         "stream": True})
+                                                         "stream": True, "report_every": self.report_every})
             if not self.server.send(owner, message):
                 failed.append(owner)
         for owner in failed:
@@ -418,10 +450,11 @@ class DistributedRunner:
         meta, arrays = stage.plan.pack()
         arrays = dict(arrays)
         if reported >= 0:
-            arrays.update({RESUME_PREFIX + k: v for k, v in stage.states[swarm].arrays.items()})
+            arrays.update({RESUME_PREFIX + k: stage.states[swarm].arrays[k] for k in STATE_FIELDS})
         message = Message(MessageType.STAGE, run=self.run_id, frame=stage.plan.frame, stage=stage.plan.stage,
                           arrays=arrays, meta={"plan": meta, "swarms": [swarm], "resume_iteration": reported,
-                                               "stream": stage.barrier.streaming})
+                                               "stream": stage.barrier.streaming,
+                                               "report_every": self.report_every})
         ok = self.server.send(owner, message)
         if ok and stage.barrier.released > reported >= 0:
             ok = self.server.send(owner, protocol.step(self.run_id, stage.plan.frame, stage.plan.stage,
@@ -455,25 +488,36 @@ class DistributedRunner:
         if s is None or not 0 <= s < plan.n_subswarms or self.owners.get(s) != identity:
             self.server.drop("sender", identity, f"report of sub-swarm {s}, which it does not own")
             return
-        if not stage.barrier.expects(s, t):
-            self.server.drop("stale", identity, f"report of sub-swarm {s} iteration {t}, expected "
-                                                f"{stage.barrier.reported[s] + 1}")
+        trail_costs, trail_positions = message.arrays[TRAIL_COSTS], message.arrays[TRAIL_POSITIONS]
+        covered = trail_costs.shape[0]
+        if covered < 1 or trail_positions.shape[0] != covered:
+            self.server.drop("schema", identity, f"report with a trail of {covered} costs and "
+                                                 f"{trail_positions.shape[0]} positions")
             return
-        if message.meta["n_evals"] != plan.subswarm_particles:
+        first = t - covered + 1
+        if not stage.barrier.expects(s, first, t):
+            self.server.drop("stale", identity, f"report of sub-swarm {s} iterations {first}..{t}, expected "
+                                                f"{stage.barrier.reported[s] + 1}..{stage.barrier.released}")
+            return
+        if message.meta["n_evals"] != covered * plan.subswarm_particles:
             self.server.drop("schema", identity, f"report with n_evals {message.meta['n_evals']}, "
-                                                 f"expected {plan.subswarm_particles}")
+                                                 f"expected {covered * plan.subswarm_particles}")
             return
         costs = message.arrays["pbest_costs"]
-        if not costs.min() > -np.inf:  # one reduction: a NaN (min is NaN) or a -inf fails it
-            self.server.drop("schema", identity, "report with NaN or -inf pbest costs")
+        # one reduction each: a NaN (min is NaN) or a -inf fails it
+        if not costs.min() > -np.inf or not trail_costs.min() > -np.inf:
+            self.server.drop("schema", identity, "report with NaN or -inf costs")
+            return
+        if trail_costs[-1] != costs[int(costs.argmin())]:
+            self.server.drop("schema", identity, "report whose trail does not end at its state's best")
             return
         self.pool.registry.seen(identity, now)
         eval_s = message.meta.get("eval_s")
         if isinstance(eval_s, float) and 0 <= eval_s < 1e6:
             self.stats.worker_eval_s += eval_s
-        stage.keep(s, _Reported(message.arrays, t))
-        stage.barrier.record(s, t)
-        stage.evaluations += plan.subswarm_particles
+        stage.keep(s, _Reported(message.arrays, t), [_Best(float(c), p) for c, p in zip(trail_costs, trail_positions)])
+        stage.barrier.record(s, first, t)
+        stage.evaluations += covered * plan.subswarm_particles
 
     def _master_iteration(self, stage: _Stage, t: int) -> None:
         started = time.perf_counter()

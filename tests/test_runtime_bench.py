@@ -24,7 +24,9 @@ def test_bench_frame_json_tiny():
                                                 "--iterations", "3"], catch_exceptions=False)
     figures = json.loads(result.output)
     for key in ("frame_s_inprocess", "frame_s_local3", "speedup_local3", "worker_rss_mb",
-                "frame_eval_s_local3", "frame_barrier_wait_s_local3", "frame_master_work_s_local3"):
+                "frame_eval_s_local3", "frame_master_work_s_local3"):
         assert figures[key] > 0, key
+    # a master that always has a report or its own step to work on never waits
+    assert figures["frame_barrier_wait_s_local3"] >= 0
     assert figures["poses_identical"] == 1
     assert 20 < figures["worker_rss_mb"] < 1000

@@ -41,7 +41,8 @@ def _header(**fields) -> bytes:
 def _report(run, frame=0, stage=0, iteration=1, swarm=0, n=5, d=6, dtype="<f8", shapes=None, nan=False,
             n_evals=5, version=1, cut=0, extra_meta=None):
     """A report-like multipart, optionally wrong in one way."""
-    shapes = shapes or {"positions": (n, d), "velocities": (n, d), "pbest_positions": (n, d), "pbest_costs": (n,)}
+    shapes = shapes or {"positions": (n, d), "velocities": (n, d), "pbest_positions": (n, d), "pbest_costs": (n,),
+                        "trail_costs": (1,), "trail_positions": (1, d)}
     arrays, buffers = [], []
     for name, shape in shapes.items():
         a = np.zeros(shape, dtype=np.dtype(dtype) if dtype not in ("|O", ">f8", "<U4") else np.float64)

@@ -81,3 +81,28 @@ def test_initialisation_does_not_pick_the_flipped_heading_on_a_jog(jog_capture, 
     true_yaw = read_poses_csv(jog_capture / "gt" / "poses.csv")[3][0, yaw]
     turn = (records[0].pose[yaw] - true_yaw + np.pi) % (2 * np.pi) - np.pi
     assert abs(turn) < np.pi / 2, turn
+
+
+def test_first_frames_locate_a_subject_who_starts_at_the_side_of_the_room(tmp_path):
+    # A 100-frame jog starts about 1.5 m from the middle of the room: the calibration's default
+    # box (below the point nearest all optical axes) cut off the legs in two views (recall 0.62
+    # and 0.59 measured) and every initialisation on that capture failed (130-330 mm).
+    import cv2
+
+    from hmcpso_dist.body import BodyModel, layout_by_name
+    from hmcpso_dist.trackers.loop import FrameSource
+
+    path = make_capture(tmp_path / "capture", motion="jog", n_frames=100, seed=101, size=SIZE)
+    with Capture.open(path) as capture:
+        model = BodyModel(height=capture.subject_height, layout=layout_by_name(capture.model_name))
+        source = FrameSource(capture, model, "bis_e")
+        located = source.prepare(0).silhouettes
+        source.builder.set_volume(source.default_volume)
+        default = source.builder.build(0, capture.frame(0)).silhouettes
+    stems = sorted(d.name for d in (path / "gt" / "masks").iterdir())
+    truth = [cv2.imread(str(path / "gt" / "masks" / stem / "000000.png"), cv2.IMREAD_GRAYSCALE) > 0
+             for stem in stems]
+    recall_located = [float((s[m] > 0).mean()) for s, m in zip(located, truth)]
+    recall_default = [float((s[m] > 0).mean()) for s, m in zip(default, truth)]
+    assert min(recall_default) < 0.75, recall_default  # the case this test is about
+    assert min(recall_located) > 0.8, recall_located  # measured 0.87-0.98

@@ -14,9 +14,13 @@ answers, in one thread:
   (full state, best cost, evaluation count);
 * streaming: a ``stage`` whose meta says ``stream: true`` releases all its
   iterations at once (see :mod:`master.runner`): the worker runs them back to
-  back, iteration by iteration over its sub-swarms, and sends ``report t`` for
-  every ``t`` without waiting for a ``step`` (a sub-swarm's update reads only
-  its own state within a stage, so the numbers are the same);
+  back, iteration by iteration over its sub-swarms, without waiting for a
+  ``step`` (a sub-swarm's update reads only its own state within a stage, so
+  the numbers are the same). It reports every ``report_every`` iterations (the
+  stage's meta, default 1) and at the stage's last iteration: the full state
+  after the last iteration covered plus the *trail*, the sub-swarm's best
+  cost ``(m,)`` and position ``(m, d)`` after each of the ``m`` iterations
+  covered, which is all the master's step (eq 3-5) reads of them;
 * ``reject`` / ``bye``: it prints why and exits.
 
 Liveness is libzmq's: the DEALER runs ZMTP heartbeats (``ZMQ_HEARTBEAT_*``),
@@ -46,7 +50,7 @@ from zmq.utils.monitor import recv_monitor_message
 
 from hmcpso_dist import protocol
 from hmcpso_dist.errors import HmcpsoError
-from hmcpso_dist.protocol import ArraySpec, Expectations, Message, MessageType
+from hmcpso_dist.protocol import TRAIL_COSTS, TRAIL_POSITIONS, ArraySpec, Expectations, Message, MessageType
 from hmcpso_dist.swarm import STATE_FIELDS, SwarmState
 from hmcpso_dist.trackers.stages import StagePlan, advance_subswarm, init_state, stage_fitness
 
@@ -426,21 +430,32 @@ class Worker:
                 self.states[s] = (0, state)
                 self._report(s, 0, state, n)
         if meta.get("stream") is True:
-            self._stream(swarms)
+            every = meta.get("report_every", 1)
+            if type(every) is not int or not 1 <= every <= plan.iterations:
+                raise ValueError(f"report_every {every!r} outside 1..{plan.iterations}")
+            self._stream(swarms, every)
 
-    def _stream(self, swarms: list[int]) -> None:
-        """Run ``swarms`` to the end of the stage, reporting every iteration (streaming)."""
+    def _stream(self, swarms: list[int], every: int) -> None:
+        """Run ``swarms`` to the end of the stage, reporting every ``every`` iterations and at
+        the last (streaming)."""
         plan = self.plan
+        last = plan.iterations - 1
+        trails: dict[int, list] = {s: [] for s in swarms}
+        self.eval_s = 0.0
         for t in range(1, plan.iterations):
             for s in swarms:
                 done, state = self.states[s]
                 if done != t - 1:
                     continue  # a resumed sub-swarm further along
                 self._maybe_die(t)
-                self.eval_s = 0.0
                 state, n = advance_subswarm(plan, s, t, state, self.run_info.seed, self.stage_fitness)
                 self.states[s] = (t, state)
-                self._report(s, t, state, n)
+                trail = trails[s]
+                trail.append((state.best_cost, state.best_position))
+                if len(trail) == every or t == last:
+                    self._report(s, t, state, n * len(trail), trail)
+                    trails[s] = []
+                    self.eval_s = 0.0
 
     def _on_step(self, message: Message) -> None:
         t = message.iteration
@@ -460,10 +475,15 @@ class Worker:
             self.states[s] = (t, state)
             self._report(s, t, state, n)
 
-    def _report(self, swarm: int, t: int, state: SwarmState, n: int) -> None:
-        """Send the full state after iteration ``t``; ``eval_s``: the fitness seconds it took."""
+    def _report(self, swarm: int, t: int, state: SwarmState, n: int, trail: list | None = None) -> None:
+        """Send the full state after iteration ``t`` and the trail of ``(best cost, best position)``
+        of the iterations it covers (default: ``t`` alone); ``eval_s``: the fitness seconds they took."""
         plan = self.plan
-        frames = protocol.encode(protocol.report(self.run_info.id, plan.frame, plan.stage, t, swarm, state.pack(),
+        trail = trail or [(state.best_cost, state.best_position)]
+        arrays = state.pack()
+        arrays[TRAIL_COSTS] = np.array([cost for cost, _ in trail], dtype=np.float64)
+        arrays[TRAIL_POSITIONS] = np.array([position for _, position in trail], dtype=np.float64)
+        frames = protocol.encode(protocol.report(self.run_info.id, plan.frame, plan.stage, t, swarm, arrays,
                                                  state.best_cost, n, meta={"eval_s": self.eval_s}))
         self._send(frames)
 

@@ -67,10 +67,16 @@ class FrameSource:
     """Builds each frame's maps and fitness from a capture (in order, on demand).
 
     The capture volume that bounds the silhouettes (maps.py) follows the
-    subject: frame ``k``'s box stands around the tracked root of frame ``k - 2``
-    (the calibration's default box before that). Two frames back, not one,
-    because the distributed master builds frame ``k + 1``'s maps while frame
-    ``k`` is searched; with this rule both runtimes build identical maps.
+    subject: frame ``k``'s box stands around the tracked root of frame ``k - 2``.
+    Two frames back, not one, because the distributed master builds frame
+    ``k + 1``'s maps while frame ``k`` is searched; with this rule both
+    runtimes build identical maps. A frame without a tracked root two frames
+    back (the first two) *locates* the subject first: silhouettes inside a box
+    ``LOCATE_SCALE`` times as wide as the calibration's default one, the ray
+    centroid of those (as the initialisation's truncated pose), and the
+    default-sized box around that. The default box alone (below the point
+    nearest all optical axes) cut off the legs of a subject who starts a walk
+    or jog at the side of the room, and the initialisation then failed.
 
     Parameters
     ----------
@@ -82,6 +88,8 @@ class FrameSource:
 
     #: How many frames back the volume's centre comes from.
     VOLUME_LAG = 2
+    #: Horizontal size of the box that locates the subject, relative to the default box.
+    LOCATE_SCALE = 2.0
 
     def __init__(self, capture: Capture, model: BodyModel, fitness_kind: str):
         from hmcpso_dist.maps import MapBuilder  # OpenCV-heavy: imported when a run starts
@@ -98,21 +106,28 @@ class FrameSource:
         """Record a finished frame's pose (its root centres later frames' capture volume)."""
         self._roots[frame] = np.asarray(pose[:3], dtype=np.float64).copy()
 
-    def volume_for(self, frame: int):
-        """The capture volume of ``frame``'s maps."""
+    def volume_for(self, frame: int, images=None):
+        """The capture volume of ``frame``'s maps (``images``: the frame's, to locate the
+        subject when no tracked root two frames back is known; read when not given)."""
         from hmcpso_dist.imaging.volume import CaptureVolume
 
+        half = self.default_volume.half_extents
         root = self._roots.get(frame - self.VOLUME_LAG)
-        if root is None:
-            return self.default_volume
-        return CaptureVolume.around(root, self.default_volume.half_extents)
+        if root is not None:
+            return CaptureVolume.around(root, half)
+        wide = (half[0] * self.LOCATE_SCALE, half[1] * self.LOCATE_SCALE, half[2])
+        self.builder.set_volume(CaptureVolume.around(self.default_volume.centre, wide))
+        maps = self.builder.build(frame, self.capture.frame(frame) if images is None else images)
+        located = truncated_pose(self.model, self.capture.cameras, maps.silhouettes)
+        return CaptureVolume.around(located[:3], half)
 
     def prepare(self, frame: int) -> PreparedFrame:
         from hmcpso_dist.fitness import Fitness
 
         started = time.perf_counter()
-        self.builder.set_volume(self.volume_for(frame))
-        maps = self.builder.build(frame, self.capture.frame(frame))
+        images = self.capture.frame(frame)
+        self.builder.set_volume(self.volume_for(frame, images))
+        maps = self.builder.build(frame, images)
         fitness = Fitness(self.model, self.capture.cameras, maps, kind=self.fitness_kind)
         return PreparedFrame(frame, maps, fitness, maps.silhouettes, time.perf_counter() - started)
 

@@ -41,8 +41,13 @@ class TrackerConfig:
         (m, rad), intersected with the joint limits. Not in [P]: with
         ``omega_max = 2`` and ``vmax`` at half the joint range, particles would
         otherwise fly across the whole range; the window bounds the flight to
-        what a body can do in one frame (about 2.5 m/s and 15 rad/s at 60 Hz,
-        with margin) and also sets ``vmax``.
+        what a body can do in one frame (about 7 m/s and 18 rad/s at 60 Hz)
+        and also sets ``vmax``. Angle window 0.3 rad, measured on the paper
+        experiment's 656x490 captures started from the true pose (30 frames,
+        tracker seeds 0 and 1, mean over walk / jog / balance): 0.5 rad gave
+        16.8 mm, 0.3 gave 14.8, 0.2 gave 14.5, 0.15 gave 15.2; wider start
+        spreads (sigma 0.03-0.1 rad) gave 15.2-18.7. 0.3 keeps room for faster
+        motion than these captures hold.
     init_yaws : int
         Heading hypotheses scanned on the first frame (automatic initialisation,
         :func:`~hmcpso_dist.trackers.schedules.initialisation`), each a root-only stage.
@@ -130,7 +135,7 @@ class TrackerConfig:
     sigma_angle: float = 0.010
     sigma_root_translation: float = 0.030
     window_translation: float = 0.12
-    window_angle: float = 0.5
+    window_angle: float = 0.3
     init_yaws: int = 8
     init_keep: int = 2
     init_mirror: bool = True

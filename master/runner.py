@@ -20,11 +20,19 @@ from its results): the ``stage`` message says ``stream: true`` and releases
 every iteration of the stage at once (:class:`master.barrier.StageBarrier`
 with ``streaming=True``). Within a stage a sub-swarm's update ``t + 1`` uses
 only its own state (eq 1-2), so each worker runs its iterations back to back
-and streams ``report t`` for every ``t`` without waiting for a ``step``; the
-master still takes every report of every iteration in order, computes its
-own iteration ``t`` as soon as all sub-swarms reported ``t``, and keeps the
-latest reported state of each for a take-over. No ``step`` message is sent
-in a stage (only after a take-over, for a worker that may not stream).
+and reports without waiting for a ``step``. A report covers the iterations
+since the worker's last one (``report_every`` of them, default
+:data:`DEFAULT_REPORT_EVERY`; the stage's last iteration always ends one): the
+full state after the last, plus the *trail* of the sub-swarm's best cost and
+position after each iteration covered, which is all the master's eq 3-5 read
+of a sub-swarm. The master takes the reports in order, computes its own
+iteration ``t`` as soon as every sub-swarm's trail reaches ``t``, and keeps
+the latest full state of each for a take-over (which then recomputes at most
+``report_every`` iterations: the same numbers, since an iteration is a pure
+function of its state and ids). Fewer, larger messages: one report every five
+iterations instead of every one cut a frame's reports from 540 to 126 at the
+paper's sizes. No ``step`` message is sent in a stage (only after a
+take-over, for a worker that may not stream).
 
 Failures (DESIGN.md): every report carries the full sub-swarm state, and the
 master keeps the latest one. When a worker is lost (its connection closed or

@@ -103,6 +103,31 @@ def test_barrier_releases_next_iteration_before_the_master_computes_this_one():
     assert b.done and not b.can_release()
 
 
+def test_streaming_barrier_takes_reports_covering_several_iterations():
+    b = StageBarrier(n_subswarms=2, iterations=8, has_master=True, streaming=True)
+    assert b.released == 7
+    b.master_computed(0)
+    b.record(0, 0)
+    b.record(1, 0)
+    assert b.expects(0, 1, 5) and not b.expects(0, 2, 5) and not b.expects(0, 1, 8) and not b.expects(0, 3, 2)
+    b.record(0, 1, 5)
+    assert b.reported == [5, 0] and b.master_due() is None  # sub-swarm 1 has not reported 1 yet
+    b.record(1, 1, 2)
+    assert b.master_due() == 1
+    b.master_computed(1)
+    assert b.master_due() == 2
+    b.master_computed(2)
+    assert b.master_due() is None
+    with pytest.raises(ValueError):
+        b.record(1, 4, 7)  # 3 skipped
+    b.record(1, 3, 7)
+    b.record(0, 6, 7)
+    for t in range(3, 8):
+        assert b.master_due() == t
+        b.master_computed(t)
+    assert b.done
+
+
 def test_barrier_without_master_is_done_when_the_subswarms_are():
     b = StageBarrier(1, 2, has_master=False)
     assert b.master_due() is None

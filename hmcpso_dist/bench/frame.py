@@ -10,8 +10,8 @@ invocation on this machine:
   separate program: this package never imports the runtime).
 
 The time per frame is taken from the journal, whose records are written as
-frames finish: the mean interval between the first frame's record and the
-last's, so it covers everything a frame costs (maps, search, journal) and
+frames finish: the median interval between consecutive records after the
+first frame's, so it covers everything a frame costs (maps, search, journal) and
 leaves out the first frame's automatic initialisation. The distributed run's
 split of a frame's time (evaluation, barrier wait, master work) comes from its
 run.json; the workers' resident memory is sampled from ``/proc/PID/status``
@@ -39,11 +39,17 @@ from hmcpso_dist.bench.report import emit
 
 
 def _frame_interval(out: Path) -> float:
-    """Mean seconds between consecutive journal records after the first (frame 0's initialisation)."""
+    """Median seconds between consecutive journal records after the first (frame 0's initialisation).
+
+    The median, not the mean: on this shared virtual machine single frames now
+    and then take 2-3 times as long (0.12 s typical, 0.2-0.45 s spikes, the
+    same frame search repeated in one process), and a mean over a few frames
+    follows the spikes, not the code.
+    """
     stamps = sorted(p.stat().st_mtime_ns for p in (out / "journal").glob("frame_*.json"))
     if len(stamps) < 2:
         raise click.ClickException(f"{out}: fewer than two frames journaled")
-    return (stamps[-1] - stamps[0]) / (len(stamps) - 1) / 1e9
+    return statistics.median(b - a for a, b in zip(stamps, stamps[1:])) / 1e9
 
 
 def _cpu_s(pid: int) -> float:
@@ -81,11 +87,13 @@ def run_in_process(capture: Path, out: Path, seed: int, iterations: int) -> tupl
 
 
 def run_distributed(capture: Path, out: Path, seed: int, iterations: int,
-                    local: int) -> tuple[float, float, float, dict]:
+                    local: int, report_every: int | None = None) -> tuple[float, float, float, dict]:
     """``(frame_s, CPU s per frame of the master and workers together, peak worker RSS MB, run.json)``
     of ``hmcpso-master --local N``."""
     args = [sys.executable, "-m", "master.cli", str(capture), "--out", str(out), "--force", "--local", str(local),
             "--bind", "tcp://127.0.0.1:0", "--seed", str(seed), "--iterations", str(iterations)]
+    if report_every is not None:
+        args += ["--report-every", str(report_every)]
     process = subprocess.Popen(args, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, stdin=subprocess.DEVNULL,
                                text=True, errors="replace")
     pids: list[int] = []
@@ -140,7 +148,9 @@ def run_distributed(capture: Path, out: Path, seed: int, iterations: int,
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--capture", "capture_path", type=click.Path(file_okay=False, exists=True), default=None,
               help="Use this capture instead of making a synthetic one.")
-def command(as_json, n_frames, cameras, size, iterations, local, seed, capture_path):
+@click.option("--report-every", type=click.IntRange(min=1), default=None, metavar="N",
+              help="Passed to hmcpso-master: iterations a worker runs between two reports [its default].")
+def command(as_json, n_frames, cameras, size, iterations, local, seed, capture_path, report_every):
     """Time per frame in one process and with --local N workers, side by side; worker memory."""
     try:
         width, height = (int(v) for v in size.lower().split("x"))
@@ -156,7 +166,8 @@ def command(as_json, n_frames, cameras, size, iterations, local, seed, capture_p
         else:
             capture = Path(capture_path)
         inprocess, cpu_inprocess = run_in_process(capture, tmp / "inprocess", seed, iterations)
-        distributed, cpu_local, rss, info = run_distributed(capture, tmp / "local", seed, iterations, local)
+        distributed, cpu_local, rss, info = run_distributed(capture, tmp / "local", seed, iterations, local,
+                                                            report_every)
         same = (tmp / "inprocess" / "poses.csv").read_bytes() == (tmp / "local" / "poses.csv").read_bytes()
     per_frame = info.get("distributed", {}).get("timing_per_frame", [])[1:]  # frame 0 is the initialisation
     figures = {

@@ -114,7 +114,13 @@ class TrackerConfig:
     lost_factor, lost_min_cost : float
         A frame whose best cost exceeds ``lost_factor`` times the median of the
         recent costs (and ``lost_min_cost``) counts as lost and is searched again
-        with the initialisation schedule around the current root.
+        with the initialisation schedule around the current root. Factor 1.5,
+        measured on the paper experiment's captures (656x490, 100 frames): over
+        its 180 runs without injection, no frame's cost exceeded 1.27 times
+        that median. The injected wrong pose raised it 1.94x (walk), 1.80x
+        (jog) and 1.30x (balance). With 2.0 the walk never recovered (126 mm
+        mean); with 1.5 walk and jog recover at once (0 and 1 frames) and
+        balance, below the factor, recovers on its own in 21 frames.
     lost_history : int
         Frames in that median.
     apf_particles, apf_layers, apf_alpha : int, int, float
@@ -154,7 +160,7 @@ class TrackerConfig:
     init_refine_sigma_angle: float = 0.10
     init_refine_window_translation: float = 0.20
     init_refine_window_angle: float = 0.6
-    lost_factor: float = 2.0
+    lost_factor: float = 1.5
     lost_min_cost: float = 0.35
     lost_history: int = 15
     apf_particles: int = 600

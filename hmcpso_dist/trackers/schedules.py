@@ -373,32 +373,32 @@ def initialisation_round(config: TrackerConfig, layout: BodyLayout, frame: int, 
                 add(f"yaw{j}m", mirrored)
     if config.init_passes == 0:
         best_cost, _, best_pose = scanned[0]
-    else:
-        pool = [(math.inf, n, label, pose) for n, (label, pose) in enumerate(hypotheses)]
-        for r in range(config.init_passes):
-            if r > 0:
-                pool = _survivors(pool, config.init_survivors, yaw_index)
-            results = []
-            for _, n, label, pose in pool:
-                pose, cost = yield from _initialisation_pass(
-                    config, layout, frame, pose, stage_ids, tally, f"{prefix}/{label}/pass{r}/",
-                    sigma_t=config.init_sigma_translation, sigma_a=config.init_sigma_angle,
-                    window_t=config.init_window_translation, window_a=config.init_window_angle,
-                    templates=r == 0, restrict=True, yaw_window=math.pi / config.init_yaws)
-                results.append((cost, n, label, pose))
-            pool = results
-        pool = _survivors(pool, config.init_survivors, yaw_index)
-        for p in range(config.init_refine_passes):
-            results = []
-            for _, n, label, pose in pool:
-                pose, cost = yield from _initialisation_pass(
-                    config, layout, frame, pose, stage_ids, tally, f"{prefix}/{label}/refine{p}/",
-                    sigma_t=config.init_refine_sigma_translation, sigma_a=config.init_refine_sigma_angle,
-                    window_t=config.init_refine_window_translation, window_a=config.init_refine_window_angle,
-                    templates=False, restrict=False)
-                results.append((cost, n, label, pose))
-            pool = results
-        best_cost, _, _, best_pose = min(pool, key=lambda item: (item[0], item[1]))
+        return best_pose, best_cost
+
+    def each_hypothesis(pool, name, **settings):
+        """One :func:`_initialisation_pass` per ``(cost, order, label, pose)`` of ``pool``."""
+        results = []
+        for _, n, label, pose in pool:
+            pose, cost = yield from _initialisation_pass(config, layout, frame, pose, stage_ids, tally,
+                                                         f"{prefix}/{label}/{name}/", **settings)
+            results.append((cost, n, label, pose))
+        return results
+
+    wide = dict(sigma_t=config.init_sigma_translation, sigma_a=config.init_sigma_angle,
+                window_t=config.init_window_translation, window_a=config.init_window_angle,
+                restrict=True, yaw_window=math.pi / config.init_yaws)
+    narrow = dict(sigma_t=config.init_refine_sigma_translation, sigma_a=config.init_refine_sigma_angle,
+                  window_t=config.init_refine_window_translation, window_a=config.init_refine_window_angle,
+                  templates=False, restrict=False)
+    pool = [(math.inf, n, label, pose) for n, (label, pose) in enumerate(hypotheses)]
+    for r in range(config.init_passes):
+        if r > 0:
+            pool = _survivors(pool, config.init_survivors, yaw_index)
+        pool = yield from each_hypothesis(pool, f"pass{r}", templates=r == 0, **wide)
+    pool = _survivors(pool, config.init_survivors, yaw_index)
+    for p in range(config.init_refine_passes):
+        pool = yield from each_hypothesis(pool, f"refine{p}", **narrow)
+    best_cost, _, _, best_pose = min(pool, key=lambda item: (item[0], item[1]))
     return best_pose, best_cost
 
 

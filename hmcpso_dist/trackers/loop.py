@@ -106,9 +106,9 @@ class FrameSource:
         """Record a finished frame's pose (its root centres later frames' capture volume)."""
         self._roots[frame] = np.asarray(pose[:3], dtype=np.float64).copy()
 
-    def volume_for(self, frame: int, images=None):
+    def volume_for(self, frame: int, images):
         """The capture volume of ``frame``'s maps (``images``: the frame's, to locate the
-        subject when no tracked root two frames back is known; read when not given)."""
+        subject when no tracked root two frames back is known)."""
         from hmcpso_dist.imaging.volume import CaptureVolume
 
         half = self.default_volume.half_extents
@@ -117,7 +117,7 @@ class FrameSource:
             return CaptureVolume.around(root, half)
         wide = (half[0] * self.LOCATE_SCALE, half[1] * self.LOCATE_SCALE, half[2])
         self.builder.set_volume(CaptureVolume.around(self.default_volume.centre, wide))
-        maps = self.builder.build(frame, self.capture.frame(frame) if images is None else images)
+        maps = self.builder.build(frame, images)
         located = truncated_pose(self.model, self.capture.cameras, maps.silhouettes)
         return CaptureVolume.around(located[:3], half)
 

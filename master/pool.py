@@ -131,10 +131,7 @@ class WorkerPool:
         if mtype == MessageType.REPORT:
             self.on_report(info, message, now)
             return
-        try:
-            protocol.validate(message, self.expectations)
-        except protocol.ProtocolError as exc:
-            self.server.drop(exc.kind, identity, exc.detail)
+        if not self.server.accepts(message, self.expectations, identity):
             return
         self.registry.seen(identity, now)
         if mtype == MessageType.BYE:
@@ -143,10 +140,7 @@ class WorkerPool:
 
     def _hello(self, incoming: Incoming, now: float) -> None:
         identity, message = incoming.identity, incoming.message
-        try:
-            protocol.validate(message, self.expectations)
-        except protocol.ProtocolError as exc:
-            self.server.drop(exc.kind, identity, exc.detail)
+        if not self.server.accepts(message, self.expectations, identity):
             return
         name, versions = message.meta["name"], message.meta["versions"]
         if not 0 < len(name) <= MAX_NAME or not name.isprintable():

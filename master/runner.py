@@ -486,10 +486,7 @@ class DistributedRunner:
             self.server.drop("stale", identity, f"report of frame {message.frame} stage {message.stage} "
                                                 "outside a stage")
             return
-        try:
-            protocol.validate(message, stage.expectations)
-        except protocol.ProtocolError as exc:
-            self.server.drop(exc.kind, identity, exc.detail)
+        if not self.server.accepts(message, stage.expectations, identity):
             return
         s, t = message.swarm, message.iteration
         plan = stage.plan

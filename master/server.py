@@ -241,6 +241,16 @@ class MasterServer:
             log.warning("dropped a message (%s) from %s: %s%s", kind, who, detail,
                         "; further drops of this kind are only counted" if n == LOG_DROPS else "")
 
+    def accepts(self, message, expectations, identity: bytes | None) -> bool:
+        """Whether ``message`` passes :func:`protocol.validate` against ``expectations``;
+        when not, it is counted and logged by kind as dropped (:meth:`drop`)."""
+        try:
+            protocol.validate(message, expectations)
+        except protocol.ProtocolError as exc:
+            self.drop(exc.kind, identity, exc.detail)
+            return False
+        return True
+
     def drop_summary(self) -> dict[str, int]:
         """Dropped messages by kind (only kinds seen)."""
         return {k: int(v) for k, v in sorted(self.drops.items()) if v}

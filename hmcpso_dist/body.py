@@ -131,6 +131,7 @@ __all__ = [
     "hierarchy_stages",
     "soft_parent_dims",
     "Kinematics",
+    "KinematicTables",
     "BodyModel",
 ]
 
@@ -483,8 +484,8 @@ _RADII = {
 }
 # Extra keys a segment override may carry besides "length" and "radii".
 _EXTRA_KEYS = {
-    "pelvis": ("hip_width", "hip_drop"),
-    "torso": ("shoulder_width", "shoulder_drop"),
+    "pelvis": ("hip_width", "hip_drop", "hip_forward"),
+    "torso": ("shoulder_width", "shoulder_drop", "shoulder_forward"),
     "l_foot": ("ankle_height",),
     "r_foot": ("ankle_height",),
 }
@@ -527,9 +528,95 @@ def _positive(value, where: str, allow_zero: bool = False) -> float:
     return v
 
 
+def _signed(value, where: str, bound: float = 0.3) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise HmcpsoError(f"{where}: must be a number (m)") from None
+    if not math.isfinite(v) or abs(v) > bound:
+        raise HmcpsoError(f"{where}: must be an offset within +-{bound} m, got {value!r}")
+    return v
+
+
 # ---------------------------------------------------------------------------
 # Kinematics
 # ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class KinematicTables:
+    """One body's kinematic tree and penetration chains as plain read-only arrays.
+
+    This is the contract between :class:`BodyModel` and every other evaluator
+    of the body (the compiled fitness kernel, :mod:`hmcpso_dist.likelihood`):
+    :meth:`BodyModel.forward` and :meth:`BodyModel.penetrates` compute from
+    these arrays and nothing else, and the kernel receives them as they are
+    (``args()``), so a body that changes per run (shape calibration,
+    docs/body.md) is one new table, never a private attribute read from
+    outside.
+
+    Forward kinematics (§1, A10): joint ``j``'s local rotation is ``Rz(z)
+    Rx(x) Ry(y)`` with slot angles ``pose[slot_dof[j, k]] * slot_sign[j, k]``
+    for ``k`` = z, x, y (0 where ``slot_dof`` is -1); its local offset is
+    ``offsets[j]`` (parent frame, m); joints are listed parents first
+    (``parent[0] = -1``, the root, whose translation is ``pose[trans_dof]``).
+    Part ``p`` hangs off joint ``part_joint[p]`` with frame ``part_frame[p]``
+    (columns a, b, axis) and length ``part_length[p]``.
+
+    Inter-penetration (§1 [PB] Valid()): chain ``i`` is part ``chain_parts[i]``
+    with spheres at ``start + chain_t[i] (end - start)``; pair ``q`` penetrates
+    when a sphere of chain ``pair_a[q]`` and one of ``pair_b[q]`` are closer
+    than ``sqrt(pair_reach2[q])``.
+
+    Attributes
+    ----------
+    slot_dof : (n_joints, 3) int64
+    slot_sign : (n_joints, 3) float64
+    offsets : (n_joints, 3) float64
+    parent : (n_joints,) int64
+    trans_dof : (3,) int64
+    part_joint : (n_parts,) int64
+    part_frame : (n_parts, 3, 3) float64
+    part_length : (n_parts,) float64
+    chain_parts : (n_chains,) int64
+    chain_t : (n_chains, k) float64
+    pair_a, pair_b : (n_pairs,) int64
+    pair_reach2 : (n_pairs, k, k) float64
+    """
+
+    slot_dof: np.ndarray
+    slot_sign: np.ndarray
+    offsets: np.ndarray
+    parent: np.ndarray
+    trans_dof: np.ndarray
+    part_joint: np.ndarray
+    part_frame: np.ndarray
+    part_length: np.ndarray
+    chain_parts: np.ndarray
+    chain_t: np.ndarray
+    pair_a: np.ndarray
+    pair_b: np.ndarray
+    pair_reach2: np.ndarray
+
+    def __post_init__(self):
+        dtypes = {"slot_dof": np.int64, "parent": np.int64, "trans_dof": np.int64, "part_joint": np.int64,
+                  "chain_parts": np.int64, "pair_a": np.int64, "pair_b": np.int64}
+        for name in self.__dataclass_fields__:
+            array = np.ascontiguousarray(np.array(getattr(self, name), dtype=dtypes.get(name, np.float64)))
+            array.setflags(write=False)
+            object.__setattr__(self, name, array)
+        n_j, n_p = self.parent.shape[0], self.part_joint.shape[0]
+        if (self.slot_dof.shape != (n_j, 3) or self.offsets.shape != (n_j, 3) or self.part_frame.shape != (n_p, 3, 3)
+                or self.part_length.shape != (n_p,) or self.pair_reach2.ndim != 3):
+            raise ValueError("kinematic tables of inconsistent shapes")
+        if self.parent[0] != -1 or np.any(self.parent[1:] < 0) or np.any(self.parent[1:] >= np.arange(1, n_j)):
+            raise ValueError("kinematic tables: joint 0 must be the root and every parent precede its children")
+
+    def args(self) -> tuple:
+        """The arrays in the order the compiled kernel takes them."""
+        return (self.slot_dof, self.slot_sign, self.offsets, self.parent, self.trans_dof, self.part_joint,
+                self.part_frame, self.part_length, self.chain_parts, self.chain_t, self.pair_a, self.pair_b,
+                self.pair_reach2)
 
 
 @dataclass
@@ -632,6 +719,10 @@ class BodyModel:
         self.hip_drop = _HIP_DROP_FRACTION * h
         self.shoulder_width = _SHOULDER_WIDTH_FRACTION * h
         self.shoulder_drop = _SHOULDER_DROP_FRACTION * h
+        # Where the joints sit in the flesh front to back: 0 puts the hip and
+        # shoulder centres on the axes of the pelvis and torso cones.
+        self.hip_forward = 0.0
+        self.shoulder_forward = 0.0
         ankle = {"l_foot": _ANKLE_HEIGHT_FRACTION * h, "r_foot": _ANKLE_HEIGHT_FRACTION * h}
         if not isinstance(overrides, Mapping):
             raise HmcpsoError("segment_overrides must map part names to {length, radii}")
@@ -651,6 +742,8 @@ class BodyModel:
                     radii[PART_NAMES.index(part)] = _radii_array(value, f"{where}.radii")
                 elif key == "ankle_height":
                     ankle[part] = _positive(value, f"{where}.{key}")
+                elif key.endswith("_forward"):
+                    setattr(self, key, _signed(value, f"{where}.{key}"))
                 else:
                     setattr(self, key, _positive(value, f"{where}.{key}", allow_zero=key.endswith("drop")))
         self.part_lengths = lengths
@@ -665,52 +758,31 @@ class BodyModel:
     def _build_tables(self) -> None:
         layout = self.layout
         n_j = len(_JOINTS)
-        # Pose -> Euler slots (axis-major: z, x, y, then joint) as one signed selection
-        # matrix; a slot whose DOF the layout lacks stays 0 (identity rotation).
-        select = np.zeros((layout.n_dof, 3 * n_j))
-        for j, (_, _, slots, y_sign) in enumerate(_JOINTS):
-            for k, dof in enumerate(slots):
+        index = {name: j for j, name in enumerate(JOINT_NAMES)}
+        slot_dof = np.full((n_j, 3), -1, dtype=np.int64)
+        slot_sign = np.ones((n_j, 3))
+        parent = np.full(n_j, -1, dtype=np.int64)
+        for j, (_, par, slots, y_sign) in enumerate(_JOINTS):
+            parent[j] = -1 if par is None else index[par]
+            for k, dof in enumerate(slots):  # z, x, y
                 if dof is not None and dof in layout:
-                    select[layout.index(dof), k * n_j + j] = y_sign if k == 2 else 1.0
-        self._select = select
-        trans = layout.indices(("root_tx", "root_ty", "root_tz"))
-        self._trans = slice(trans[0], trans[0] + 3) if trans == tuple(range(trans[0], trans[0] + 3)) else list(trans)
+                    slot_dof[j, k] = layout.index(dof)
+            slot_sign[j, 2] = y_sign
 
         # Joint offsets in the parent's frame (= world displacement at the zero pose).
         L = self._length
         half_hip, half_sh = self.hip_width / 2, self.shoulder_width / 2
+        hip_x, sh_x = self.hip_forward, self.shoulder_forward
         offsets = {
             "pelvis": (0, 0, 0), "torso": (0, 0, 0),
-            "l_hip": (0, half_hip, -self.hip_drop), "r_hip": (0, -half_hip, -self.hip_drop),
+            "l_hip": (hip_x, half_hip, -self.hip_drop), "r_hip": (hip_x, -half_hip, -self.hip_drop),
             "head": (0, 0, L("torso")), "l_clavicle": (0, 0, L("torso")), "r_clavicle": (0, 0, L("torso")),
             "l_knee": (0, 0, -L("l_thigh")), "r_knee": (0, 0, -L("r_thigh")),
-            "l_shoulder": (0, half_sh, -self.shoulder_drop), "r_shoulder": (0, -half_sh, -self.shoulder_drop),
+            "l_shoulder": (sh_x, half_sh, -self.shoulder_drop), "r_shoulder": (sh_x, -half_sh, -self.shoulder_drop),
             "l_ankle": (0, 0, -L("l_calf")), "r_ankle": (0, 0, -L("r_calf")),
             "l_elbow": (0, 0, -L("l_upper_arm")), "r_elbow": (0, 0, -L("r_upper_arm")),
             "l_wrist": (0, 0, -L("l_forearm")), "r_wrist": (0, 0, -L("r_forearm")),
         }  # fmt: skip
-        self._local_template = np.zeros((n_j, 4, 4))
-        self._local_template[:, :3, 3] = [offsets[name] for name in JOINT_NAMES]
-        self._local_template[:, 3, 3] = 1.0
-
-        # Breadth-first levels: (slice of joints, their parents' indices).
-        depth = [0] * n_j
-        for j, (_, parent, _, _) in enumerate(_JOINTS):
-            if parent is not None:
-                depth[j] = depth[_J[parent]] + 1
-        self._levels = []
-        for d in range(1, max(depth) + 1):
-            members = [j for j in range(n_j) if depth[j] == d]
-            assert members == list(range(members[0], members[-1] + 1)), "joints must be breadth-first"
-            parents = np.array([_J[_JOINTS[j][1]] for j in members])
-            self._levels.append((slice(members[0], members[-1] + 1), parents))
-
-        self._part_joint = np.array([_J[_PART_JOINT[p][0]] for p in PART_NAMES])
-        self._part_frame = np.array([_PART_JOINT[p][1] for p in PART_NAMES])
-        self._head_index = PART_NAMES.index("head")
-        self._marker_source = np.array(
-            [n_j if _MARKER_SOURCE[m] == "head_top" else _J[_MARKER_SOURCE[m]] for m in MARKER_NAMES]
-        )
 
         # Inter-penetration sphere chains (§1 [PB] IntersectingCylinders): spheres
         # inscribed in the cone, so a reported overlap is a real one. Radius = the
@@ -728,13 +800,57 @@ class BodyModel:
         # Pad every chain to the longest by repeating its last sphere (a duplicate
         # sphere changes no answer) so that all pairs are tested in one pass.
         k = max(len(t) for t, _ in chains)
-        self._chain_t = np.array([np.pad(t, (0, k - len(t)), mode="edge") for t, _ in chains])
         radius = np.array([np.pad(r, (0, k - len(r)), mode="edge") for _, r in chains])
-        self._chain_parts = np.array(parts)
-        self._pair_a = np.array([parts.index(PART_NAMES.index(a)) for a, _ in PENETRATION_PAIRS])
-        self._pair_b = np.array([parts.index(PART_NAMES.index(b)) for _, b in PENETRATION_PAIRS])
-        self._pair_reach2 = (radius[self._pair_a][:, :, None] + radius[self._pair_b][:, None, :]) ** 2
+        pair_a = np.array([parts.index(PART_NAMES.index(a)) for a, _ in PENETRATION_PAIRS])
+        pair_b = np.array([parts.index(PART_NAMES.index(b)) for _, b in PENETRATION_PAIRS])
+        self.tables = KinematicTables(
+            slot_dof=slot_dof,
+            slot_sign=slot_sign,
+            offsets=np.array([offsets[name] for name in JOINT_NAMES], dtype=np.float64),
+            parent=parent,
+            trans_dof=np.array(layout.indices(("root_tx", "root_ty", "root_tz"))),
+            part_joint=np.array([_J[_PART_JOINT[p][0]] for p in PART_NAMES]),
+            part_frame=np.array([_PART_JOINT[p][1] for p in PART_NAMES]),
+            part_length=self.part_lengths,
+            chain_parts=np.array(parts),
+            chain_t=np.array([np.pad(t, (0, k - len(t)), mode="edge") for t, _ in chains]),
+            pair_a=pair_a,
+            pair_b=pair_b,
+            pair_reach2=(radius[pair_a][:, :, None] + radius[pair_b][:, None, :]) ** 2,
+        )
         self.sphere_counts = {PART_NAMES[i]: len(t) for i, (t, _) in zip(parts, chains)}
+        self._derive_working_arrays()
+
+    def _derive_working_arrays(self) -> None:
+        """The vectorised forms of :attr:`tables` that :meth:`forward` uses (nothing else is read)."""
+        tables = self.tables
+        n_j = tables.parent.shape[0]
+        # Pose -> Euler slots (axis-major: z, x, y, then joint) as one signed selection
+        # matrix; a slot whose DOF the layout lacks stays 0 (identity rotation).
+        select = np.zeros((self.n_dof, 3 * n_j))
+        for j in range(n_j):
+            for k in range(3):
+                if tables.slot_dof[j, k] >= 0:
+                    select[tables.slot_dof[j, k], k * n_j + j] = tables.slot_sign[j, k]
+        self._select = select
+        trans = tuple(int(v) for v in tables.trans_dof)
+        self._trans = slice(trans[0], trans[0] + 3) if trans == tuple(range(trans[0], trans[0] + 3)) else list(trans)
+        self._local_template = np.zeros((n_j, 4, 4))
+        self._local_template[:, :3, 3] = tables.offsets
+        self._local_template[:, 3, 3] = 1.0
+        # Breadth-first levels: (slice of joints, their parents' indices).
+        depth = [0] * n_j
+        for j in range(1, n_j):
+            depth[j] = depth[int(tables.parent[j])] + 1
+        self._levels = []
+        for d in range(1, max(depth) + 1):
+            members = [j for j in range(n_j) if depth[j] == d]
+            assert members == list(range(members[0], members[-1] + 1)), "joints must be breadth-first"
+            self._levels.append((slice(members[0], members[-1] + 1), tables.parent[members]))
+        self._head_index = PART_NAMES.index("head")
+        self._marker_source = np.array(
+            [n_j if _MARKER_SOURCE[m] == "head_top" else _J[_MARKER_SOURCE[m]] for m in MARKER_NAMES]
+        )
 
     # -- poses ------------------------------------------------------------
 
@@ -852,10 +968,10 @@ class BodyModel:
         for members, parents in self._levels:
             g[:, members] = g[:, parents] @ g[:, members]
 
-        gp = g[:, self._part_joint]
-        rotation = gp[:, :, :3, :3] @ self._part_frame
+        gp = g[:, self.tables.part_joint]
+        rotation = gp[:, :, :3, :3] @ self.tables.part_frame
         start = np.ascontiguousarray(gp[:, :, :3, 3])
-        end = start + rotation[:, :, :, 2] * self.part_lengths[:, None]
+        end = start + rotation[:, :, :, 2] * self.tables.part_length[:, None]
         joints = np.ascontiguousarray(g[:, :, :3, 3])
         points = np.concatenate([joints, end[:, self._head_index, None]], axis=1)
         return Kinematics(
@@ -884,8 +1000,9 @@ class BodyModel:
         kin = kinematics if kinematics is not None else self.forward(poses)
         # Coordinate-first layout: three (n, pairs, k, k) differences are much
         # cheaper than a reduction over a trailing axis of length 3.
-        start = kin.part_start[:, self._chain_parts].transpose(2, 0, 1)[..., None]  # (3, n, parts, 1)
-        end = kin.part_end[:, self._chain_parts].transpose(2, 0, 1)[..., None]
-        centres = start + self._chain_t * (end - start)  # (3, n, parts, k)
-        d = centres[:, :, self._pair_a, :, None] - centres[:, :, self._pair_b, None, :]  # (3, n, pairs, k, k)
-        return (d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < self._pair_reach2).any(axis=(1, 2, 3))
+        t = self.tables
+        start = kin.part_start[:, t.chain_parts].transpose(2, 0, 1)[..., None]  # (3, n, parts, 1)
+        end = kin.part_end[:, t.chain_parts].transpose(2, 0, 1)[..., None]
+        centres = start + t.chain_t * (end - start)  # (3, n, parts, k)
+        d = centres[:, :, t.pair_a, :, None] - centres[:, :, t.pair_b, None, :]  # (3, n, pairs, k, k)
+        return (d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < t.pair_reach2).any(axis=(1, 2, 3))

@@ -22,9 +22,9 @@ The outline geometry and the sample plan are documented in
 :mod:`hmcpso_dist.likelihood.sampling`, the maths in
 :mod:`hmcpso_dist.likelihood.reference` (pure numpy). The default backend is
 the compiled kernel :mod:`hmcpso_dist.likelihood.kernel` (numba), proven equal
-to the reference by the tests; it is used when numba imports and its forward
-kinematics agree with ``BodyModel.forward`` (checked once per model), else the
-numpy reference runs, with the same results.
+to the reference by the tests; it is used when numba imports, and reads the body's public
+:class:`~hmcpso_dist.body.KinematicTables`; else the numpy reference runs,
+with the same results.
 """
 
 from __future__ import annotations
@@ -52,8 +52,6 @@ log = logging.getLogger(__name__)
 #: ``backend=`` values: "auto" (numba when it works, else numpy), "numba", "numpy".
 BACKENDS = ("auto", "numba", "numpy")
 
-# Models whose compiled kinematics were checked against BodyModel.forward: model -> BodyTables or None.
-_CHECKED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 _KERNEL = None  # the imported kernel module, or False when numba is unusable
 
 
@@ -76,39 +74,19 @@ def numba_available() -> bool:
     return _kernel() is not None
 
 
-def _checked_tables(model) -> BodyTables | None:
-    """The model's tables when the compiled kinematics reproduce ``model.forward`` / ``penetrates``."""
-    try:
-        return _CHECKED[model]
-    except (KeyError, TypeError):
-        pass
-    kernel = _kernel()
-    if kernel is None:
+def _kernel_tables(model) -> BodyTables | None:
+    """The model's public kinematic tables when the compiled kernel can run them, else None.
+
+    The kernel reads ``model.tables`` (:class:`~hmcpso_dist.body.KinematicTables`),
+    the same arrays ``BodyModel.forward`` computes from; that the two agree is a
+    test (tests/test_fitness.py), not a run-time check.
+    """
+    if _kernel() is None:
         return None
-    tables = BodyTables.from_model(model)
-    if tables is not None:
-        # 32 poses spread over the joint limits, some of them inter-penetrating.
-        try:
-            rng = np.random.default_rng(np.random.SeedSequence([20150512, model.n_dof]))
-            poses = np.concatenate([model.neutral_pose()[None], model.random_poses(31, rng)])
-            start, end, rot, pen = kernel.forward_batch(poses, *tables.args())
-            kin = model.forward(poses)
-            err = max(np.abs(start - kin.part_start).max(), np.abs(end - kin.part_end).max(),
-                      np.abs(rot - kin.part_rotation).max())
-            same_penetration = np.array_equal(pen, model.penetrates(kinematics=kin))
-        except Exception as exc:  # a model unlike BodyModel: the reference handles it
-            log.warning("compiled kinematics unusable for %r (%s): fitness uses numpy", model, exc)
-            tables = None
-        else:
-            if not (err <= 1e-9) or not same_penetration:
-                log.warning("compiled kinematics disagree with BodyModel.forward (%.3g m): fitness uses numpy", err)
-                tables = None
-    else:
-        log.warning("the body model's tables are not as expected: fitness uses numpy (slower, same results)")
-    try:
-        _CHECKED[model] = tables
-    except TypeError:
-        pass
+    tables = getattr(model, "tables", None)
+    if not isinstance(tables, BodyTables):
+        log.warning("%r has no kinematic tables: fitness uses numpy (slower, same results)", model)
+        return None
     return tables
 
 
@@ -177,7 +155,7 @@ class Fitness:
         self._cams = camera_constants(self.cameras)
         self._tables = None
         if backend != "numpy":
-            self._tables = _checked_tables(model)
+            self._tables = _kernel_tables(model)
             if self._tables is None and backend == "numba":
                 raise RuntimeError("the numba fitness kernel is unavailable for this model (see the log)")
         self.backend = "numba" if self._tables is not None else "numpy"

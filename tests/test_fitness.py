@@ -268,12 +268,18 @@ def test_batch_equals_one_by_one(walk, true_maps, kind, backend):
 
 
 @needs_numba
-def test_compiled_kinematics_equal_body_forward(walk):
+@pytest.mark.parametrize("shaped", [False, True])
+def test_compiled_kinematics_equal_body_forward(walk, shaped):
     _, body, poses, _ = walk
     from hmcpso_dist.likelihood import kernel
 
-    tables = fitness_module._checked_tables(body)
-    assert tables is not None
+    if shaped:  # a body of other proportions, with its joints moved inside the flesh
+        body = BodyModel(1.68, segment_overrides={
+            "pelvis": {"hip_width": 0.21, "hip_forward": 0.02, "hip_drop": 0.07},
+            "torso": {"length": 0.47, "radii": [[0.12, 0.15], [0.13, 0.17]], "shoulder_forward": -0.03},
+            "l_thigh": {"length": 0.43}, "r_forearm": {"length": 0.24, "radii": 0.035}})
+    tables = fitness_module._kernel_tables(body)
+    assert tables is body.tables
     batch = np.vstack([poses, body.random_poses(50, np.random.default_rng(5)), crossed_legs(body, poses[0])])
     start, end, rot, pen = kernel.forward_batch(batch, *tables.args())
     kin = body.forward(batch)
@@ -348,7 +354,6 @@ def test_numpy_fallback_when_numba_is_missing(walk, true_maps, monkeypatch):
     capture, body, poses, _ = walk
     expected = Fitness(body, capture.cameras, true_maps, backend="numpy")(poses)
     monkeypatch.setattr(fitness_module, "_KERNEL", False)  # as after a failed `import numba`
-    monkeypatch.setattr(fitness_module, "_CHECKED", type(fitness_module._CHECKED)())
     fit = Fitness(body, capture.cameras, true_maps)
     assert fit.backend == "numpy" and not fitness_module.numba_available()
     np.testing.assert_array_equal(fit(poses), expected)

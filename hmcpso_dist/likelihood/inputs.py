@@ -9,9 +9,10 @@ that they see the same pixels, the same cameras and the same body.
   foreground pixels that the bidirectional term tests against the model.
 - :func:`camera_constants` packs each camera's projection constants in the order
   :meth:`hmcpso_dist.camera.Camera.project` applies them.
-- :class:`BodyTables` is the body model's kinematic tree as plain arrays, for the
-  compiled forward kinematics (ALGORITHM.md §1); the kernel's result is checked
-  against :meth:`BodyModel.forward` before it is trusted (see ``fitness.py``).
+- :class:`BodyTables` is the body's own public
+  :class:`~hmcpso_dist.body.KinematicTables` (the kinematic tree as plain
+  arrays, ALGORITHM.md §1), which ``BodyModel.forward`` and the compiled
+  kernel both read; a test proves they agree.
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+
+from hmcpso_dist.body import KinematicTables
 
 __all__ = [
     "FG_SAMPLES", "as_levels", "FitnessMaps", "BodyTables", "camera_constants", "camera_centres",
@@ -228,91 +231,5 @@ def camera_centres(cameras) -> np.ndarray:
     return np.ascontiguousarray(np.array([np.asarray(c.center, dtype=np.float64) for c in cameras]))
 
 
-@dataclass(frozen=True, eq=False)
-class BodyTables:
-    """A :class:`~hmcpso_dist.body.BodyModel`'s kinematic tree and penetration chains as plain arrays.
-
-    Forward kinematics (§1, A10), as ``BodyModel.forward``: joint ``j``'s local
-    rotation is ``Rz(z) Rx(x) Ry(y)`` with slot angles ``pose[slot_dof[j, k]] *
-    slot_sign[j, k]`` for ``k`` = z, x, y (0 where ``slot_dof`` is -1); its local
-    offset is ``offsets[j]``; joints are listed parents first (``parent[0] = -1``,
-    the root, whose translation is ``pose[trans_dof]``). Part ``p`` hangs off joint
-    ``part_joint[p]`` with frame ``part_frame[p]`` and length ``part_length[p]``.
-
-    Inter-penetration (§1 [PB] Valid()): chain ``i`` is part ``chain_parts[i]`` with
-    spheres at ``start + chain_t[i] (end - start)``; pair ``q`` penetrates when a
-    sphere of chain ``pair_a[q]`` and one of ``pair_b[q]`` are closer than
-    ``sqrt(pair_reach2[q])``.
-    """
-
-    slot_dof: np.ndarray
-    slot_sign: np.ndarray
-    offsets: np.ndarray
-    parent: np.ndarray
-    trans_dof: np.ndarray
-    part_joint: np.ndarray
-    part_frame: np.ndarray
-    part_length: np.ndarray
-    chain_parts: np.ndarray
-    chain_t: np.ndarray
-    pair_a: np.ndarray
-    pair_b: np.ndarray
-    pair_reach2: np.ndarray
-
-    def args(self) -> tuple:
-        """The arrays in the order the kernel takes them."""
-        return (self.slot_dof, self.slot_sign, self.offsets, self.parent, self.trans_dof, self.part_joint,
-                self.part_frame, self.part_length, self.chain_parts, self.chain_t, self.pair_a, self.pair_b,
-                self.pair_reach2)
-
-    @classmethod
-    def from_model(cls, model) -> BodyTables | None:
-        """Read the tables of ``model``; None when it does not have the expected structure.
-
-        The tree, Euler slots and signs come from ``hmcpso_dist.body``'s joint table
-        (documented in its module docstring); offsets and sphere chains from the
-        model's own tables (private attributes). The caller compares the compiled
-        kinematics with ``model.forward`` and ``model.penetrates`` before use.
-        """
-        from hmcpso_dist import body as body_module
-
-        try:
-            joints = body_module._JOINTS
-            index = {name: j for j, (name, *_rest) in enumerate(joints)}
-            layout = model.layout
-            n_j = len(joints)
-            slot_dof = np.full((n_j, 3), -1, dtype=np.int64)
-            slot_sign = np.ones((n_j, 3))
-            parent = np.full(n_j, -1, dtype=np.int64)
-            for j, (name, par, slots, y_sign) in enumerate(joints):
-                parent[j] = -1 if par is None else index[par]
-                for k, dof in enumerate(slots):  # z, x, y
-                    if dof is not None and dof in layout:
-                        slot_dof[j, k] = layout.index(dof)
-                slot_sign[j, 2] = float(y_sign)
-            if parent[0] != -1 or np.any(parent[1:] < 0) or np.any(parent[1:] >= np.arange(1, n_j)):
-                return None  # one root, joint 0, and every parent listed before its children
-            template = np.asarray(model._local_template, dtype=np.float64)
-            trans = layout.indices(("root_tx", "root_ty", "root_tz"))
-            tables = cls(
-                slot_dof=slot_dof,
-                slot_sign=slot_sign,
-                offsets=np.ascontiguousarray(template[:, :3, 3]),
-                parent=parent,
-                trans_dof=np.asarray(trans, dtype=np.int64),
-                part_joint=np.asarray(model._part_joint, dtype=np.int64),
-                part_frame=np.ascontiguousarray(np.asarray(model._part_frame, dtype=np.float64)),
-                part_length=np.ascontiguousarray(np.asarray(model.part_lengths, dtype=np.float64)),
-                chain_parts=np.asarray(model._chain_parts, dtype=np.int64),
-                chain_t=np.ascontiguousarray(np.asarray(model._chain_t, dtype=np.float64)),
-                pair_a=np.asarray(model._pair_a, dtype=np.int64),
-                pair_b=np.asarray(model._pair_b, dtype=np.int64),
-                pair_reach2=np.ascontiguousarray(np.asarray(model._pair_reach2, dtype=np.float64)),
-            )
-        except (AttributeError, KeyError, TypeError, ValueError, IndexError):
-            return None
-        n_p = tables.part_joint.size
-        if (template.shape != (n_j, 4, 4) or tables.part_frame.shape != (n_p, 3, 3)
-                or tables.part_length.shape != (n_p,) or tables.pair_reach2.ndim != 3):
-            return None
-        return tables
+# The kernel's view of a body is the body's own public table (hmcpso_dist.body).
+BodyTables = KinematicTables

@@ -5,6 +5,7 @@
     RESULT/
       joints.trc      the 15 virtual markers per frame (Pose2Sim TRC)
       poses.csv       frame, time, one column per DOF
+      body.toml       the body tracked with (every dimension; ``--body`` reads it back)
       run.json        version, command line, configuration, seed, per-frame records
       journal/        one JSON record per finished frame, written atomically (for --resume)
 
@@ -29,10 +30,11 @@ import numpy as np
 from hmcpso_dist import __version__
 from hmcpso_dist.body import MARKER_NAMES, BodyModel
 from hmcpso_dist.errors import ResultError
+from hmcpso_dist.bodyshape import BodySpec
 from hmcpso_dist.export import atomic_write_text, write_poses_csv, write_trc
 
 JOURNAL = "journal"
-FINAL_FILES = ("joints.trc", "poses.csv", "run.json")
+FINAL_FILES = ("joints.trc", "poses.csv", "body.toml", "run.json")
 
 
 @dataclass
@@ -160,7 +162,11 @@ class ResultFolder:
         poses = np.stack([r.pose_array for r in records])
         write_trc(self.path / "joints.trc", MARKER_NAMES, model.markers(poses), fps, frames)
         write_poses_csv(self.path / "poses.csv", model.dof_names, poses, frames, fps)
+        body = BodySpec.from_model(model, source=str(self.path / "body.toml"))
+        atomic_write_text(self.path / "body.toml", body.to_toml(
+            "The body this result was tracked with (hmcpso track --body reads it back)."))
         info = {
+            "body": body.to_dict(),
             "version": __version__,
             **run_info,
             "frames": [json.loads(r.to_json()) for r in records],

@@ -69,7 +69,8 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
     signal.signal(signal.SIGTERM, _interrupt)
     config = make_config(algorithm, seed, particles, subswarms, iterations, fitness_kind)
 
-    from hmcpso_dist.body import BodyModel, layout_by_name
+    from hmcpso_dist.body import layout_by_name
+    from hmcpso_dist.bodyshape import BodySpec
     from hmcpso_dist.capture import Capture
     from hmcpso_dist.trackers.loop import FrameSource, ProgressLine, track
     from master.local import LocalWorkers
@@ -83,19 +84,19 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
         workers = runner = source = None
         info = {"command": sys.argv}
         try:
-            runner = DistributedRunner(server, config, capture.cameras, capture.model_name, capture.subject_height,
+            body = BodySpec(capture.subject_height, source="subject_height")
+            runner = DistributedRunner(server, config, capture.cameras, capture.model_name, body,
                                        expect_workers=local or expect_workers, join_timeout=join_timeout,
                                        stall_timeout=stall_timeout, info=info,
                                        report_every=report_every or DEFAULT_REPORT_EVERY)
             if local:
                 workers = LocalWorkers(local, server.endpoint, keys=keys, heartbeat_timeout=heartbeat_timeout,
                                        master_timeout=max(3.0, 2 * heartbeat_timeout), quiet=verbose == 0)
-            model = BodyModel(height=capture.subject_height, layout=layout_by_name(capture.model_name))
-            source = FrameSource(capture, model, config.fitness)
+            source = FrameSource(capture, body.model(layout_by_name(capture.model_name)), config.fitness)
             if prefetch:
                 source = PrefetchSource(source, frames)
             summary = track(capture, config, out, frames=frames, runner=runner, source=source, force=force,
-                            resume=resume, progress=ProgressLine(extra=runner.status), run_info=info)
+                            resume=resume, progress=ProgressLine(extra=runner.status), run_info=info, body=body)
         finally:
             if runner is not None:
                 runner.close()

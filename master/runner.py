@@ -185,8 +185,9 @@ class DistributedRunner:
         The capture's cameras, sent to every worker in its ``welcome``.
     model_name : str
         ``"34dof"`` or ``"31dof"``.
-    subject_height : float
-        Metres.
+    body : BodySpec
+        The subject's body (calibrated or given), sent to every worker in its
+        ``welcome`` with every dimension, so the workers' model is the master's.
     expect_workers : int
         Workers to wait for before the first frame (``--expect-workers``, ``--local``).
     join_timeout : float
@@ -203,7 +204,7 @@ class DistributedRunner:
         ``run_info`` given to ``track()``, which writes it into run.json at the end).
     """
 
-    def __init__(self, server: MasterServer, config, cameras, model_name: str, subject_height: float, *,
+    def __init__(self, server: MasterServer, config, cameras, model_name: str, body, *,
                  expect_workers: int = 0, join_timeout: float = 60.0, stall_timeout: float = 60.0,
                  report_every: int = DEFAULT_REPORT_EVERY, info: dict | None = None):
         if report_every < 1:
@@ -221,7 +222,7 @@ class DistributedRunner:
         welcome_config = {
             "tracker": config.to_dict(),
             "model": model_name,
-            "subject_height": float(subject_height),
+            "body": type(body).from_model(body.model(model_name)).to_dict(),
             "cameras": cameras_meta(cameras),
             "heartbeat_timeout": server.heartbeat_timeout,
         }

@@ -116,13 +116,14 @@ class _Run:
     """What the ``welcome`` said: settings, body model, cameras."""
 
     def __init__(self, run_id: str, config: dict):
-        from hmcpso_dist.body import BodyModel, layout_by_name
+        from hmcpso_dist.body import layout_by_name
+        from hmcpso_dist.bodyshape import BodySpec
         from hmcpso_dist.trackers.config import TrackerConfig
 
         self.id = run_id
         self.tracker = TrackerConfig.from_dict(dict(config["tracker"]))
         self.seed = self.tracker.seed
-        self.model = BodyModel(height=float(config["subject_height"]), layout=layout_by_name(config["model"]))
+        self.model = BodySpec.from_mapping(config["body"], "welcome body").model(layout_by_name(config["model"]))
         self.cameras = cameras_from_meta(config["cameras"])
 
 

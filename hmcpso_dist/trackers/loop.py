@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hmcpso_dist.bodyshape import BodySpec
 from hmcpso_dist.body import BodyModel, layout_by_name
 from hmcpso_dist.capture import Capture
 from hmcpso_dist.results import FrameRecord, ResultFolder
@@ -186,7 +187,8 @@ class TrackSummary:
 def track(capture: Capture, config: TrackerConfig, out, *, frames: range | None = None, runner=None,
           source: FrameSource | None = None, force: bool = False, resume: bool = False,
           progress: Callable[[FrameRecord, int, int], None] | None = None,
-          run_info: dict | None = None, inject: dict[int, np.ndarray] | None = None) -> TrackSummary:
+          run_info: dict | None = None, inject: dict[int, np.ndarray] | None = None,
+          body: BodySpec | None = None) -> TrackSummary:
     """Track ``frames`` of ``capture`` and write the result folder ``out``.
 
     Parameters
@@ -210,13 +212,16 @@ def track(capture: Capture, config: TrackerConfig, out, *, frames: range | None 
     inject : dict frame -> pose, optional
         Start those frames' search from the given (wrong) pose instead of the
         previous frame's best: the self-recovery experiment. Recorded in run.json.
+    body : BodySpec, optional
+        The subject's body (default: the average body at ``capture.subject_height``).
 
     Returns
     -------
     TrackSummary
     """
     layout = layout_by_name(capture.model_name)
-    model = BodyModel(height=capture.subject_height, layout=layout)
+    body = body or BodySpec(capture.subject_height, source="subject_height")
+    model = body.model(layout)
     frames = frames if frames is not None else range(capture.start, capture.stop)
     if config.algorithm not in PSO_FAMILY and runner is not None and not isinstance(runner, LocalRunner):
         raise ValueError(f"{config.algorithm} runs in one process only")

@@ -132,6 +132,8 @@ __all__ = [
     "soft_parent_dims",
     "Kinematics",
     "KinematicTables",
+    "joint_offsets",
+    "pair_reach2",
     "BodyModel",
 ]
 
@@ -538,6 +540,63 @@ def _signed(value, where: str, bound: float = 0.3) -> float:
     return v
 
 
+def joint_offsets(lengths, hip_width: float, hip_drop: float, hip_forward: float, shoulder_width: float,
+                  shoulder_drop: float, shoulder_forward: float) -> np.ndarray:
+    """Each joint's offset in its parent's frame (= its world displacement at the zero pose).
+
+    Parameters
+    ----------
+    lengths : array_like, (15,)
+        Part lengths, ``PART_NAMES`` order, m.
+    hip_width, hip_drop, hip_forward, shoulder_width, shoulder_drop, shoulder_forward : float
+        Where the hip and shoulder joint centres sit in the pelvis and torso, m
+        (module docstring).
+
+    Returns
+    -------
+    np.ndarray, (17, 3)
+        ``JOINT_NAMES`` order, m.
+    """
+    L = dict(zip(PART_NAMES, np.asarray(lengths, dtype=np.float64).tolist()))
+    half_hip, half_sh = hip_width / 2, shoulder_width / 2
+    offsets = {
+        "pelvis": (0, 0, 0), "torso": (0, 0, 0),
+        "l_hip": (hip_forward, half_hip, -hip_drop), "r_hip": (hip_forward, -half_hip, -hip_drop),
+        "head": (0, 0, L["torso"]), "l_clavicle": (0, 0, L["torso"]), "r_clavicle": (0, 0, L["torso"]),
+        "l_knee": (0, 0, -L["l_thigh"]), "r_knee": (0, 0, -L["r_thigh"]),
+        "l_shoulder": (shoulder_forward, half_sh, -shoulder_drop),
+        "r_shoulder": (shoulder_forward, -half_sh, -shoulder_drop),
+        "l_ankle": (0, 0, -L["l_calf"]), "r_ankle": (0, 0, -L["r_calf"]),
+        "l_elbow": (0, 0, -L["l_upper_arm"]), "r_elbow": (0, 0, -L["r_upper_arm"]),
+        "l_wrist": (0, 0, -L["l_forearm"]), "r_wrist": (0, 0, -L["r_forearm"]),
+    }  # fmt: skip
+    return np.array([offsets[name] for name in JOINT_NAMES], dtype=np.float64)
+
+
+def pair_reach2(lengths, radii, chain_parts, chain_t, pair_a, pair_b) -> np.ndarray:
+    """Squared touching distances of the penetration sphere chains (§1 [PB] Valid()).
+
+    A sphere at ``t`` along a part has the radius of the smaller section
+    semi-axis there, divided by the cone's slant factor as [PB], so it lies
+    inside the cone.
+
+    Parameters
+    ----------
+    lengths : (15,) m;  radii : (15, 2, 2) m
+    chain_parts : (n_chains,) int;  chain_t : (n_chains, k)
+    pair_a, pair_b : (n_pairs,) int, indices into the chains
+
+    Returns
+    -------
+    np.ndarray, (n_pairs, k, k)
+    """
+    radii = np.asarray(radii, dtype=np.float64)[chain_parts]
+    r0, r1 = radii[:, 0].min(axis=1)[:, None], radii[:, 1].min(axis=1)[:, None]
+    length = np.asarray(lengths, dtype=np.float64)[chain_parts][:, None]
+    radius = (r0 + chain_t * (r1 - r0)) / np.sqrt(1.0 + ((r1 - r0) / length) ** 2)
+    return (radius[pair_a][:, :, None] + radius[pair_b][:, None, :]) ** 2
+
+
 # ---------------------------------------------------------------------------
 # Kinematics
 # ---------------------------------------------------------------------------
@@ -769,56 +828,38 @@ class BodyModel:
                     slot_dof[j, k] = layout.index(dof)
             slot_sign[j, 2] = y_sign
 
-        # Joint offsets in the parent's frame (= world displacement at the zero pose).
-        L = self._length
-        half_hip, half_sh = self.hip_width / 2, self.shoulder_width / 2
-        hip_x, sh_x = self.hip_forward, self.shoulder_forward
-        offsets = {
-            "pelvis": (0, 0, 0), "torso": (0, 0, 0),
-            "l_hip": (hip_x, half_hip, -self.hip_drop), "r_hip": (hip_x, -half_hip, -self.hip_drop),
-            "head": (0, 0, L("torso")), "l_clavicle": (0, 0, L("torso")), "r_clavicle": (0, 0, L("torso")),
-            "l_knee": (0, 0, -L("l_thigh")), "r_knee": (0, 0, -L("r_thigh")),
-            "l_shoulder": (sh_x, half_sh, -self.shoulder_drop), "r_shoulder": (sh_x, -half_sh, -self.shoulder_drop),
-            "l_ankle": (0, 0, -L("l_calf")), "r_ankle": (0, 0, -L("r_calf")),
-            "l_elbow": (0, 0, -L("l_upper_arm")), "r_elbow": (0, 0, -L("r_upper_arm")),
-            "l_wrist": (0, 0, -L("l_forearm")), "r_wrist": (0, 0, -L("r_forearm")),
-        }  # fmt: skip
 
         # Inter-penetration sphere chains (§1 [PB] IntersectingCylinders): spheres
-        # inscribed in the cone, so a reported overlap is a real one. Radius = the
-        # smaller semi-axis, interpolated, divided by the slant factor as [PB];
-        # spacing <= the smallest sphere radius so the chain has no gaps, <= 20.
+        # inscribed in the cone, so a reported overlap is a real one. Spacing <= the
+        # smallest sphere radius so the chain has no gaps, <= 20 spheres.
         parts = sorted({PART_NAMES.index(p) for pair in PENETRATION_PAIRS for p in pair})
-        chains = []
+        counts = []
         for i in parts:
             r0, r1 = float(self.part_radii[i, 0].min()), float(self.part_radii[i, 1].min())
-            length = float(self.part_lengths[i])
-            count = int(min(_MAX_SPHERES, max(2, math.ceil(length / min(r0, r1)) + 1)))
-            t = np.linspace(0.0, 1.0, count)
-            slant = math.sqrt(1.0 + ((r1 - r0) / length) ** 2)
-            chains.append((t, (r0 + t * (r1 - r0)) / slant))
+            counts.append(int(min(_MAX_SPHERES, max(2, math.ceil(float(self.part_lengths[i]) / min(r0, r1)) + 1))))
         # Pad every chain to the longest by repeating its last sphere (a duplicate
         # sphere changes no answer) so that all pairs are tested in one pass.
-        k = max(len(t) for t, _ in chains)
-        radius = np.array([np.pad(r, (0, k - len(r)), mode="edge") for _, r in chains])
+        k = max(counts)
+        chain_t = np.array([np.pad(np.linspace(0.0, 1.0, c), (0, k - c), mode="edge") for c in counts])
         pair_a = np.array([parts.index(PART_NAMES.index(a)) for a, _ in PENETRATION_PAIRS])
         pair_b = np.array([parts.index(PART_NAMES.index(b)) for _, b in PENETRATION_PAIRS])
         self.tables = KinematicTables(
             slot_dof=slot_dof,
             slot_sign=slot_sign,
-            offsets=np.array([offsets[name] for name in JOINT_NAMES], dtype=np.float64),
+            offsets=joint_offsets(self.part_lengths, self.hip_width, self.hip_drop, self.hip_forward,
+                                  self.shoulder_width, self.shoulder_drop, self.shoulder_forward),
             parent=parent,
             trans_dof=np.array(layout.indices(("root_tx", "root_ty", "root_tz"))),
             part_joint=np.array([_J[_PART_JOINT[p][0]] for p in PART_NAMES]),
             part_frame=np.array([_PART_JOINT[p][1] for p in PART_NAMES]),
             part_length=self.part_lengths,
             chain_parts=np.array(parts),
-            chain_t=np.array([np.pad(t, (0, k - len(t)), mode="edge") for t, _ in chains]),
+            chain_t=chain_t,
             pair_a=pair_a,
             pair_b=pair_b,
-            pair_reach2=(radius[pair_a][:, :, None] + radius[pair_b][:, None, :]) ** 2,
+            pair_reach2=pair_reach2(self.part_lengths, self.part_radii, np.array(parts), chain_t, pair_a, pair_b),
         )
-        self.sphere_counts = {PART_NAMES[i]: len(t) for i, (t, _) in zip(parts, chains)}
+        self.sphere_counts = {PART_NAMES[i]: c for i, c in zip(parts, counts)}
         self._derive_working_arrays()
 
     def _derive_working_arrays(self) -> None:

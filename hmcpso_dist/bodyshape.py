@@ -9,10 +9,10 @@ in two forms (docs/body.md):
   ``capture.toml``, ``run.json`` and ``gt/body.toml`` of a synthetic capture
   hold. ``BodySpec.from_model`` writes every dimension out, so a fitted body
   given back with ``--body`` rebuilds the same model to the last bit.
-- the shape vector of :data:`SHAPE_PARAMETERS`: the 27 numbers the shape
+- the shape vector of :data:`SHAPE_PARAMETERS`: the 26 numbers the shape
   calibration (:mod:`hmcpso_dist.trackers.shape_fit`) moves, left and right
   shared -- segment lengths, where the hip and shoulder joints sit in the
-  pelvis and torso (width, drop, front-back), the ankle height, and one radius
+  pelvis and torso (width, drop, front-back), and one radius
   scale per segment kind, with the pelvis' and torso's depth and width apart.
   Each has bounds from adult variation around the height-scaled average.
 
@@ -43,6 +43,7 @@ __all__ = [
     "shape_overrides",
     "random_body",
     "segment_lengths",
+    "ShapeTables",
 ]
 
 _SIDES = ("l_", "r_")
@@ -102,7 +103,6 @@ SHAPE_PARAMETERS: tuple[ShapeParameter, ...] = (
     ShapeParameter("shoulder_width", "extra", "shoulder_width", 0.75, 1.3),
     ShapeParameter("shoulder_drop", "extra", "shoulder_drop", 0.0, 3.5),
     ShapeParameter("shoulder_forward", "extra", "shoulder_forward", -0.06, 0.06, relative=False),
-    ShapeParameter("ankle_height", "extra", "ankle_height", 0.6, 1.6),
     ShapeParameter("pelvis_depth", "radius_a", "pelvis", 0.65, 1.5),
     ShapeParameter("pelvis_width", "radius_b", "pelvis", 0.7, 1.4),
     ShapeParameter("torso_depth", "radius_a", "torso", 0.65, 1.6),
@@ -123,21 +123,21 @@ def _parts_of(kind: str) -> tuple[str, ...]:
 
 
 def base_shape(height: float) -> np.ndarray:
-    """(27,) the average body's shape vector at ``height`` (m; radius scales 1)."""
+    """(26,) the average body's shape vector at ``height`` (m; radius scales 1)."""
     model = BodyModel(height)
     out = np.empty(len(SHAPE_PARAMETERS))
     for i, p in enumerate(SHAPE_PARAMETERS):
         if p.kind == "length":
             out[i] = model.part_lengths[PART_NAMES.index(_parts_of(p.target)[0])]
         elif p.kind == "extra":
-            out[i] = float(model.ankle_height[0]) if p.target == "ankle_height" else float(getattr(model, p.target))
+            out[i] = float(getattr(model, p.target))
         else:
             out[i] = 1.0
     return out
 
 
 def shape_bounds(height: float) -> tuple[np.ndarray, np.ndarray]:
-    """(27,), (27,): lower and upper bounds of the shape vector at ``height``.
+    """(26,), (26,): lower and upper bounds of the shape vector at ``height``.
 
     Drops of the average body are small, so their bounds are floored in metres
     (a hip drop of 0-0.12 m, a shoulder drop of 0-0.08 m whatever the height).
@@ -164,7 +164,7 @@ def shape_overrides(height: float, shape: np.ndarray) -> dict[str, dict]:
     ----------
     height : float
         m; the radii the scales multiply are the average's at this height.
-    shape : np.ndarray, (27,)
+    shape : np.ndarray, (26,)
         In :data:`SHAPE_PARAMETERS` order.
 
     Returns
@@ -181,17 +181,82 @@ def shape_overrides(height: float, shape: np.ndarray) -> dict[str, dict]:
             for part in _parts_of(p.target):
                 out[part]["length"] = value
         elif p.kind == "extra":
-            if p.target == "ankle_height":
-                out["l_foot"]["ankle_height"] = out["r_foot"]["ankle_height"] = value
-            else:
-                out["pelvis" if p.target.startswith("hip") else "torso"][p.target] = value
+            out["pelvis" if p.target.startswith("hip") else "torso"][p.target] = value
         else:
             axes = {"radius_a": [0], "radius_b": [1], "radius": [0, 1]}[p.kind]
             for part in _parts_of(p.target):
                 radii[part][:, axes] *= value
     for part in PART_NAMES:
         out[part]["radii"] = radii[part].tolist()
+    # No silhouette sees the ankle joint's height above the sole apart from the
+    # foot's thickness, so it follows the foot's radius scale.
+    foot = float(shape[SHAPE_NAMES.index("foot_radius")])
+    for part in ("l_foot", "r_foot"):
+        out[part]["ankle_height"] = float(average.ankle_height[0]) * foot
     return out
+
+
+class ShapeTables:
+    """Shape vectors -> the fitness kernel's body arrays, fast (shape calibration's inner loop).
+
+    Building a :class:`BodyModel` validates every dimension and costs ~10 ms;
+    a calibration scores thousands of shapes. This computes the same
+    :class:`~hmcpso_dist.body.KinematicTables` offsets, lengths and radii with
+    array arithmetic (~0.1 ms). Two simplifications, both for the search only:
+    the penetration sphere chains keep the template's sphere count (their
+    radii follow the shape), and the caller keeps one sample plan per search;
+    the body that comes out is then built as a real :class:`BodyModel`.
+
+    Parameters
+    ----------
+    height : float
+        m; radius scales multiply the average radii at this height.
+    template : BodyModel
+        A model of the layout to score (its tree, frames and chains are kept).
+    """
+
+    def __init__(self, height: float, template: BodyModel):
+        self.height = float(height)
+        self.template = template
+        average = BodyModel(self.height)
+        self.average_radii = np.array(average.part_radii)
+        n = len(SHAPE_PARAMETERS)
+        self._length_rows = [[PART_NAMES.index(part) for part in _parts_of(p.target)] if p.kind == "length" else []
+                             for p in SHAPE_PARAMETERS]
+        # radius scale of (part, end, axis) = product of the parameters that touch it
+        self._radius_params: list[tuple[int, list[int], list[int]]] = []
+        for i, p in enumerate(SHAPE_PARAMETERS):
+            if p.kind.startswith("radius"):
+                axes = {"radius_a": [0], "radius_b": [1], "radius": [0, 1]}[p.kind]
+                self._radius_params.append((i, [PART_NAMES.index(part) for part in _parts_of(p.target)], axes))
+        self._extra = {p.target: i for i, p in enumerate(SHAPE_PARAMETERS) if p.kind == "extra"}
+        self.n = n
+
+    def arrays(self, shape: np.ndarray) -> tuple:
+        """``(tables, radii)`` of one shape vector (26,): a KinematicTables and (15, 2, 2) radii."""
+        from dataclasses import replace
+
+        from hmcpso_dist.body import joint_offsets, pair_reach2
+
+        shape = np.asarray(shape, dtype=np.float64)
+        lengths = np.array(self.template.part_lengths)
+        for i, rows in enumerate(self._length_rows):
+            if rows:
+                lengths[rows] = shape[i]
+        radii = self.average_radii.copy()
+        for i, parts, axes in self._radius_params:
+            for part in parts:
+                radii[part][:, axes] *= shape[i]
+        e = {name: float(shape[i]) for name, i in self._extra.items()}
+        t = self.template.tables
+        tables = replace(
+            t,
+            offsets=joint_offsets(lengths, e["hip_width"], e["hip_drop"], e["hip_forward"], e["shoulder_width"],
+                                  e["shoulder_drop"], e["shoulder_forward"]),
+            part_length=lengths,
+            pair_reach2=pair_reach2(lengths, radii, t.chain_parts, t.chain_t, t.pair_a, t.pair_b),
+        )
+        return tables, np.ascontiguousarray(radii)
 
 
 def segment_lengths(model: BodyModel) -> dict[str, float]:
@@ -237,10 +302,8 @@ def random_body(rng: np.random.Generator, height: float) -> "BodySpec":
             shape[i] = rng.uniform(-0.025, 0.025)
         elif p.name.endswith("_width"):
             shape[i] = base[i] * rng.uniform(0.85, 1.15)
-        elif p.name.endswith("_drop"):
+        else:  # the drops
             shape[i] = base[i] * rng.uniform(0.6, 1.6)
-        else:  # ankle height
-            shape[i] = base[i] * rng.uniform(0.85, 1.15)
     return BodySpec(height, shape_overrides(height, shape))
 
 

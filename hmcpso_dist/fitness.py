@@ -218,6 +218,39 @@ class Fitness:
         _KERNEL.score_batch(p, *self._args, costs, terms, valid)
         return costs, terms, valid
 
+    def evaluate_body(self, poses, tables: BodyTables, radii: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Costs of poses of *another body of the same tree* against these maps (shape calibration).
+
+        The body's kinematic tables and part radii replace the model's; the
+        sample plan stays the model's (samples sit at fixed fractions of each
+        part, so a plan fits any proportions; docs/body.md). Compiled backend only.
+
+        Parameters
+        ----------
+        poses : array_like, (n, n_dof)
+        tables : BodyTables
+            Same tree, joints and chains as the model (only offsets, lengths and reach differ).
+        radii : np.ndarray, (n_parts, 2, 2)
+
+        Returns
+        -------
+        costs : np.ndarray, (n,) float64
+        terms : np.ndarray, (n, 4) float64
+            As :meth:`evaluate`.
+        """
+        if self._tables is None:
+            raise RuntimeError("evaluate_body needs the compiled kernel (numba)")
+        p = self._as_poses(poses)
+        n = p.shape[0]
+        self.evaluations += n
+        costs = np.empty(n)
+        terms = np.empty((n, N_TERMS))
+        valid = np.empty(n, dtype=bool)
+        n_tables = len(self._tables.args())
+        _KERNEL.score_batch(p, *tables.args(), np.ascontiguousarray(radii, dtype=np.float64),
+                            *self._args[n_tables + 1:], costs, terms, valid)
+        return costs, terms
+
     def __call__(self, poses) -> np.ndarray:
         """(n,) float64 costs of poses (n, n_dof) (or (n_dof,) -> (1,)); lower is better."""
         return self.evaluate(poses)[0]

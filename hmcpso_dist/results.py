@@ -150,6 +150,12 @@ class ResultFolder:
         else:
             atomic_write_text(file, json.dumps(description, sort_keys=True, indent=1))
 
+    def keep_body(self, body: BodySpec) -> None:
+        """Journal the run's body (``journal/body.toml``), so that --resume tracks with the same one."""
+        file = self.journal / "body.toml"
+        if not file.exists():
+            atomic_write_text(file, BodySpec.from_model(body.model()).to_toml("The body of this run (for --resume)."))
+
     def record(self, record: FrameRecord) -> None:
         """Journal one finished frame atomically (before the next frame starts)."""
         atomic_write_text(self.journal / f"frame_{record.frame:06d}.json", record.to_json())

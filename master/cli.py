@@ -56,7 +56,7 @@ PSO_FAMILY = ("hmcpso", "mcpso", "pso", "hpso")
               help="Iterations a worker runs between two reports [5]. The poses do not depend on it.")
 @common_options
 def command(capture_path, out, local, expect_workers, bind, algorithm, seed, particles, subswarms, iterations,
-            fitness_kind, frames_text, force, resume, keys, insecure, heartbeat_timeout, stall_timeout,
+            fitness_kind, frames_text, body_path, calibrate, force, resume, keys, insecure, heartbeat_timeout, stall_timeout,
             join_timeout, prefetch, report_every, verbose, quiet):
     """Track CAPTURE with sub-swarm workers and write the result folder OUT.
 
@@ -70,9 +70,10 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
     config = make_config(algorithm, seed, particles, subswarms, iterations, fitness_kind)
 
     from hmcpso_dist.body import layout_by_name
-    from hmcpso_dist.bodyshape import BodySpec
     from hmcpso_dist.capture import Capture
+    from hmcpso_dist.commands.track import say
     from hmcpso_dist.trackers.loop import FrameSource, ProgressLine, track
+    from hmcpso_dist.trackers.shape_fit import resolve_body
     from master.local import LocalWorkers
     from master.prefetch import PrefetchSource
     from master.runner import DEFAULT_REPORT_EVERY, DistributedRunner
@@ -80,11 +81,13 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
 
     with Capture.open(capture_path) as capture:
         frames = parse_frames(frames_text, capture.start, capture.stop)
+        # The master calibrates before any worker starts: the welcome carries the body.
+        body, calibration = resolve_body(capture, config, out, body_path=body_path, calibrate=calibrate,
+                                         frames=frames, resume=resume, progress=say)
         server = MasterServer(bind, keys=keys, insecure=insecure, heartbeat_timeout=heartbeat_timeout)
         workers = runner = source = None
-        info = {"command": sys.argv}
+        info = {"command": sys.argv, "calibration": calibration}
         try:
-            body = BodySpec(capture.subject_height, source="subject_height")
             runner = DistributedRunner(server, config, capture.cameras, capture.model_name, body,
                                        expect_workers=local or expect_workers, join_timeout=join_timeout,
                                        stall_timeout=stall_timeout, info=info,

@@ -38,6 +38,11 @@ def tracker_options(function):
                      show_default=True, help="Bidirectional silhouette + edge, or one-sided."),
         click.option("--frames", "frames_text", default=None, metavar="A:B",
                      help="Frame indices to track (B exclusive)."),
+        click.option("--body", "body_path", type=click.Path(dir_okay=False), default=None, metavar="BODY.toml",
+                     help="Track with this body (e.g. a result's body.toml) instead of calibrating one."),
+        click.option("--calibrate/--no-calibrate", default=True, show_default=True,
+                     help="Fit the subject's body to the capture before tracking (docs/body.md); "
+                          "--no-calibrate tracks with the capture's stated body (height or [body] table)."),
         click.option("--force", is_flag=True, help="Replace an existing result."),
         click.option("--resume", is_flag=True, help="Continue an interrupted run from its journal."),
     ]):
@@ -54,13 +59,18 @@ def make_config(algorithm: str, seed: int, particles: int, subswarms: int, itera
         raise HmcpsoError(str(exc)) from None
 
 
+def say(message: str) -> None:
+    """A progress line of the calibration on stderr."""
+    click.echo(message, err=True)
+
+
 @click.command("track")
 @click.argument("capture_path", metavar="CAPTURE", type=click.Path(file_okay=False))
 @click.option("--out", "out", required=True, type=click.Path(file_okay=False), help="Result folder to write.")
 @click.option("--algorithm", type=click.Choice(ALGORITHMS), default="hmcpso", show_default=True)
 @tracker_options
 def command(capture_path, out, algorithm, seed, particles, subswarms, iterations, fitness_kind, frames_text,
-            force, resume):
+            body_path, calibrate, force, resume):
     """Track CAPTURE in this process and write the result folder OUT.
 
     Writes OUT/joints.trc (Pose2Sim TRC), OUT/poses.csv and OUT/run.json, and
@@ -68,11 +78,14 @@ def command(capture_path, out, algorithm, seed, particles, subswarms, iterations
     """
     from hmcpso_dist.capture import Capture
     from hmcpso_dist.trackers.loop import ProgressLine, track
+    from hmcpso_dist.trackers.shape_fit import resolve_body
 
     config = make_config(algorithm, seed, particles, subswarms, iterations, fitness_kind)
     with Capture.open(capture_path) as capture:
         frames = parse_frames(frames_text, capture.start, capture.stop)
-        summary = track(capture, config, out, frames=frames, force=force, resume=resume,
-                        progress=ProgressLine(), run_info={"command": sys.argv})
+        body, calibration = resolve_body(capture, config, out, body_path=body_path, calibrate=calibrate,
+                                         frames=frames, resume=resume, progress=say)
+        summary = track(capture, config, out, frames=frames, force=force, resume=resume, body=body,
+                        progress=ProgressLine(), run_info={"command": sys.argv, "calibration": calibration})
     n = len(summary.records)
     click.echo(f"tracked {n} frames with {algorithm} in {summary.wall_s:.1f} s -> {out}")

@@ -229,8 +229,10 @@ def track(capture: Capture, config: TrackerConfig, out, *, frames: range | None 
     source = source or FrameSource(capture, model, config.fitness)
     result = ResultFolder(out, force=force, resume=resume)
     description = {"capture": str(capture.path), "config": config.to_dict(),
-                   "frames": [frames.start, frames.stop, frames.step]}
+                   "frames": [frames.start, frames.stop, frames.step],
+                   "body": BodySpec.from_model(model).to_dict()}
     result.check_run(description)
+    result.keep_body(body)
     records = result.journaled() if resume else []
     for record in records:
         source.observe(record.frame, record.pose_array)

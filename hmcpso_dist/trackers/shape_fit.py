@@ -1,0 +1,556 @@
+"""Shape calibration: fit the subject's body to the capture itself (docs/body.md).
+
+Joint centres cannot be seen in a silhouette; only how the segments move about
+them shows where they are. So the body is fitted over *key frames* in which the
+joints bend, against the same silhouette and edge likelihood the tracker uses:
+
+1. **Follow.** Track the calibration window (the first ``window`` frames) with
+   the starting body (the height-scaled average, or what the user fixed).
+2. **Key frames.** Pick ``key_frames`` frames spread over the window by
+   farthest-point sampling of their joint angles (frames whose cost says the
+   track was lost are left out), so that every joint is seen bent and straight.
+3. **Alternate**, ``rounds`` times:
+
+   a. *shape step*: one PSO (eq 1-2, :mod:`hmcpso_dist.swarm`) over the free
+      shape parameters of :data:`~hmcpso_dist.bodyshape.SHAPE_PARAMETERS`
+      plus each key frame's root translation, minimising the mean cost over
+      the key frames plus a weak pull towards the average body (adult
+      anthropometry, normalised by each parameter's range);
+   b. *pose step*: each key frame's pose searched again with the new body
+      (one regular H-MCPSO frame from its last pose, ``pose_passes`` times).
+
+The body that comes out is a :class:`~hmcpso_dist.bodyshape.BodySpec`; the
+caller tracks the whole clip with it. Everything is seeded from the
+configuration's seed and runs in one process, so the in-process tracker and
+the distributed master (which calibrates before its workers start) get the
+same body to the last bit. The budget is fixed by the settings and recorded.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from hmcpso_dist import swarm
+from hmcpso_dist.body import BodyModel, layout_by_name
+from hmcpso_dist.bodyshape import (
+    SHAPE_NAMES,
+    SHAPE_PARAMETERS,
+    BodySpec,
+    ShapeTables,
+    base_shape,
+    shape_bounds,
+    shape_overrides,
+)
+from hmcpso_dist.errors import HmcpsoError
+from hmcpso_dist.likelihood.reference import WORST_COST
+
+__all__ = ["ShapeFitSettings", "ShapeFit", "fit_shape", "choose_key_frames", "shape_from_body"]
+
+log = logging.getLogger(__name__)
+
+# The limb and trunk angles whose spread makes a frame informative (not the root).
+_ANGLE_PREFIXES = ("torso_", "l_shoulder", "r_shoulder", "l_elbow", "r_elbow", "l_hip", "r_hip", "l_knee", "r_knee")
+
+
+@dataclass(frozen=True)
+class ShapeFitSettings:
+    """The calibration's budget (recorded in run.json).
+
+    Attributes
+    ----------
+    window : int
+        Frames tracked to find key frames (from the first tracked frame).
+    key_frames : int
+        Frames the shape is fitted on.
+    rounds : int
+        Shape step + pose step alternations.
+    particles, iterations : int
+        The shape PSO's swarm size and iterations, per region and round.
+    inner_particles, inner_iterations : int
+        The local pose search run for each candidate shape on each key frame.
+    inner_window_translation, inner_window_angle : float
+        Its half-width around the key pose, m and rad.
+    pose_passes : int
+        Regular H-MCPSO searches of each key frame per round.
+    prior_weight : float
+        Weight of the pull towards the average body, in cost units per
+        squared (deviation / parameter range).
+    density : float
+        Sample density of the shape step's silhouette terms. The interior
+        samples are cell centres, so a part can grow by up to half a cell
+        before one leaves the silhouette; at the tracker's density 1 the shape
+        step then inflates every radius (measured on synthetic subjects: calf
+        radius +30 %, hands and feet +12-25 mm), at 3 much less.
+    """
+
+    window: int = 40
+    key_frames: int = 6
+    rounds: int = 2
+    particles: int = 8
+    iterations: int = 8
+    inner_particles: int = 8
+    inner_iterations: int = 5
+    inner_window_translation: float = 0.04
+    inner_window_angle: float = 0.15
+    pose_passes: int = 1
+    prior_weight: float = 0.05
+    density: float = 3.0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class ShapeFit:
+    """What the calibration found and what it cost.
+
+    Attributes
+    ----------
+    body : BodySpec
+    shape : np.ndarray, (26,)
+        The fitted shape vector (:data:`SHAPE_NAMES` order).
+    key_frames : list[int]
+    cost_per_round : list[float]
+        Mean key-frame cost after each round's pose step (index 0: before the first round).
+    evaluations : int
+        Fitness evaluations, the follow pass included.
+    wall_s : float
+    settings : ShapeFitSettings
+    fixed : list[str]
+        Parameters the user fixed (not fitted).
+    key_poses : np.ndarray, (n_key, n_dof)
+        The key frames' poses with the fitted body.
+    """
+
+    body: BodySpec
+    shape: np.ndarray
+    key_frames: list[int]
+    cost_per_round: list[float]
+    evaluations: int
+    wall_s: float
+    settings: ShapeFitSettings
+    fixed: list[str] = field(default_factory=list)
+    key_poses: np.ndarray | None = None
+
+    def to_dict(self) -> dict:
+        """run.json's ``calibration`` entry."""
+        return {
+            "shape": dict(zip(SHAPE_NAMES, (float(v) for v in self.shape))),
+            "key_frames": [int(k) for k in self.key_frames],
+            "cost_per_round": [float(c) for c in self.cost_per_round],
+            "evaluations": int(self.evaluations),
+            "wall_s": float(self.wall_s),
+            "settings": self.settings.to_dict(),
+            "fixed": list(self.fixed),
+        }
+
+
+def shape_from_body(body: BodySpec) -> tuple[np.ndarray, list[str]]:
+    """The shape vector of a (partial) body, and the parameters it sets by hand.
+
+    A dimension given in ``body.segments`` fixes the parameter that moves it
+    (a length, a joint placement, or a radius scale read from the given radii
+    against the average's); the rest start at the height's average.
+
+    Returns
+    -------
+    shape : np.ndarray, (26,)
+    fixed : list[str]
+    """
+    model = body.model()
+    average = BodyModel(body.height)
+    shape = base_shape(body.height)
+    fixed = []
+    given = body.segments
+    for i, p in enumerate(SHAPE_PARAMETERS):
+        if p.kind == "length":
+            parts = [part for part in (p.target, f"l_{p.target}", f"r_{p.target}") if part in given]
+            if any("length" in given[part] for part in parts):
+                shape[i] = float(np.mean([model.part_lengths[_part_index(part)] for part in parts
+                                          if "length" in given[part]]))
+                fixed.append(p.name)
+        elif p.kind == "extra":
+            owner = "pelvis" if p.target.startswith("hip") else "torso"
+            if p.target in given.get(owner, {}):
+                shape[i] = float(getattr(model, p.target))
+                fixed.append(p.name)
+        else:
+            parts = [part for part in (p.target, f"l_{p.target}", f"r_{p.target}") if part in given]
+            if any("radii" in given[part] for part in parts):
+                part = next(part for part in parts if "radii" in given[part])
+                k = _part_index(part)
+                axes = {"radius_a": [0], "radius_b": [1], "radius": [0, 1]}[p.kind]
+                shape[i] = float(np.mean(model.part_radii[k][:, axes] / average.part_radii[k][:, axes]))
+                fixed.append(p.name)
+    return shape, fixed
+
+
+def _part_index(part: str) -> int:
+    from hmcpso_dist.body import PART_NAMES
+
+    return PART_NAMES.index(part)
+
+
+def choose_key_frames(poses: np.ndarray, costs: np.ndarray, dof_names, n: int) -> np.ndarray:
+    """Frames spread over the joint-angle space (farthest-point sampling).
+
+    Parameters
+    ----------
+    poses : np.ndarray, (n_frames, n_dof)
+    costs : np.ndarray, (n_frames,)
+        Frames costing over 1.5 times the median are not chosen (a lost track).
+    dof_names : sequence of str
+    n : int
+
+    Returns
+    -------
+    np.ndarray, (min(n, usable),) int
+        Row indices into ``poses``, in ascending order.
+    """
+    costs = np.asarray(costs, dtype=np.float64)
+    usable = np.flatnonzero(costs <= 1.5 * np.median(costs))
+    cols = [i for i, name in enumerate(dof_names) if name.startswith(_ANGLE_PREFIXES)]
+    angles = np.asarray(poses, dtype=np.float64)[usable][:, cols]
+    # Start from the most bent frame; then always the frame farthest from those chosen.
+    chosen = [int(np.argmax(np.abs(angles).sum(axis=1)))]
+    distance = np.linalg.norm(angles - angles[chosen[0]], axis=1)
+    while len(chosen) < min(n, len(usable)):
+        k = int(np.argmax(distance))
+        chosen.append(k)
+        distance = np.minimum(distance, np.linalg.norm(angles - angles[k], axis=1))
+    return np.sort(usable[chosen])
+
+
+#: The shape step's regions: the shape parameters fitted together, and the pose
+#: DOFs (by name prefix) that are searched again for every candidate shape.
+REGIONS: tuple[tuple[str, tuple[str, ...], tuple[str, ...]], ...] = (
+    ("trunk", ("pelvis_length", "torso_length", "head_length", "pelvis_depth", "pelvis_width", "torso_depth",
+               "torso_width", "head_radius"),
+     ("root_t", "pelvis_", "torso_", "head_")),
+    ("legs", ("thigh_length", "calf_length", "foot_length", "hip_width", "hip_drop", "hip_forward", "thigh_radius",
+              "calf_radius", "foot_radius"),
+     ("root_t", "l_hip", "l_knee", "l_ankle", "r_hip", "r_knee", "r_ankle")),
+    ("arms", ("upper_arm_length", "forearm_length", "hand_length", "shoulder_width", "shoulder_drop",
+              "shoulder_forward", "upper_arm_radius", "forearm_radius", "hand_radius"),
+     ("l_clavicle", "l_shoulder", "l_elbow", "l_wrist", "r_clavicle", "r_shoulder", "r_elbow", "r_wrist")),
+)
+
+
+class _RegionObjective:
+    """Cost of candidate shapes of one region, each with the key poses searched again.
+
+    Fixed poses would hold the shape where the starting body left it: a pose
+    found for the average body fits the average body best, so every shape
+    change looks worse (measured: lengths stayed within 1 mm of the average
+    however far the truth was). So each candidate's key frames get a short
+    local search over the region's pose DOFs (the same random streams for every
+    candidate, so candidates differ by their shape, not their luck).
+    """
+
+    def __init__(self, shape_tables, fitnesses, poses, layout, shape, shape_dims, pose_dims, settings, seed,
+                 average, scale):
+        self.shape_tables = shape_tables
+        self.fitnesses = fitnesses
+        self.poses = poses
+        self.shape = shape
+        self.shape_dims = np.asarray(shape_dims, dtype=np.int64)
+        self.pose_dims = np.asarray(pose_dims, dtype=np.int64)
+        self.settings = settings
+        self.seed = seed
+        self.average = average
+        self.scale = scale
+        step = np.where(layout.is_translation[self.pose_dims], settings.inner_window_translation,
+                        settings.inner_window_angle)
+        self.pose_bounds = [swarm.Bounds(layout.lower[self.pose_dims], layout.upper[self.pose_dims])
+                            .narrowed(p[self.pose_dims], step) for p in poses]
+        self.pose_sigma = 0.3 * step
+        self.evaluations = 0
+
+    def shape_of(self, position: np.ndarray) -> np.ndarray:
+        shape = self.shape.copy()
+        shape[self.shape_dims] = position
+        return shape
+
+    def refit(self, shape: np.ndarray) -> tuple[float, np.ndarray]:
+        """Mean silhouette cost over the key frames after the local pose search, and the poses."""
+        tables, radii = self.shape_tables.arrays(shape)
+        st = self.settings
+        total, poses = 0.0, self.poses.copy()
+        for j, fitness in enumerate(self.fitnesses):
+            base = self.poses[j]
+
+            def cost(positions, fitness=fitness, base=base):
+                full = np.repeat(base[None], len(positions), axis=0)
+                full[:, self.pose_dims] = positions
+                c, terms = fitness.evaluate_body(full, tables, radii)
+                return np.where(c < WORST_COST, 0.5 * (terms[:, 2] + terms[:, 3]), c)
+
+            rng = lambda t, j=j: np.random.default_rng(np.random.SeedSequence([self.seed, 0x5A4F, j, t]))  # noqa: E731
+            bounds = self.pose_bounds[j]
+            state, _ = swarm.init_swarm(base[self.pose_dims], self.pose_sigma, st.inner_particles, bounds, rng(0),
+                                        cost, keep_center=True)
+            for t in range(1, st.inner_iterations):
+                omega = swarm.omega_for_iteration(t, g_max=st.inner_iterations)
+                state, _ = swarm.subswarm_step(state, omega, rng(t), bounds, cost)
+            best = int(np.argmin(state.pbest_costs))
+            total += float(state.pbest_costs[best])
+            poses[j, self.pose_dims] = state.pbest_positions[best]
+            self.evaluations += st.inner_particles * st.inner_iterations
+        return total / len(self.fitnesses), poses
+
+    def __call__(self, positions: np.ndarray) -> np.ndarray:
+        costs = np.empty(len(positions))
+        for i, position in enumerate(positions):
+            shape = self.shape_of(position)
+            deviation = (shape - self.average) / self.scale
+            costs[i] = self.refit(shape)[0] + self.settings.prior_weight * float(np.mean(deviation**2))
+        return costs
+
+
+def _region_step(objective: _RegionObjective, lower, upper, settings: ShapeFitSettings, seed: int,
+                 tag: int) -> np.ndarray:
+    """A small PSO over one region's shape parameters; returns the best shape vector."""
+    dims = objective.shape_dims
+    bounds = swarm.Bounds(lower[dims], upper[dims])
+    centre = objective.shape[dims]
+    sigma = 0.12 * (upper[dims] - lower[dims])
+    rng = lambda t: np.random.default_rng(np.random.SeedSequence([seed, 0x5A4E, tag, t]))  # noqa: E731
+    state, _ = swarm.init_swarm(centre, sigma, settings.particles, bounds, rng(0), objective, keep_center=True)
+    for t in range(1, settings.iterations):
+        omega = swarm.omega_for_iteration(t, g_max=settings.iterations)
+        state, _ = swarm.subswarm_step(state, omega, rng(t), bounds, objective)
+    return objective.shape_of(state.pbest_positions[int(np.argmin(state.pbest_costs))])
+
+
+@dataclass
+class KeyFrames:
+    """The key frames a shape is fitted on.
+
+    Attributes
+    ----------
+    frames : list[int]
+        Capture frame indices.
+    poses : np.ndarray, (n_key, n_dof)
+        Their poses from the follow pass.
+    maps : list of FitnessMaps
+        Their likelihood maps.
+    evaluations : int
+        What the follow pass cost.
+    """
+
+    frames: list[int]
+    poses: np.ndarray
+    maps: list
+    evaluations: int
+
+
+def follow_window(capture, config, start: BodySpec, frames: range, settings: ShapeFitSettings,
+                  say: Callable[[str], None] = lambda message: None) -> KeyFrames:
+    """Track the calibration window with ``start`` and choose its key frames (steps 1-2)."""
+    from hmcpso_dist.trackers.loop import FrameSource, LocalRunner, reference_cost, search_frame
+
+    layout = layout_by_name(capture.model_name)
+    window = range(frames.start, min(frames.stop, frames.start + settings.window * frames.step), frames.step)
+    model = start.model(layout)
+    source = FrameSource(capture, model, config.fitness)
+    runner = LocalRunner(config.seed)
+    evaluations = 0
+    poses, costs, maps, records = [], [], [], []
+    pose = None
+    say(f"calibration: following {len(window)} frames with the starting body")
+    for k in window:
+        prepared = source.prepare(k)
+        runner.begin_frame(k, prepared.maps, prepared.fitness)
+        outcome = search_frame(config, model, capture.cameras, prepared, pose, runner,
+                               reference_cost(records, config.lost_history))
+        pose = model.wrap_yaw(outcome.pose[None])[0]
+        source.observe(k, pose)
+        records.append(_Cost(outcome.cost, outcome.lost, outcome.initialised))
+        evaluations += outcome.evaluations
+        poses.append(pose)
+        costs.append(outcome.cost)
+        maps.append(prepared.fitness.maps)
+    source.close()
+    rows = choose_key_frames(np.array(poses), np.array(costs), layout.dof_names, settings.key_frames)
+    say(f"calibration: key frames {[window[r] for r in rows]}")
+    return KeyFrames([window[r] for r in rows], np.array([poses[r] for r in rows]), [maps[r] for r in rows],
+                     evaluations)
+
+
+def fit_shape(capture, config, start: BodySpec, *, frames: range | None = None,
+              settings: ShapeFitSettings | None = None, fixed: list[str] | None = None,
+              progress: Callable[[str], None] | None = None, keys: KeyFrames | None = None) -> ShapeFit:
+    """Calibrate the subject's body on ``capture`` (module docstring).
+
+    Parameters
+    ----------
+    capture : Capture
+    config : TrackerConfig
+        The tracker's settings and seed (its search runs the key frames).
+    start : BodySpec
+        The starting body: the height and any dimensions the user fixed.
+    frames : range, optional
+        The frames to be tracked; the calibration window is their start.
+    settings : ShapeFitSettings, optional
+    fixed : list of str, optional
+        Shape parameters not to fit (default: those ``start`` gives by hand).
+    progress : callable, optional
+        ``progress(message)`` at each step.
+    keys : KeyFrames, optional
+        Key frames already followed (from :func:`follow_window` with the same
+        ``start``); skips steps 1-2.
+
+    Returns
+    -------
+    ShapeFit
+    """
+    from hmcpso_dist.fitness import Fitness
+    from hmcpso_dist.trackers.loop import LocalRunner, search_frame
+
+    settings = settings or ShapeFitSettings()
+    started = time.perf_counter()
+    say = progress or (lambda message: None)
+    layout = layout_by_name(capture.model_name)
+    shape, given = shape_from_body(start)
+    fixed = sorted(set(given if fixed is None else fixed))
+    unknown = sorted(set(fixed) - set(SHAPE_NAMES))
+    if unknown:
+        raise HmcpsoError(f"unknown shape parameter {unknown[0]!r} (known: {', '.join(SHAPE_NAMES)})")
+    free = np.array([i for i, name in enumerate(SHAPE_NAMES) if name not in fixed], dtype=np.int64)
+    height = start.height
+    lower, upper = shape_bounds(height)
+    for i in range(len(shape)):  # a hand-set value may lie outside the bounds: it is kept as given
+        lower[i], upper[i] = min(lower[i], shape[i]), max(upper[i], shape[i])
+
+    frames = frames if frames is not None else range(capture.start, capture.stop)
+    body = BodySpec(height, shape_overrides(height, shape), "calibration start")
+    model = body.model(layout)
+    keys = keys or follow_window(capture, config, body, frames, settings, say)
+    evaluations = keys.evaluations
+    key_frames, key_poses, key_maps = keys.frames, keys.poses.copy(), keys.maps
+    runner = LocalRunner(config.seed)
+
+    def key_cost(m: BodyModel, p: np.ndarray) -> float:
+        return float(np.mean([_SilhouetteCost(Fitness(m, capture.cameras, fm, kind=config.fitness,
+                                                      density=settings.density))(p[j : j + 1])[0]
+                              for j, fm in enumerate(key_maps)]))
+
+    history = [key_cost(model, key_poses)]
+    shape_tables = ShapeTables(height, model)
+    average = base_shape(height)
+    scale = np.maximum(upper - lower, 1e-9)
+    for round_ in range(settings.rounds):
+        fitnesses = [Fitness(model, capture.cameras, fm, kind=config.fitness, density=settings.density)
+                     for fm in key_maps]
+        if fitnesses[0].backend != "numba":
+            raise HmcpsoError("shape calibration needs the compiled fitness kernel (numba); give --body instead")
+        for r, (name, shape_names, pose_prefixes) in enumerate(REGIONS):
+            shape_dims = [SHAPE_NAMES.index(n) for n in shape_names if SHAPE_NAMES.index(n) in set(free.tolist())]
+            if not shape_dims:
+                continue
+            pose_dims = [i for i, dof in enumerate(layout.dof_names) if dof.startswith(pose_prefixes)]
+            objective = _RegionObjective(shape_tables, fitnesses, key_poses, layout, shape, shape_dims, pose_dims,
+                                         settings, config.seed, average, scale)
+            shape = _region_step(objective, lower, upper, settings, config.seed, 16 * round_ + r)
+            _, key_poses = objective.refit(shape)
+            evaluations += objective.evaluations
+        body = BodySpec(height, shape_overrides(height, shape), "calibrated")
+        model = body.model(layout)
+        for _ in range(settings.pose_passes):
+            for j, (k, fm) in enumerate(zip(key_frames, key_maps)):
+                fitness = _SilhouetteCost(Fitness(model, capture.cameras, fm, kind=config.fitness,
+                                                  density=settings.density))
+                runner.begin_frame(k, fm, fitness)
+                outcome = search_frame(config, model, capture.cameras, _Prepared(k, fm, fitness), key_poses[j],
+                                       runner, None)
+                evaluations += outcome.evaluations
+                key_poses[j] = outcome.pose
+        history.append(key_cost(model, key_poses))
+        say(f"calibration: round {round_ + 1}/{settings.rounds}, key-frame cost {history[-1]:.4f}")
+    return ShapeFit(body=body, shape=shape, key_frames=key_frames, cost_per_round=history,
+                    evaluations=evaluations, wall_s=time.perf_counter() - started, settings=settings,
+                    fixed=fixed, key_poses=key_poses)
+
+
+class _SilhouetteCost:
+    """A pose fitness of the bidirectional silhouette term alone (the shape step's objective).
+
+    The pose step must minimise what the shape step minimises: with the edge
+    term in, the key poses drift to where outlines meet texture edges, and the
+    shape then follows the poses instead of the silhouettes.
+    """
+
+    def __init__(self, fitness):
+        self.fitness = fitness
+
+    def __call__(self, poses: np.ndarray) -> np.ndarray:
+        costs, terms, valid = self.fitness.evaluate(poses)
+        return np.where(valid, 0.5 * (terms[:, 2] + terms[:, 3]), costs)
+
+
+@dataclass
+class _Cost:
+    """The part of a frame record that the lost-track rule reads."""
+
+    cost: float
+    lost: bool
+    initialised: bool
+
+
+@dataclass
+class _Prepared:
+    """A key frame's maps and fitness, as ``search_frame`` takes a prepared frame."""
+
+    frame: int
+    maps: object
+    fitness: object
+    silhouettes: tuple = ()
+    maps_s: float = 0.0
+
+
+def start_body(capture) -> BodySpec:
+    """The body a capture states: ``capture.toml``'s ``[body]`` table, else its ``subject_height``.
+
+    Raises
+    ------
+    HmcpsoError
+        A ``[body]`` table that is not a valid body (the message names capture.toml).
+    """
+    table = (capture.settings or {}).get("body")
+    if table is None:
+        return BodySpec(capture.subject_height, source="subject_height")
+    return BodySpec.from_mapping(table, f"{capture.path / 'capture.toml'} [body]", capture.subject_height)
+
+
+def resolve_body(capture, config, out, *, body_path=None, calibrate: bool = True, frames: range | None = None,
+                 resume: bool = False, settings: ShapeFitSettings | None = None,
+                 progress: Callable[[str], None] | None = None) -> tuple[BodySpec, dict | None]:
+    """The body to track ``capture`` with, as ``hmcpso track`` and ``hmcpso-master`` choose it.
+
+    In order: a resumed result's own body (``OUT/journal/body.toml``); the
+    ``--body`` file; the capture's stated body, fitted by :func:`fit_shape`
+    unless ``calibrate`` is False (the dimensions it states by hand stay fixed).
+
+    Returns
+    -------
+    body : BodySpec
+    calibration : dict or None
+        run.json's ``calibration`` entry when a calibration ran.
+    """
+    from pathlib import Path
+
+    journaled = Path(out) / "journal" / "body.toml"
+    if resume and journaled.is_file():
+        return BodySpec.load(journaled), None
+    if body_path is not None:
+        return BodySpec.load(body_path), None
+    start = start_body(capture)
+    if not calibrate or config.algorithm not in ("hmcpso", "pso", "mcpso", "hpso"):
+        return start, None
+    fit = fit_shape(capture, config, start, frames=frames, settings=settings, progress=progress)
+    return fit.body, fit.to_dict()

@@ -56,7 +56,8 @@ PSO_FAMILY = ("hmcpso", "mcpso", "pso", "hpso")
               help="Iterations a worker runs between two reports [5]. The poses do not depend on it.")
 @common_options
 def command(capture_path, out, local, expect_workers, bind, algorithm, seed, particles, subswarms, iterations,
-            fitness_kind, frames_text, body_path, calibrate, force, resume, keys, insecure, heartbeat_timeout, stall_timeout,
+            fitness_kind, frames_text, body_path, calibrate, calibration_frames, force, resume, keys, insecure,
+            heartbeat_timeout, stall_timeout,
             join_timeout, prefetch, report_every, verbose, quiet):
     """Track CAPTURE with sub-swarm workers and write the result folder OUT.
 
@@ -73,7 +74,7 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
     from hmcpso_dist.capture import Capture
     from hmcpso_dist.commands.track import say
     from hmcpso_dist.trackers.loop import FrameSource, ProgressLine, track
-    from hmcpso_dist.trackers.shape_fit import resolve_body
+    from hmcpso_dist.trackers.shape_fit import ShapeFitSettings, resolve_body
     from master.local import LocalWorkers
     from master.prefetch import PrefetchSource
     from master.runner import DEFAULT_REPORT_EVERY, DistributedRunner
@@ -83,7 +84,8 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
         frames = parse_frames(frames_text, capture.start, capture.stop)
         # The master calibrates before any worker starts: the welcome carries the body.
         body, calibration = resolve_body(capture, config, out, body_path=body_path, calibrate=calibrate,
-                                         frames=frames, resume=resume, progress=say)
+                                         frames=frames, resume=resume, progress=say,
+                                         settings=ShapeFitSettings(window=calibration_frames))
         server = MasterServer(bind, keys=keys, insecure=insecure, heartbeat_timeout=heartbeat_timeout)
         workers = runner = source = None
         info = {"command": sys.argv, "calibration": calibration}

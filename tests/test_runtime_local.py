@@ -54,7 +54,7 @@ def test_settings_from_environment_and_a_standby(capture, reference, procs, tmp_
     """A container sets HMCPSO_* variables only; the fourth worker waits as a standby."""
     out = tmp_path / "out"
     environ = env(HMCPSO_CAPTURE=capture, HMCPSO_OUT=out, HMCPSO_LOCAL=4, HMCPSO_BIND="tcp://127.0.0.1:0",
-                  HMCPSO_SEED=SEED, HMCPSO_ITERATIONS=ITERATIONS)
+                  HMCPSO_SEED=SEED, HMCPSO_ITERATIONS=ITERATIONS, HMCPSO_CALIBRATE="false")
     master = Proc(["-m", "master.cli"], tmp_path / "master.log", environ)
     procs.all.append(master)
     assert master.wait(60) == 0, master.text()

@@ -126,8 +126,10 @@ class Procs:
         return self.tmp / f"{self.count:02d}-{name}.log"
 
     def master(self, capture: Path, out: Path, *args, environ=None, prefix=()) -> Proc:
+        # The runtime's tests compare with track() on the stated body; calibration has its own (test_shape_fit).
         proc = Proc(["-m", "master.cli", str(capture), "--out", str(out), "--seed", str(SEED),
-                     "--iterations", str(ITERATIONS), *map(str, args)], self._log("master"), environ, prefix)
+                     "--iterations", str(ITERATIONS), "--no-calibrate", *map(str, args)], self._log("master"), environ,
+                    prefix)
         self.all.append(proc)
         return proc
 

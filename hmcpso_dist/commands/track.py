@@ -43,6 +43,8 @@ def tracker_options(function):
         click.option("--calibrate/--no-calibrate", default=True, show_default=True,
                      help="Fit the subject's body to the capture before tracking (docs/body.md); "
                           "--no-calibrate tracks with the capture's stated body (height or [body] table)."),
+        click.option("--calibration-frames", type=click.IntRange(min=2), default=40, show_default=True,
+                     help="Frames the calibration follows (from the first tracked frame) to choose key frames."),
         click.option("--force", is_flag=True, help="Replace an existing result."),
         click.option("--resume", is_flag=True, help="Continue an interrupted run from its journal."),
     ]):
@@ -70,7 +72,7 @@ def say(message: str) -> None:
 @click.option("--algorithm", type=click.Choice(ALGORITHMS), default="hmcpso", show_default=True)
 @tracker_options
 def command(capture_path, out, algorithm, seed, particles, subswarms, iterations, fitness_kind, frames_text,
-            body_path, calibrate, force, resume):
+            body_path, calibrate, calibration_frames, force, resume):
     """Track CAPTURE in this process and write the result folder OUT.
 
     Writes OUT/joints.trc (Pose2Sim TRC), OUT/poses.csv and OUT/run.json, and
@@ -78,13 +80,14 @@ def command(capture_path, out, algorithm, seed, particles, subswarms, iterations
     """
     from hmcpso_dist.capture import Capture
     from hmcpso_dist.trackers.loop import ProgressLine, track
-    from hmcpso_dist.trackers.shape_fit import resolve_body
+    from hmcpso_dist.trackers.shape_fit import ShapeFitSettings, resolve_body
 
     config = make_config(algorithm, seed, particles, subswarms, iterations, fitness_kind)
     with Capture.open(capture_path) as capture:
         frames = parse_frames(frames_text, capture.start, capture.stop)
         body, calibration = resolve_body(capture, config, out, body_path=body_path, calibrate=calibrate,
-                                         frames=frames, resume=resume, progress=say)
+                                         frames=frames, resume=resume, progress=say,
+                                         settings=ShapeFitSettings(window=calibration_frames))
         summary = track(capture, config, out, frames=frames, force=force, resume=resume, body=body,
                         progress=ProgressLine(), run_info={"command": sys.argv, "calibration": calibration})
     n = len(summary.records)

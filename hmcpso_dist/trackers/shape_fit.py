@@ -49,7 +49,8 @@ from hmcpso_dist.bodyshape import (
 from hmcpso_dist.errors import HmcpsoError
 from hmcpso_dist.likelihood.reference import WORST_COST
 
-__all__ = ["ShapeFitSettings", "ShapeFit", "fit_shape", "choose_key_frames", "shape_from_body"]
+__all__ = ["ShapeFitSettings", "ShapeFit", "KeyFrames", "fit_shape", "follow_window", "choose_key_frames",
+           "shape_from_body", "fitted_body", "start_body", "resolve_body"]
 
 log = logging.getLogger(__name__)
 
@@ -188,6 +189,18 @@ def shape_from_body(body: BodySpec) -> tuple[np.ndarray, list[str]]:
                 shape[i] = float(np.mean(model.part_radii[k][:, axes] / average.part_radii[k][:, axes]))
                 fixed.append(p.name)
     return shape, fixed
+
+
+def fitted_body(start: BodySpec, shape: np.ndarray, source: str = "calibrated") -> BodySpec:
+    """The body of a shape vector, with every dimension ``start`` gives by hand kept exactly.
+
+    (A hand-set radius pair need not be a scale of the average's; the shape
+    vector holds its mean scale for the search, and the body keeps the values.)
+    """
+    segments = shape_overrides(start.height, shape)
+    for part, given in start.segments.items():
+        segments.setdefault(part, {}).update(given)
+    return BodySpec(start.height, segments, source)
 
 
 def _part_index(part: str) -> int:
@@ -428,7 +441,7 @@ def fit_shape(capture, config, start: BodySpec, *, frames: range | None = None,
         lower[i], upper[i] = min(lower[i], shape[i]), max(upper[i], shape[i])
 
     frames = frames if frames is not None else range(capture.start, capture.stop)
-    body = BodySpec(height, shape_overrides(height, shape), "calibration start")
+    body = fitted_body(start, shape, "calibration start")
     model = body.model(layout)
     keys = keys or follow_window(capture, config, body, frames, settings, say)
     evaluations = keys.evaluations
@@ -459,7 +472,7 @@ def fit_shape(capture, config, start: BodySpec, *, frames: range | None = None,
             shape = _region_step(objective, lower, upper, settings, config.seed, 16 * round_ + r)
             _, key_poses = objective.refit(shape)
             evaluations += objective.evaluations
-        body = BodySpec(height, shape_overrides(height, shape), "calibrated")
+        body = fitted_body(start, shape)
         model = body.model(layout)
         for _ in range(settings.pose_passes):
             for j, (k, fm) in enumerate(zip(key_frames, key_maps)):

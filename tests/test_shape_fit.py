@@ -1,0 +1,75 @@
+"""Shape calibration (hmcpso_dist/trackers/shape_fit.py) through both runtimes' commands."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from hmcpso_dist.bodyshape import BodySpec
+from test_runtime_support import ITERATIONS, SEED, make_tiny_capture, procs  # noqa: F401  (procs: a fixture)
+
+pytestmark = pytest.mark.slow
+
+CALIBRATION = ("--calibration-frames", "4")
+
+
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory):
+    return make_tiny_capture(tmp_path_factory.mktemp("capture") / "cap", n_frames=5)
+
+
+def _track(*args) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "hmcpso_dist.cli", "track", *map(str, args)],
+                          capture_output=True, text=True, timeout=600)
+
+
+@pytest.fixture(scope="module")
+def calibrated(capture, tmp_path_factory):
+    out = tmp_path_factory.mktemp("calibrated") / "out"
+    done = _track(capture, "--out", out, "--seed", SEED, "--iterations", ITERATIONS, *CALIBRATION)
+    assert done.returncode == 0, done.stderr
+    return out
+
+
+def test_track_calibrates_by_default_and_records_it(calibrated):
+    info = json.loads((calibrated / "run.json").read_text())
+    calibration = info["calibration"]
+    assert calibration["evaluations"] > 0 and calibration["wall_s"] > 0
+    assert len(calibration["key_frames"]) == 4 and calibration["settings"]["window"] == 4
+    # the silhouette cost of the key frames does not rise over the rounds
+    assert calibration["cost_per_round"][-1] <= calibration["cost_per_round"][0]
+    body = BodySpec.load(calibrated / "body.toml")
+    assert info["body"] == body.to_dict()
+    average = BodySpec(body.height).model()
+    assert not np.array_equal(body.model().part_lengths, average.part_lengths)
+
+
+def test_master_calibrates_the_same_body_and_gives_the_same_poses(capture, calibrated, procs, tmp_path):
+    out = tmp_path / "out"
+    master = procs.master(capture, out, "--local", 2, "--bind", "tcp://127.0.0.1:0", "--calibrate", *CALIBRATION)
+    assert master.wait(300) == 0, master.text()
+    assert (out / "body.toml").read_bytes() == (calibrated / "body.toml").read_bytes()
+    assert (out / "poses.csv").read_bytes() == (calibrated / "poses.csv").read_bytes()
+
+
+def test_a_given_body_is_used_as_it_is_and_round_trips(capture, calibrated, tmp_path):
+    out = tmp_path / "again"
+    done = _track(capture, "--out", out, "--seed", SEED, "--iterations", ITERATIONS,
+                  "--body", calibrated / "body.toml")
+    assert done.returncode == 0, done.stderr
+    assert (out / "body.toml").read_bytes() == (calibrated / "body.toml").read_bytes()
+    assert (out / "poses.csv").read_bytes() == (calibrated / "poses.csv").read_bytes()
+    assert json.loads((out / "run.json").read_text())["calibration"] is None
+
+
+def test_a_bad_body_file_is_one_line(capture, tmp_path):
+    bad = tmp_path / "BODY.toml"
+    bad.write_text("height = 1.7\n[segments.torso]\nlength = 'long'\n")
+    done = _track(capture, "--out", tmp_path / "out", "--body", bad)
+    assert done.returncode != 0
+    assert "Traceback" not in done.stderr and str(bad) in done.stderr
+    assert not (tmp_path / "out").exists()

@@ -73,3 +73,25 @@ def test_a_bad_body_file_is_one_line(capture, tmp_path):
     assert done.returncode != 0
     assert "Traceback" not in done.stderr and str(bad) in done.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_capture_toml_body_table_fixes_what_it_states(capture, tmp_path):
+    import shutil
+
+    from hmcpso_dist.capture import Capture
+    from hmcpso_dist.errors import HmcpsoError
+    from hmcpso_dist.trackers.shape_fit import shape_from_body, start_body
+
+    copy = tmp_path / "cap"
+    shutil.copytree(capture, copy)
+    settings = copy / "capture.toml"
+    original = settings.read_text()
+    settings.write_text(original + "\n[body]\nheight = 1.81\n[body.segments.torso]\nlength = 0.47\n"
+                        "[body.segments.pelvis]\nhip_width = 0.2\n")
+    with Capture.open(copy) as cap:
+        body = start_body(cap)
+    assert body.height == 1.81 and body.model().hip_width == 0.2
+    assert set(shape_from_body(body)[1]) == {"torso_length", "hip_width"}
+    settings.write_text(original + "\n[body]\n[body.segments.torso]\nlength = 'long'\n")
+    with Capture.open(copy) as cap, pytest.raises(HmcpsoError, match=r"capture\.toml \[body\]"):
+        start_body(cap)

@@ -514,8 +514,18 @@ def _check_unique(path, cameras: list[Camera]) -> None:
 _REQUIRED_TOML_KEYS = ("name", "size", "matrix", "distortions", "rotation", "translation")
 
 
+def _only_numbers(value) -> bool:
+    """Whether a TOML value is a number or nested arrays of numbers (numpy would also
+    take ``true`` as 1.0 and ``"1920"`` as 1920.0)."""
+    if isinstance(value, list):
+        return all(_only_numbers(v) for v in value)
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
 def _toml_array(path, section: str, key: str, value, *shapes: tuple[int, ...]) -> np.ndarray:
     want = " or ".join(str(s) for s in shapes)
+    if not _only_numbers(value):
+        raise _fail(path, f"[{section}] {key} must be an array of numbers of shape {want}, got {value!r}")
     try:
         a = np.array(value, dtype=np.float64)
     except (TypeError, ValueError):
@@ -573,7 +583,7 @@ def read_calib_toml(path) -> list[Camera]:
                 path,
                 f"[{section}]",
                 name=table["name"],
-                size=tuple(_toml_array(path, section, "size", table["size"], (2,))),
+                size=tuple(_toml_array(path, section, "size", table["size"], (2,)).tolist()),
                 K=_toml_array(path, section, "matrix", table["matrix"], (3, 3)),
                 dist=_toml_array(path, section, "distortions", table["distortions"], (4,), (5,)),
                 R=rodrigues_to_matrix(_toml_array(path, section, "rotation", table["rotation"], (3,))),

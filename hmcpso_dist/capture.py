@@ -89,6 +89,10 @@ VIDEO_FORMATS: dict[str, tuple[str, str] | None] = {
     "png": None,
 }
 
+# Codecs whose every frame is a key frame: seeking to the last frame is cheap, so a
+# truncated file is found on opening (FFV1 is what write_capture writes).
+_INTRA_CODECS = frozenset({"FFV1", "MJPG", "MJPA", "PNG ", "HFYU", "FFVH", "RAW "})
+
 # Forward gaps up to this many frames are decoded through rather than seeked:
 # grabbing a few frames is cheaper than a seek, which restarts at a key frame.
 _MAX_FORWARD_SKIP = 16
@@ -161,6 +165,28 @@ def _read_image(path: Path) -> np.ndarray:
     return image
 
 
+def _footage_entries(folder: Path, videos: bool) -> list[Path]:
+    """The video files (or image folders) in a footage folder.
+
+    A link to nothing, or a video name that is not a file (a folder named
+    ``cam01.mp4``), is refused here rather than skipped: skipped, it would
+    surface as a count mismatch that names no file.
+    """
+    if not folder.is_dir():
+        return []
+    entries = []
+    for entry in sorted(folder.iterdir()):
+        if entry.name.startswith(".") or (videos and entry.suffix.lower() not in VIDEO_EXTENSIONS):
+            continue
+        if entry.is_symlink() and not entry.exists():
+            raise CaptureError(f"{entry}: a link to {os.readlink(entry)}, which does not exist")
+        if videos and not entry.is_file():
+            raise CaptureError(f"{entry}: not a video file")
+        if videos or entry.is_dir():
+            entries.append(entry)
+    return entries
+
+
 def _assign(cameras: Sequence[Camera], items: Sequence[Path], what: str, where: Path,
             calib: Path) -> list[Path]:
     """Pair footage files (or folders) with cameras: by name if all match, else sorted order."""
@@ -168,6 +194,7 @@ def _assign(cameras: Sequence[Camera], items: Sequence[Path], what: str, where: 
     if len(items) != len(cameras):
         raise CaptureError(
             f"{where}: {len(items)} {what} for the {len(cameras)} cameras of {calib}"
+            f"{_unmatched(cameras, items, what)}"
         )
     by_key: dict[tuple, Path] = {}
     for item in items:
@@ -180,6 +207,47 @@ def _assign(cameras: Sequence[Camera], items: Sequence[Path], what: str, where: 
         return [by_key[key] for key in camera_keys]
     log.info("%s: %s names do not match the camera names; pairing them in sorted order", where, what)
     return list(items)
+
+
+def _check_cameras_see_volume(cameras: Sequence[Camera], calib: Path) -> None:
+    """Refuse a calibration in which a camera sees none of the tracker's first capture volume.
+
+    Such a camera (behind the subject, or a translation in the wrong unit) would
+    give no silhouette at all; said here, before any footage is decoded.
+    """
+    from hmcpso_dist.imaging.volume import DEFAULT_HALF_EXTENTS, CaptureVolume, blind_cameras
+
+    blind = blind_cameras(cameras)
+    if not blind:
+        return
+    try:
+        with np.errstate(all="ignore"):
+            centre = CaptureVolume.from_cameras(cameras).centre
+        where = "centred at (" + ", ".join(f"{v:.3g}" for v in centre) + ") m"
+    except (ValueError, np.linalg.LinAlgError):
+        where = "which these cameras do not locate"
+    size = " x ".join(f"{2 * h:g}" for h in DEFAULT_HALF_EXTENTS)
+    which = (f"camera {cameras[blind[0]].name}" if len(blind) == 1
+             else "cameras " + ", ".join(cameras[i].name for i in blind))
+    raise CaptureError(
+        f"{calib}: {which} cannot see the capture volume (the {size} m box on the floor below "
+        f"the point nearest every optical axis, {where}): check the rotation and translation "
+        "(world -> camera, metres)"
+    )
+
+
+def _unmatched(cameras: Sequence[Camera], items: Sequence[Path], what: str) -> str:
+    """Which cameras lack footage and which footage has no camera, by name; else both listings."""
+    camera_keys = {_natural_key(c.name): c.name for c in cameras}
+    item_keys = {_natural_key(p.stem): p.name for p in items}
+    if not camera_keys.keys() & item_keys.keys():
+        return (f" ({what}: {', '.join(p.name for p in items) or 'none'}; "
+                f"cameras: {', '.join(c.name for c in cameras)})")
+    lacking = [name for key, name in camera_keys.items() if key not in item_keys]
+    extra = [name for key, name in item_keys.items() if key not in camera_keys]
+    parts = ([f"none for {', '.join(lacking)}"] if lacking else []) + (
+        [f"{', '.join(extra)} {'is' if len(extra) == 1 else 'are'} for no camera"] if extra else [])
+    return " (" + "; ".join(parts) + ")" if parts else ""
 
 
 # --------------------------------------------------------------------------- sources
@@ -212,7 +280,39 @@ class _VideoSource:
                 count += 1
             self._seek(0)
             self._cached = (0, first)
+        elif count > 1 and self._fourcc().upper() in _INTRA_CODECS:
+            count = self._check_last(count)
         self.n_frames = count
+
+    def _fourcc(self) -> str:
+        code = int(self._cap.get(cv2.CAP_PROP_FOURCC))
+        return "".join(chr((code >> 8 * i) & 0xFF) for i in range(4))
+
+    def _check_last(self, declared: int) -> int:
+        """The frame count, having decoded the last frame the container declares: a
+        truncated file is refused here, not frames into a run. A count one too high
+        (some containers estimate it from the duration) is corrected with a warning.
+
+        Only for intra-only codecs (:data:`_INTRA_CODECS`), where the seek decodes
+        one frame; in an H.264 file it decodes the whole group of pictures (seconds
+        for the real capture). A truncated .mp4 usually lacks its index and is
+        refused on opening; one that still opens fails at the first missing frame.
+        """
+        self._seek(declared - 1)
+        ok, _ = self._cap.read()
+        if not ok:
+            self._seek(1)
+            decoded = 1
+            while self._cap.grab():
+                decoded += 1
+            if decoded < declared - 1:
+                self.close()
+                raise CaptureError(f"{self.path}: only {decoded} of the {declared} frames it declares decode "
+                                   "(a truncated or corrupt video)")
+            log.warning("%s: declares %d frames, %d decode; using %d", self.path, declared, decoded, decoded)
+            declared = decoded
+        self._seek(1)
+        return declared
 
     def _seek(self, k: int) -> None:
         self._cap.set(cv2.CAP_PROP_POS_FRAMES, k)
@@ -253,6 +353,12 @@ class _ImageSource:
         )
         if not self.files:
             raise CaptureError(f"{folder}: no .png or .jpg images")
+        # Read the headers only (decoding every image would cost seconds): a file that
+        # is no image at all is refused now; one cut short still fails when its frame is read.
+        with _quiet_opencv():
+            for file in self.files:
+                if not cv2.haveImageReader(str(file)):
+                    raise CaptureError(f"{file}: cannot be read as an image (empty, or not a PNG or JPEG)")
         self.first = _read_image(self.files[0])
         self.fps = None
         self.n_frames = len(self.files)
@@ -268,8 +374,11 @@ class _ImageSource:
 
 
 def _read_settings(path: Path) -> dict:
-    if not path.is_file():
+    if not path.exists() and not path.is_symlink():
         return {}
+    if not path.is_file():
+        what = "a link to nothing" if path.is_symlink() and not path.exists() else "not a file"
+        raise CaptureError(f"{path}: {what} (capture.toml must be a TOML file, or absent for the defaults)")
     try:
         settings = tomllib.loads(path.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
@@ -376,6 +485,8 @@ class Capture:
         if not path.is_dir():
             raise CaptureError(f"{path}: no such capture folder")
         calib = path / "calibration" / "Calib.toml"
+        if calib.exists() and not calib.is_file():
+            raise CaptureError(f"{calib}: not a file (a capture needs the calibration TOML file here)")
         if not calib.is_file():
             raise CaptureError(f"{calib}: calibration not found (a capture needs calibration/Calib.toml)")
         cameras = read_calib_toml(calib)
@@ -393,15 +504,15 @@ class Capture:
     @staticmethod
     def _open_sources(path: Path, cameras: list[Camera], calib: Path) -> list:
         videos_dir, images_dir = path / "videos", path / "images"
-        videos = (
-            [p for p in videos_dir.iterdir() if p.is_file() and p.suffix.lower() in VIDEO_EXTENSIONS]
-            if videos_dir.is_dir() else []
-        )
+        videos = _footage_entries(videos_dir, videos=True)
+        folders = _footage_entries(images_dir, videos=False)
+        if videos and images_dir.is_dir() and any(not e.name.startswith(".") for e in images_dir.iterdir()):
+            raise CaptureError(f"{path}: holds both videos/ and images/; keep the footage of one "
+                               "(move the other out of the capture folder)")
         if videos:
             files = _assign(cameras, videos, "videos", videos_dir, calib)
             make = _VideoSource
         elif images_dir.is_dir():
-            folders = [p for p in images_dir.iterdir() if p.is_dir()]
             files = _assign(cameras, folders, "image folders", images_dir, calib)
             make = _ImageSource
         elif videos_dir.is_dir():
@@ -430,6 +541,8 @@ class Capture:
                     "%s: decodes at %dx%d px, calibrated %dx%d: padding the right/bottom "
                     "edge by replicating it", source.path, w, h, *camera.size
                 )
+        # After the sizes: they bound the rays cast, and a size fault is the plainer message.
+        _check_cameras_see_volume(cameras, calib)
         counts = [source.n_frames for source in sources]
         if len(set(counts)) > 1:
             # Name the odd ones out first: the count most cameras share is taken as right.

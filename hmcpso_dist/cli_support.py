@@ -8,15 +8,17 @@ reads options the same way: flags, then ``HMCPSO_*`` environment variables, then
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import logging
+import signal
 import sys
 import tomllib
 from pathlib import Path
 
 import click
 
-from hmcpso_dist.errors import HmcpsoError
+from hmcpso_dist.errors import HmcpsoError, Interrupted
 
 log = logging.getLogger("hmcpso")
 
@@ -110,10 +112,45 @@ def _config_callback(ctx: click.Context, _param, value):
     return value
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the program is, so that ``finally`` blocks run (workers stop)."""
+
+
+def _raise_terminated(signum, _frame):
+    raise Terminated(signal.Signals(signum).name)
+
+
+def interrupt_on_sigterm() -> None:
+    """Let SIGTERM stop a run like Ctrl-C: clean-up runs and a message says what was kept."""
+    signal.signal(signal.SIGTERM, _raise_terminated)
+
+
+@contextlib.contextmanager
+def resume_hint(out):
+    """Turn Ctrl-C / SIGTERM during a run writing the result folder ``out`` into one line
+    that says how many frames are journaled there and that ``--resume`` continues."""
+    try:
+        yield
+    except KeyboardInterrupt as exc:
+        terminated = isinstance(exc, Terminated)
+        how = "terminated (SIGTERM)" if terminated else "interrupted"
+        journal = Path(out) / "journal"
+        if journal.is_dir():
+            done = len(list(journal.glob("frame_*.json")))
+            kept = (f"{done} finished frame{'' if done == 1 else 's'} journaled in {journal}; "
+                    "the same command with --resume continues from there")
+        else:
+            kept = f"nothing was written to {out}"
+        raise Interrupted(f"{how}: {kept}", exit_code=143 if terminated else 130) from None
+
+
 def run_main(command: click.Command, args=None, prog_name: str | None = None) -> None:
     """Run a click command, turning :class:`HmcpsoError` into one line and exit 2."""
     try:
         command.main(args=args, prog_name=prog_name, standalone_mode=False, auto_envvar_prefix="HMCPSO")
+    except Interrupted as exc:
+        click.echo(str(exc), err=True)
+        sys.exit(exc.exit_code)
     except HmcpsoError as exc:
         click.echo(f"error: {exc}", err=True)
         sys.exit(2)

@@ -19,8 +19,10 @@ resumed run continues from exactly the numbers an uninterrupted one had.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import os
 import shutil
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -98,6 +100,16 @@ def _finite_or_none(value: float):
     return float(value) if math.isfinite(value) else None
 
 
+@contextlib.contextmanager
+def _writing(path: Path):
+    """Turn a failed write (disk full, read-only, permission) into one line naming the file."""
+    try:
+        yield
+    except OSError as exc:
+        raise ResultError(f"{exc.filename or path}: cannot write the result there "
+                          f"({exc.strerror or exc})") from None
+
+
 class ResultFolder:
     """Writes one run's result folder.
 
@@ -114,19 +126,65 @@ class ResultFolder:
     def __init__(self, path, *, force: bool = False, resume: bool = False):
         self.path = Path(path)
         self.journal = self.path / JOURNAL
+        existing = self.check(self.path, force=force, resume=resume)
+        with _writing(self.path):
+            if force and existing:
+                for name in FINAL_FILES:
+                    (self.path / name).unlink(missing_ok=True)
+                if self.journal.exists():
+                    shutil.rmtree(self.journal)
+            self.journal.mkdir(parents=True, exist_ok=True)
+
+    @staticmethod
+    def check(path, *, force: bool = False, resume: bool = False) -> bool:
+        """Refuse a result folder that cannot be used, before any work starts; create nothing.
+
+        Parameters
+        ----------
+        path : str or Path
+            The RESULT folder.
+        force, resume : bool
+            As for :class:`ResultFolder`.
+
+        Returns
+        -------
+        bool
+            Whether ``path`` already holds something (a result or a journal).
+
+        Raises
+        ------
+        ResultError
+            One line: both ``force`` and ``resume``; ``path`` or a parent is a
+            file; a result is there and neither ``force`` nor ``resume`` was
+            given; ``path`` (or the folder it would be made in) is not writable,
+            e.g. on a read-only file system or under an immutable folder.
+        """
+        path = Path(path)
         if force and resume:
-            raise ResultError(f"{self.path}: choose --force or --resume, not both")
-        existing = self.path.exists() and any(self.path.iterdir())
+            raise ResultError(f"{path}: choose --force or --resume, not both")
+        if path.exists() and not path.is_dir():
+            raise ResultError(f"{path}: exists and is not a folder")
+        # The nearest folder that exists: where the result folder would be made.
+        base = path
+        while not base.exists() and not base.is_symlink() and base != base.parent:
+            base = base.parent
+        if not base.is_dir():
+            reason = "a dangling link" if base.is_symlink() and not base.exists() else "a file, not a folder"
+            raise ResultError(f"{path}: cannot be made, {base} is {reason}")
+        existing = base == path and any(path.iterdir())
         if existing and not (force or resume):
-            raise ResultError(f"{self.path}: a result is already there; pass --force to replace it "
+            if not any((path / name).exists() for name in FINAL_FILES) and (path / JOURNAL).is_dir():
+                raise ResultError(f"{path}: holds the journal of an unfinished run; pass --resume to "
+                                  "continue it or --force to start again")
+            raise ResultError(f"{path}: a result is already there; pass --force to replace it "
                               "or --resume to continue it")
-        if self.path.exists() and not self.path.is_dir():
-            raise ResultError(f"{self.path}: exists and is not a folder")
-        if force and existing:
-            for name in FINAL_FILES:
-                (self.path / name).unlink(missing_ok=True)
-            shutil.rmtree(self.journal, ignore_errors=True)
-        self.journal.mkdir(parents=True, exist_ok=True)
+        # access(2) refuses writes on a read-only file system or an immutable folder even to root.
+        journal = path / JOURNAL
+        for folder in (base, journal) if existing and journal.is_dir() else (base,):
+            if not os.access(folder, os.W_OK | os.X_OK):
+                raise ResultError(f"{path}: cannot write the result there ({folder} is not writable: "
+                                  "a read-only file system, an immutable folder or no permission)")
+        return existing
 
     def journaled(self) -> list[FrameRecord]:
         """The frames an earlier run finished, in frame order (empty for a new run)."""
@@ -148,11 +206,13 @@ class ResultFolder:
                 raise ResultError(f"{file}: the journal was made with other settings ({', '.join(changed)}); "
                                   "use --force to start again")
         else:
-            atomic_write_text(file, json.dumps(description, sort_keys=True, indent=1))
+            with _writing(file):
+                atomic_write_text(file, json.dumps(description, sort_keys=True, indent=1))
 
     def record(self, record: FrameRecord) -> None:
         """Journal one finished frame atomically (before the next frame starts)."""
-        atomic_write_text(self.journal / f"frame_{record.frame:06d}.json", record.to_json())
+        with _writing(self.journal):
+            atomic_write_text(self.journal / f"frame_{record.frame:06d}.json", record.to_json())
 
     def finish(self, model: BodyModel, records: list[FrameRecord], fps: float, run_info: dict) -> None:
         """Write joints.trc, poses.csv and run.json (each atomically)."""

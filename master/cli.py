@@ -16,12 +16,11 @@ for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_name, "1")
 
 import logging
-import signal
 import sys
 
 import click
 
-from hmcpso_dist.cli_support import common_options, configure_logging, run_main
+from hmcpso_dist.cli_support import common_options, configure_logging, interrupt_on_sigterm, resume_hint, run_main
 from hmcpso_dist.commands.track import make_config, parse_frames, tracker_options
 
 log = logging.getLogger("hmcpso.master")
@@ -66,7 +65,7 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
     configure_logging(verbose, quiet)
     if (local is None) == (expect_workers is None):
         raise click.UsageError("give exactly one of --local N and --expect-workers N")
-    signal.signal(signal.SIGTERM, _interrupt)
+    interrupt_on_sigterm()
     config = make_config(algorithm, seed, particles, subswarms, iterations, fitness_kind)
 
     from hmcpso_dist.body import layout_by_name
@@ -77,11 +76,13 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
     from master.prefetch import PrefetchSource
     from master.runner import DEFAULT_REPORT_EVERY, DistributedRunner
     from master.server import MasterServer
+    from hmcpso_dist.results import ResultFolder
 
-    with Capture.open(capture_path) as capture:
+    ResultFolder.check(out, force=force, resume=resume)  # a bad OUT is refused before workers start
+    with resume_hint(out), Capture.open(capture_path) as capture:
         frames = parse_frames(frames_text, capture.start, capture.stop)
         server = MasterServer(bind, keys=keys, insecure=insecure, heartbeat_timeout=heartbeat_timeout)
-        workers = runner = source = None
+        workers = runner = source = progress = None
         info = {"command": sys.argv}
         try:
             body = BodySpec(capture.subject_height, source="subject_height")
@@ -95,9 +96,12 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
             source = FrameSource(capture, body.model(layout_by_name(capture.model_name)), config.fitness)
             if prefetch:
                 source = PrefetchSource(source, frames)
+            progress = ProgressLine(extra=runner.status)
             summary = track(capture, config, out, frames=frames, runner=runner, source=source, force=force,
-                            resume=resume, progress=ProgressLine(extra=runner.status), run_info=info, body=body)
+                            resume=resume, progress=progress, run_info=info, body=body)
         finally:
+            if progress is not None:
+                progress.end()
             if runner is not None:
                 runner.close()
             if workers is not None:
@@ -108,10 +112,6 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
     drops = server.drop_summary()
     click.echo(f"tracked {len(summary.records)} frames with {algorithm} over workers in {summary.wall_s:.1f} s "
                f"({runner.pool.joined} joined, {runner.pool.lost} lost, {sum(drops.values())} messages dropped) -> {out}")
-
-
-def _interrupt(signum, _frame):
-    raise KeyboardInterrupt
 
 
 def main(args=None) -> None:

@@ -6,6 +6,7 @@ import sys
 
 import click
 
+from hmcpso_dist.cli_support import interrupt_on_sigterm, resume_hint
 from hmcpso_dist.errors import HmcpsoError
 from hmcpso_dist.trackers.config import ALGORITHMS, TrackerConfig
 
@@ -67,12 +68,15 @@ def command(capture_path, out, algorithm, seed, particles, subswarms, iterations
     journals every frame in OUT/journal so that --resume can continue.
     """
     from hmcpso_dist.capture import Capture
+    from hmcpso_dist.results import ResultFolder
     from hmcpso_dist.trackers.loop import ProgressLine, track
 
+    interrupt_on_sigterm()
     config = make_config(algorithm, seed, particles, subswarms, iterations, fitness_kind)
-    with Capture.open(capture_path) as capture:
+    ResultFolder.check(out, force=force, resume=resume)  # a bad OUT is refused before any decoding
+    with resume_hint(out), Capture.open(capture_path) as capture, ProgressLine() as progress:
         frames = parse_frames(frames_text, capture.start, capture.stop)
         summary = track(capture, config, out, frames=frames, force=force, resume=resume,
-                        progress=ProgressLine(), run_info={"command": sys.argv})
+                        progress=progress, run_info={"command": sys.argv})
     n = len(summary.records)
     click.echo(f"tracked {n} frames with {algorithm} in {summary.wall_s:.1f} s -> {out}")

@@ -183,6 +183,9 @@ class BackgroundModel:
         roi = roi or (slice(0, h), slice(0, w))
         fg = np.zeros((h, w), bool)
         best = np.zeros((h, w), np.uint8)
+        if fg[roi].size == 0:
+            # The capture volume is out of this view (OpenCV returns None for empty arrays).
+            return fg, best
         if self.n_components == 1:
             fg[roi] = self._excess(image, 0, roi) > 0
             return fg, best

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-__all__ = ["DEFAULT_HALF_EXTENTS", "CaptureVolume", "volume_mask"]
+__all__ = ["DEFAULT_HALF_EXTENTS", "CaptureVolume", "blind_cameras", "volume_mask"]
 
 DEFAULT_HALF_EXTENTS = (1.25, 1.25, 1.1)  # m: a 2.5 x 2.5 x 2.2 m box
 _CORNER_SIGNS = np.array(list(itertools.product((-1.0, 1.0), repeat=3)))  # (8, 3)
@@ -196,3 +196,35 @@ def volume_mask(camera, volume: CaptureVolume, step: int = 8, margin_px: int | N
     if mask.shape != (h, w):
         mask = cv2.copyMakeBorder(mask, 0, h - mask.shape[0], 0, w - mask.shape[1], cv2.BORDER_REPLICATE)
     return mask.astype(bool)
+
+
+def blind_cameras(cameras, volume: CaptureVolume | None = None, step: int = 8) -> list[int]:
+    """Which cameras see none of the capture volume (a calibration fault: wrong R or t).
+
+    A camera that sees no part of the box can contribute no silhouette, and the
+    box is where the tracker looks for the subject first, so a capture with
+    such a camera cannot be tracked: the subject behind the camera, or a
+    translation in millimetres read as metres.
+
+    Parameters
+    ----------
+    cameras : sequence of Camera
+    volume : CaptureVolume, optional
+        Default :meth:`CaptureVolume.from_cameras` (the tracker's first box).
+    step : int
+        Grid spacing of the cast rays, px (that of :func:`volume_mask`).
+
+    Returns
+    -------
+    list of int
+        Indices into ``cameras``; empty when every camera sees the box. Every
+        camera is blind when the cameras give no finite box at all.
+    """
+    cameras = list(cameras)
+    if volume is None:
+        try:
+            with np.errstate(all="ignore"):
+                volume = CaptureVolume.from_cameras(cameras)
+        except (ValueError, np.linalg.LinAlgError):  # no finite point near the optical axes
+            return list(range(len(cameras)))
+    return [i for i, camera in enumerate(cameras) if not volume_mask(camera, volume, step, margin_px=0).any()]

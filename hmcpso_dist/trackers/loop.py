@@ -225,6 +225,7 @@ def track(capture: Capture, config: TrackerConfig, out, *, frames: range | None 
     frames = frames if frames is not None else range(capture.start, capture.stop)
     if config.algorithm not in PSO_FAMILY and runner is not None and not isinstance(runner, LocalRunner):
         raise ValueError(f"{config.algorithm} runs in one process only")
+    ResultFolder.check(out, force=force, resume=resume)  # refuse before the expensive FrameSource
     runner = runner or LocalRunner(config.seed)
     source = source or FrameSource(capture, model, config.fitness)
     result = ResultFolder(out, force=force, resume=resume)
@@ -275,6 +276,7 @@ class ProgressLine:
         self.stream = stream
         self.started = time.perf_counter()
         self.extra = extra
+        self._open = False  # a line without its newline is on screen
 
     def __call__(self, record: FrameRecord, done: int, total: int) -> None:
         elapsed = time.perf_counter() - self.started
@@ -283,6 +285,20 @@ class ProgressLine:
         flags = " init" if record.initialised else (" lost->recovered" if record.lost else "")
         self.stream.write(f"\rframe {done}/{total}  {rate:5.2f} fps  cost {record.cost:.4f}  "
                           f"evals {record.evaluations}{flags}{tail}   ")
-        if done == total:
+        self._open = done != total
+        if not self._open:
             self.stream.write("\n")
         self.stream.flush()
+
+    def end(self) -> None:
+        """End an unfinished line, so that what is printed next (an error) starts on its own."""
+        if self._open:
+            self.stream.write("\n")
+            self.stream.flush()
+            self._open = False
+
+    def __enter__(self) -> ProgressLine:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.end()

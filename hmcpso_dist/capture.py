@@ -549,6 +549,9 @@ class Capture:
             usual = max(set(counts), key=lambda n: (counts.count(n), -n))
             odd = ", ".join(f"{s.path.name} has {n}" for s, n in zip(sources, counts) if n != usual)
             listing = ", ".join(f"{s.path.name}: {n}" for s, n in zip(sources, counts))
+            if 2 * counts.count(usual) <= len(counts):  # no majority: no count to call right
+                raise CaptureError(f"{sources[0].path.parent}: the cameras have different frame counts "
+                                   f"({listing})")
             raise CaptureError(
                 f"{sources[0].path.parent}: the cameras have different frame counts: {odd} "
                 f"frames, not {usual} ({listing})"

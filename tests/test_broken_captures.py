@@ -16,10 +16,12 @@ import hashlib
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import time
 import uuid
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -305,7 +307,7 @@ BATTERY = [
     Case("truncated mp4", ("cam02.mp4", "cannot be opened as a video"), _truncated_mp4),
     Case("fake mp4", ("cam02.mp4", "cannot be opened as a video"), _fake_mp4),
     Case("dangling symlink video", ("cam02.avi", "does not exist"), _dangling),
-    Case("videos of different lengths", ("cam02.avi has 2", "not 4"),
+    Case("videos of different lengths", ("different frame counts", "cam01.avi: 4, cam02.avi: 2"),
          lambda cap, tmp: rewrite_video(cap / "videos" / "cam02.avi", 2)),
     Case("images/ beside videos/", ("videos/ and images/",), _images_beside),
     Case("empty image folder", ("cam02", "no .png or .jpg images"), _empty_image_folder, base="images"),
@@ -381,64 +383,195 @@ def error_line(stderr: str) -> str:
     return errors[0]
 
 
-def run_case(case: Case, cap: Path, tmp: Path, extra: dict) -> None:
-    out_given = extra.get("out")
-    procs, outs = {}, {}
+@dataclass
+class Outcome:
+    """What one case's two commands did."""
+
+    results: dict = field(default_factory=dict)  # command -> (exit code, stdout, stderr)
+    outs: dict = field(default_factory=dict)  # command -> the result folder it was given
+    out_given: Path | None = None
+    changed: list = field(default_factory=list)  # files changed in the capture or an existing result
+    left: list = field(default_factory=list)  # pids of the master's workers still running
+    skipped: str | None = None
+
+
+def prepare(case: Case, bases: dict[str, Path], tmp: Path) -> dict:
+    cap = tmp / "capture"
+    shutil.copytree(bases[case.base], cap, symlinks=True)
+    if case.make == "real":
+        from conftest import SHARED_DATA
+
+        balancing = SHARED_DATA / "pose2sim_balancing"
+        if not balancing.is_dir():
+            pytest.skip(f"real capture not found at {balancing}")
+        extra = _real_negated(cap, tmp, balancing)
+    else:
+        extra = case.make(cap, tmp) or {}
+    return {"capture": cap, "tmp": tmp, **extra}
+
+
+def execute(case: Case, extra: dict) -> Outcome:
+    """Run both commands on one prepared case (at once), then look for leftovers."""
+    outcome = Outcome(out_given=extra.get("out"))
+    capture, tmp = extra["capture"], extra["tmp"]
+    watched = [capture if capture.is_dir() else tmp / "capture", *([outcome.out_given] if outcome.out_given else [])]
+    before = fingerprint(*watched)
     tags = {name: uuid.uuid4().hex for name in COMMANDS}
-    capture = extra.get("capture", cap)
-    before = fingerprint(capture if capture.is_dir() else cap, *( [out_given] if out_given else []))
-    with extra.get("context") or contextlib.nullcontext():
-        for name, command in COMMANDS.items():
-            outs[name] = out_given or tmp / f"out-{name}"
-            args = [*command(capture, outs[name]), *extra.get("args", [])]
-            environ = {k: v for k, v in os.environ.items() if not k.startswith("HMCPSO_")}
-            environ[TAG_VARIABLE] = tags[name]
-            # Both commands of a case run at once: the battery takes half the time.
-            procs[name] = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                           env=environ, stdin=subprocess.DEVNULL)
-        results = {}
-        for name, proc in procs.items():
+    procs = {}
+    for name, command in COMMANDS.items():
+        outcome.outs[name] = outcome.out_given or tmp / f"out-{name}"
+        environ = {k: v for k, v in os.environ.items() if not k.startswith("HMCPSO_")}
+        environ[TAG_VARIABLE] = tags[name]
+        procs[name] = subprocess.Popen([*command(capture, outcome.outs[name]), *extra.get("args", [])],
+                                       stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=environ,
+                                       stdin=subprocess.DEVNULL)
+    for name, proc in procs.items():
+        try:
+            stdout, stderr = proc.communicate(timeout=RUN_TIMEOUT)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            stdout, stderr = proc.communicate()
+            stderr += f"\n[still running after {RUN_TIMEOUT} s: killed]"
+        outcome.results[name] = (proc.returncode, stdout, stderr)
+    after = fingerprint(*watched)
+    outcome.changed = sorted(k for k in set(before) | set(after) if before.get(k) != after.get(k))
+    # No worker outlives its master (they are stopped in the master's finally).
+    deadline = time.monotonic() + 10.0
+    while (left := tagged_processes(tags["master"])) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    outcome.left = left
+    return outcome
+
+
+@pytest.fixture(scope="module")
+def outcomes(bases, tmp_path_factory) -> dict[str, Outcome]:
+    """Every case of the battery, run four at a time (each case's two commands at once).
+
+    Open-time failures cost a process start (1-2 s); running them side by side
+    keeps the battery to about a minute on two cores.
+    """
+    done: dict[str, Outcome] = {}
+    with contextlib.ExitStack() as held, ThreadPoolExecutor(max_workers=4) as pool:
+        futures = {}
+        # The slow (mid-run) case first, so that it overlaps the rest.
+        for case in sorted(BATTERY, key=lambda c: not c.mid_run):
+            tmp = tmp_path_factory.mktemp(re.sub(r"\W+", "_", case.name)[:30])
             try:
-                stdout, stderr = proc.communicate(timeout=RUN_TIMEOUT)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                stdout, stderr = proc.communicate()
-                pytest.fail(f"{case.name}: {name} still running after {RUN_TIMEOUT} s:\n{stderr[-2000:]}")
-            results[name] = (proc.returncode, stdout, stderr)
-    for name, (code, stdout, stderr) in results.items():
-        message = error_line(stderr) if "Traceback" not in stderr else stderr
-        TABLE.append((case.name, "hmcpso track" if name == "track" else "hmcpso-master --local 2", code, message))
+                extra = prepare(case, bases, tmp)
+                if extra.get("context") is not None:
+                    held.enter_context(extra["context"])
+            except pytest.skip.Exception as skip:
+                done[case.name] = Outcome(skipped=str(skip.msg))
+                continue
+            futures[case.name] = pool.submit(execute, case, extra)
+        for name, future in futures.items():
+            done[name] = future.result()
+    for case in BATTERY:
+        for name, (code, _, stderr) in done[case.name].results.items():
+            message = stderr.strip() if "Traceback" in stderr else _error_lines(stderr)
+            TABLE.append((case.name, "hmcpso track" if name == "track" else "hmcpso-master --local 2", code,
+                          " / ".join(message) if isinstance(message, list) else message))
+    return done
+
+
+def _error_lines(stderr: str) -> list[str]:
+    lines = [line for line in stderr.replace("\r", "\n").splitlines() if line.strip()]
+    return [line for line in lines if re.match(r"(error|Error|interrupted|terminated):?", line)]
+
+
+@pytest.mark.parametrize("case", BATTERY, ids=[c.name for c in BATTERY])
+def test_broken_capture(case: Case, outcomes):
+    outcome = outcomes[case.name]
+    if outcome.skipped:
+        pytest.skip(outcome.skipped)
+    for name, (code, stdout, stderr) in outcome.results.items():
         assert "Traceback" not in stderr, f"{case.name}: {name} printed a traceback:\n{stderr}"
         assert code == 2, f"{case.name}: {name} exited {code}, not 2:\n{stderr}"
+        message = error_line(stderr)
         for needle in case.says:
             assert needle in message, f"{case.name}: {name}: {needle!r} not in {message!r}"
-        assert "np.float64" not in message and "\n" not in message
+        assert "np.float64" not in message
         if case.mid_run:
             # The error starts its own line: the progress line before it was ended.
             text = stderr.replace("\r", "\n")
             assert "frame 1/" in text and text.index("frame 1/") < text.index("error:"), stderr
             assert re.search(r"(^|\n)error:", stderr), f"the error shares the progress line:\n{stderr}"
-        else:
-            assert not outs[name].exists() or out_given, f"{case.name}: {name} created {outs[name]}"
-    after = fingerprint(capture if capture.is_dir() else cap, *([out_given] if out_given else []))
-    assert after == before, f"{case.name}: files changed"
-    # No worker outlives its master (they are stopped in the master's finally).
+        elif outcome.out_given is None:
+            assert not outcome.outs[name].exists(), f"{case.name}: {name} created {outcome.outs[name]}"
+    assert not outcome.changed, f"{case.name}: files changed: {outcome.changed}"
+    assert not outcome.left, f"{case.name}: processes {outcome.left} of hmcpso-master still running"
+
+
+# --------------------------------------------------------------------------- interrupted runs
+
+
+@pytest.fixture(scope="module")
+def longer(tmp_path_factory) -> Path:
+    """24 frames: a run lasts long enough (seconds) to be interrupted between frames."""
+    from hmcpso_dist.synth import make_capture
+
+    return make_capture(tmp_path_factory.mktemp("longer") / "cap", n_frames=24, n_cameras=2, size=(160, 120),
+                        seed=3, write_masks=False)
+
+
+def interrupt(args: list[str], log: Path, signum: int, group: bool, tag: str) -> tuple[int, str]:
+    """Start ``args``, send ``signum`` once two frames are done (to the process group, as a
+    terminal's Ctrl-C does, or to the process), return its exit code and stderr."""
+    environ = {k: v for k, v in os.environ.items() if not k.startswith("HMCPSO_")}
+    environ[TAG_VARIABLE] = tag
+    with open(log, "w") as handle:
+        proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=handle, stdin=subprocess.DEVNULL,
+                                env=environ, start_new_session=True)
+    try:
+        deadline = time.monotonic() + RUN_TIMEOUT
+        while "frame 2/" not in log.read_text() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert proc.poll() is None, f"ended before it could be interrupted:\n{log.read_text()}"
+        (os.killpg if group else os.kill)(proc.pid, signum)
+        code = proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    return code, log.read_text()
+
+
+@pytest.mark.parametrize("signum, code, says", [(signal.SIGINT, 130, "interrupted:"),
+                                                (signal.SIGTERM, 143, "terminated (SIGTERM):")],
+                         ids=["ctrl-c", "sigterm"])
+def test_interrupted_track_says_how_to_resume(longer, tmp_path, signum, code, says):
+    out = tmp_path / "out"
+    args = [str(BIN / "hmcpso"), "track", str(longer), "--out", str(out), *FAST]
+    got, stderr = interrupt(args, tmp_path / "log", signum, group=signum == signal.SIGINT, tag=uuid.uuid4().hex)
+    assert got == code, stderr
+    assert "Traceback" not in stderr, stderr
+    last = stderr.replace("\r", "\n").strip().splitlines()[-1]
+    match = re.fullmatch(rf"{re.escape(says)} (\d+) finished frames? journaled in (.+); "
+                         r"the same command with --resume continues from there", last)
+    assert match, stderr
+    assert int(match.group(1)) == len(list((out / "journal").glob("frame_*.json"))) >= 2
+    assert not (out / "poses.csv").exists()
+    if signum != signal.SIGINT:
+        return  # resuming is the same after either signal: tried once
+    # The hint is right: the same command with --resume finishes the run.
+    resumed = subprocess.run([*args, "--resume"], capture_output=True, text=True, timeout=RUN_TIMEOUT)
+    assert resumed.returncode == 0, resumed.stderr
+    assert len((out / "poses.csv").read_text().splitlines()) == 1 + 24
+
+
+def test_ctrl_c_master_stops_its_workers(longer, tmp_path):
+    out, tag = tmp_path / "out", uuid.uuid4().hex
+    args = [str(BIN / "hmcpso-master"), str(longer), "--out", str(out), "--local", "2",
+            "--bind", "tcp://127.0.0.1:0", *FAST]
+    code, stderr = interrupt(args, tmp_path / "log", signal.SIGINT, group=True, tag=tag)
+    assert code == 130, stderr
+    assert "Traceback" not in stderr, stderr
+    last = stderr.replace("\r", "\n").strip().splitlines()[-1]
+    assert last.startswith("interrupted: ") and "--resume" in last, stderr
     deadline = time.monotonic() + 10.0
-    while (left := tagged_processes(tags["master"])) and time.monotonic() < deadline:
+    while (left := tagged_processes(tag)) and time.monotonic() < deadline:
         time.sleep(0.2)
-    assert not left, f"{case.name}: processes {left} of hmcpso-master still running"
-
-
-@pytest.mark.parametrize("case", BATTERY, ids=[c.name for c in BATTERY])
-def test_broken_capture(case: Case, bases, tmp_path, request):
-    cap = tmp_path / "capture"
-    shutil.copytree(bases[case.base], cap, symlinks=True)
-    if case.make == "real":
-        balancing = request.getfixturevalue("balancing_capture")
-        extra = _real_negated(cap, tmp_path, balancing)
-    else:
-        extra = case.make(cap, tmp_path) or {}
-    run_case(case, cap, tmp_path, extra)
+    assert not left, f"workers {left} still running"
 
 
 def test_battery_size():

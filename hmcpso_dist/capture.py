@@ -213,7 +213,7 @@ def _check_cameras_see_volume(cameras: Sequence[Camera], calib: Path) -> None:
     """Refuse a calibration in which a camera sees none of the tracker's first capture volume.
 
     Such a camera (behind the subject, or a translation in the wrong unit) would
-    give no silhouette at all; said here, before any footage is decoded.
+    give no silhouette at all; said on opening, before any background is learned.
     """
     from hmcpso_dist.imaging.volume import DEFAULT_HALF_EXTENTS, CaptureVolume, blind_cameras
 
@@ -479,7 +479,11 @@ class Capture:
             no footage, a camera count that differs between calibration and
             footage, an unreadable or empty video, frame counts that differ
             between cameras, footage or background of a size other than the
-            calibrated one (beyond the padding tolerance), a malformed ``capture.toml``.
+            calibrated one (beyond the padding tolerance), a malformed ``capture.toml``
+            (or one that is a folder), both ``videos/`` and ``images/``, a link
+            to nothing among the footage, a truncated intra-coded video (FFV1,
+            MJPG), an image file that is no image, a camera that cannot see the
+            capture volume (its rotation or translation is wrong).
         """
         path = Path(path)
         if not path.is_dir():

@@ -491,6 +491,10 @@ def test_broken_capture(case: Case, outcomes):
         for needle in case.says:
             assert needle in message, f"{case.name}: {name}: {needle!r} not in {message!r}"
         assert "np.float64" not in message
+        if not case.mid_run:  # beside the one line: click's usage hint, or logged warnings at most
+            lines = [line for line in stderr.splitlines() if line.strip() and line != message]
+            noise = [line for line in lines if not re.match(r"(Usage: |Try '|\d\d:\d\d:\d\d \S+ WARNING )", line)]
+            assert not noise, f"{case.name}: {name} printed more than its one line:\n{stderr}"
         if case.mid_run:
             # The error starts its own line: the progress line before it was ended.
             text = stderr.replace("\r", "\n")

@@ -507,3 +507,18 @@ def test_maps_command_writes_the_pictures(tmp_path, scene):
     assert cyan.sum() > 50  # the projected body parts
     bad = CliRunner().invoke(command, [str(path), "--frame", "1", "--out", str(out), "--pose", "1,2,3"])
     assert bad.exit_code != 0 and "34 DOF" in str(bad.exception)
+
+
+def test_a_camera_facing_away_is_blind_and_an_empty_view_is_all_background(scene):
+    from hmcpso_dist.imaging.volume import blind_cameras
+
+    front = make_camera("front", centre=(-4.0, 0.0, 1.5))
+    away = Camera("away", (W, H), front.K, np.zeros(4), *_looking_at((-4.0, 0.0, 1.5), (-8.0, 0.0, 1.5)))
+    volume = CaptureVolume((0.0, 0.0, 1.1))
+    assert blind_cameras([front, away], volume) == [1]
+    assert not volume_mask(away, volume).any()
+    # A view the box has left (it follows the subject) gives no foreground, not a crash.
+    model = background_from_plates([render(room())])
+    image = render(room(), persons=[person_mask(front)])
+    fg, best = model.foreground(image, (slice(0, 0), slice(0, 0)))
+    assert fg.shape == model.shape and not fg.any() and not best.any()

@@ -75,3 +75,22 @@ def test_track_command_errors_are_one_line(small_capture, tmp_path):
     bad_frames = subprocess.run([sys.executable, "-m", "hmcpso_dist.cli", "track", str(tmp_path / "cap"), "--out",
                                  str(tmp_path / "out"), "--frames", "3:99"], capture_output=True, text=True)
     assert bad_frames.returncode == 2 and "--frames" in bad_frames.stderr and "Traceback" not in bad_frames.stderr
+
+
+def test_check_refuses_an_unusable_folder_and_creates_nothing(tmp_path):
+    from hmcpso_dist.results import ResultFolder
+
+    (tmp_path / "FILE").write_text("x")
+    with pytest.raises(ResultError, match="FILE is a file"):
+        ResultFolder.check(tmp_path / "FILE" / "out")
+    with pytest.raises(ResultError, match="not a folder"):
+        ResultFolder.check(tmp_path / "FILE")
+    assert ResultFolder.check(tmp_path / "new" / "out") is False
+    assert not (tmp_path / "new").exists()
+    journal_only = tmp_path / "unfinished"
+    (journal_only / "journal").mkdir(parents=True)
+    with pytest.raises(ResultError, match="journal of an unfinished run.*--resume"):
+        ResultFolder.check(journal_only)
+    assert ResultFolder.check(journal_only, resume=True) is True
+    with pytest.raises(ResultError, match="not both"):
+        ResultFolder.check(journal_only, force=True, resume=True)

@@ -209,6 +209,9 @@ def _assign(cameras: Sequence[Camera], items: Sequence[Path], what: str, where: 
     return list(items)
 
 
+_FARTHEST_CAMERA_M = 1000.0  # a camera farther from the world origin has a translation in the wrong unit
+
+
 def _check_cameras_see_volume(cameras: Sequence[Camera], calib: Path) -> None:
     """Refuse a calibration in which a camera sees none of the tracker's first capture volume.
 
@@ -229,10 +232,13 @@ def _check_cameras_see_volume(cameras: Sequence[Camera], calib: Path) -> None:
     size = " x ".join(f"{2 * h:g}" for h in DEFAULT_HALF_EXTENTS)
     which = (f"camera {cameras[blind[0]].name}" if len(blind) == 1
              else "cameras " + ", ".join(cameras[i].name for i in blind))
+    # One camera far away drags the box away from every camera: name that one.
+    far = [f"{c.name} is {np.linalg.norm(c.center):.3g} m from the world origin" for c in cameras
+           if not np.linalg.norm(c.center) <= _FARTHEST_CAMERA_M]
     raise CaptureError(
         f"{calib}: {which} cannot see the capture volume (the {size} m box on the floor below "
         f"the point nearest every optical axis, {where}): check the rotation and translation "
-        "(world -> camera, metres)"
+        f"(world -> camera, metres){'; ' + ', '.join(far) if far else ''}"
     )
 
 
@@ -580,6 +586,9 @@ class Capture:
                     or not all(isinstance(v, int) and not isinstance(v, bool) for v in value)):
                 raise CaptureError(f"{settings_path}: frames must be [start, stop] (integers), got {value!r}")
             start, stop = value
+            if start >= stop:
+                raise CaptureError(f"{settings_path}: frames = [{start}, {stop}] is empty or reversed "
+                                   "(need start < stop; stop is exclusive)")
             if not 0 <= start < stop <= n_frames:
                 raise CaptureError(
                     f"{settings_path}: frames = [{start}, {stop}] is outside the footage's "

@@ -298,7 +298,8 @@ BATTERY = [
     Case("calibrated size far from the video", ("cam02.avi", "640x480", CALIB),
          _calib("cam_02", "size", "[640, 480]")),
     Case("subject behind a camera", (CALIB, "cam_02", "cannot see the capture volume"), _behind),
-    Case("translation of 1e6", (CALIB, "cam_02", "cannot see the capture volume"), _far),
+    Case("translation of 1e6", (CALIB, "cannot see the capture volume",
+                                "cam_02 is 1.73e+06 m from the world origin"), _far),
     Case("camera without a video", ("videos", "1 videos for the 2 cameras", "none for cam_02"),
          _remove("videos/cam02.avi")),
     Case("an extra video", ("videos", "3 videos", "cam03.avi is for no camera"), _extra_video),
@@ -317,7 +318,7 @@ BATTERY = [
     Case("capture.toml is a folder", (SETTINGS, "not a file"), _settings_dir),
     Case("fps = 0", (SETTINGS, "fps must be a positive number"), _settings("fps = 0\n")),
     Case("fps < 0", (SETTINGS, "fps must be a positive number"), _settings("fps = -25.0\n")),
-    Case("frames reversed", (SETTINGS, "frames = [3, 1]"), _settings("frames = [3, 1]\n")),
+    Case("frames reversed", (SETTINGS, "frames = [3, 1]", "reversed"), _settings("frames = [3, 1]\n")),
     Case("frames beyond the video", (SETTINGS, "frames = [0, 99]", "4 frames"), _settings("frames = [0, 99]\n")),
     Case("subject_height out of range", (SETTINGS, "subject_height 7"), _settings("subject_height = 7.0\n")),
     Case("subject_height not a number", (SETTINGS, "subject_height", "'tall'"), _settings('subject_height = "tall"\n')),
@@ -362,7 +363,7 @@ def tagged_processes(tag: str) -> list[int]:
 
 
 def fingerprint(*roots: Path) -> dict[str, str]:
-    """Every file under ``roots`` (links not followed) -> a digest of its bytes (what "nothing overwritten" compares)."""
+    """Every file under ``roots`` (links not followed) -> a digest of its bytes: "nothing overwritten"."""
     prints = {}
     for root in roots:
         if not root.exists() or root.is_symlink() or not root.is_dir():
@@ -444,17 +445,19 @@ def execute(case: Case, extra: dict) -> Outcome:
 
 
 @pytest.fixture(scope="module")
-def outcomes(bases, tmp_path_factory) -> dict[str, Outcome]:
-    """Every case of the battery, run four at a time (each case's two commands at once).
+def outcomes(bases, tmp_path_factory, request) -> dict[str, Outcome]:
+    """The selected cases of the battery, run four at a time (each case's two commands at once).
 
     Open-time failures cost a process start (1-2 s); running them side by side
-    keeps the battery to about a minute on two cores.
+    keeps the battery to about a minute on two idle cores.
     """
+    selected = {item.callspec.params["case"].name for item in request.session.items
+                if getattr(item, "originalname", None) == "test_broken_capture"}
     done: dict[str, Outcome] = {}
     with contextlib.ExitStack() as held, ThreadPoolExecutor(max_workers=4) as pool:
         futures = {}
         # The slow (mid-run) case first, so that it overlaps the rest.
-        for case in sorted(BATTERY, key=lambda c: not c.mid_run):
+        for case in sorted((c for c in BATTERY if c.name in selected), key=lambda c: not c.mid_run):
             tmp = tmp_path_factory.mktemp(re.sub(r"\W+", "_", case.name)[:30])
             try:
                 extra = prepare(case, bases, tmp)
@@ -466,7 +469,7 @@ def outcomes(bases, tmp_path_factory) -> dict[str, Outcome]:
             futures[case.name] = pool.submit(execute, case, extra)
         for name, future in futures.items():
             done[name] = future.result()
-    for case in BATTERY:
+    for case in (c for c in BATTERY if c.name in done):
         for name, (code, _, stderr) in done[case.name].results.items():
             message = stderr.strip() if "Traceback" in stderr else _error_lines(stderr)
             TABLE.append((case.name, "hmcpso track" if name == "track" else "hmcpso-master --local 2", code,

@@ -13,6 +13,7 @@ _COMMANDS = {
     "track": "hmcpso_dist.commands.track:command",
     "eval": "hmcpso_dist.commands.eval:command",
     "maps": "hmcpso_dist.commands.maps:command",
+    "render": "hmcpso_dist.commands.render:command",
     "keys": "hmcpso_dist.commands.keys:command",
     "experiment": "hmcpso_dist.commands.experiment:command",
     "bench": "hmcpso_dist.bench.group:command",

@@ -1,4 +1,5 @@
-"""`hmcpso eval`: per-joint and mean 3D errors of a result against a reference TRC."""
+"""`hmcpso eval`: per-joint and mean 3D errors of a result against a reference TRC, and the
+held-out-camera check that needs no reference (:mod:`hmcpso_dist.heldout`)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from hmcpso_dist.errors import ResultError
+from hmcpso_dist.errors import HmcpsoError, ResultError
 
 #: The joints with a counterpart in Pose2Sim's keypoints whose definitions agree
 #: closely enough to compare (its README: hips differ most, Head is not the head top).
@@ -39,19 +40,96 @@ def evaluate_result(result: Path, truth: Path, joints=None, plot: bool = True):
     return table
 
 
+def parse_cameras(text: str | None, cameras) -> list[int] | None:
+    """``--cameras cam01,3``: camera names or 1-based numbers -> indices (None: all)."""
+    if not text:
+        return None
+    names = [c.name for c in cameras]
+    out = []
+    for item in (t.strip() for t in text.split(",")):
+        if not item:
+            continue
+        if item in names:
+            out.append(names.index(item))
+        elif item.isdigit() and 1 <= int(item) <= len(names):
+            out.append(int(item) - 1)
+        else:
+            raise HmcpsoError(f"--cameras: {item!r} is neither a camera of the capture ({', '.join(names)}) "
+                              f"nor a number 1..{len(names)}")
+    return sorted(set(out))
+
+
+def heldout_command(result: Path, capture_path: Path | None, frames_text: str | None, cameras_text: str | None,
+                    force: bool, as_json: bool) -> None:
+    """``hmcpso eval RESULT --heldout-camera``: see :func:`hmcpso_dist.heldout.heldout_check`."""
+    from hmcpso_dist.capture import Capture
+    from hmcpso_dist.commands.track import parse_frames
+    from hmcpso_dist.heldout import HELDOUT_JSON, format_report, heldout_check, read_result
+    from hmcpso_dist.trackers.loop import ProgressLine
+
+    if (result / HELDOUT_JSON).exists() and not force:
+        raise HmcpsoError(f"{result / HELDOUT_JSON}: already exists (pass --force to replace it)")
+    run = read_result(result)
+    if capture_path is None:
+        if not run.capture_path:
+            raise HmcpsoError(f"{result / 'run.json'}: names no capture; pass --capture CAPTURE")
+        capture_path = Path(run.capture_path)
+    with Capture.open(capture_path) as capture:
+        frames = None
+        if frames_text:
+            frames = parse_frames(frames_text, int(run.frames.min()), int(run.frames.max()) + 1)
+        leave_out = parse_cameras(cameras_text, capture.cameras)
+
+        def progress(name):
+            return ProgressLine(extra=lambda: f"without {name}")
+
+        report = heldout_check(result, capture, frames=frames, leave_out=leave_out, force=force,
+                               progress=None if as_json else progress)
+    if as_json:
+        click.echo(json.dumps(report))
+    else:
+        click.echo(format_report(report))
+        click.echo(f"-> {result / HELDOUT_JSON}")
+
+
 @click.command("eval")
 @click.argument("result", type=click.Path(file_okay=False, exists=True, path_type=Path))
-@click.option("--truth", required=True, type=click.Path(dir_okay=False, exists=True, path_type=Path),
+@click.option("--truth", default=None, type=click.Path(dir_okay=False, exists=True, path_type=Path),
               help="Reference TRC (a capture's gt/joints.trc, or Pose2Sim keypoints).")
 @click.option("--joints", default=None, help="Comma-separated joint names to compare (default: all in common); "
               "'pose2sim' = shoulders, elbows, wrists, hips, knees, ankles.")
+@click.option("--heldout-camera", "heldout", is_flag=True,
+              help="No reference needed: re-track without each camera in turn and report the silhouette IoU "
+                   "of the model in the camera left out (writes RESULT/heldout.json).")
+@click.option("--capture", "capture_path", default=None, type=click.Path(file_okay=False, path_type=Path),
+              help="With --heldout-camera: the capture (default: the one run.json names).")
+@click.option("--frames", "frames_text", default=None, metavar="A:B",
+              help="With --heldout-camera: check only these frames (B exclusive; within the result's).")
+@click.option("--cameras", "cameras_text", default=None, metavar="NAME|N,...",
+              help="With --heldout-camera: hold out only these cameras (names or 1-based numbers).")
+@click.option("--force", is_flag=True, help="With --heldout-camera: replace heldout.json and its re-tracks.")
 @click.option("--json", "as_json", is_flag=True, help="Print the figures as one JSON object.")
-def command(result, truth, joints, as_json):
-    """Per-joint and mean error (mm) of RESULT/joints.trc against TRUTH.
+def command(result, truth, joints, heldout, capture_path, frames_text, cameras_text, force, as_json):
+    """Per-joint and mean error (mm) of RESULT/joints.trc against TRUTH, or, with
+    --heldout-camera, the held-out-camera check that needs no reference.
 
     Markers are matched by name and frames by Frame#. Writes RESULT/eval.json
     and RESULT/error_per_frame.png (the per-frame curve of the paper's Fig 7).
+
+    --heldout-camera tracks the capture again with every camera but one (the
+    result's settings and body.toml), for each camera in turn, and reports the
+    IoU of the re-tracked model's silhouette against the silhouette that camera
+    observed (mean, median, min over frames), beside the result's own per-frame
+    cost. The re-tracks go to RESULT/heldout/, the report to RESULT/heldout.json.
     """
+    if truth is None and not heldout:
+        raise HmcpsoError("eval: give --truth TRC (a reference) or --heldout-camera (no reference needed)")
+    if not heldout and any(v is not None for v in (capture_path, frames_text, cameras_text)):
+        raise HmcpsoError("eval: --capture, --frames and --cameras go with --heldout-camera")
+    if heldout:
+        heldout_command(result, capture_path, frames_text, cameras_text, force, as_json and truth is None)
+        if truth is None:
+            return
     if joints == "pose2sim":
         joints = POSE2SIM_JOINTS
     elif joints:

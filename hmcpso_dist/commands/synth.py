@@ -33,23 +33,31 @@ def parse_size(text: str) -> tuple[int, int]:
               help="Frame rate, Hz.")
 @click.option("--height", type=click.FloatRange(1.0, 2.5), default=1.75, show_default=True,
               help="Subject height, metres.")
+@click.option("--body", "body_text", default=None, metavar="random|BODY.toml",
+              help="The subject: 'random' draws proportions from adult variation (and clothes and skin colours) "
+                   "with the seed; a BODY.toml gives them (its height replaces --height). Default: the average "
+                   "body. Saved as gt/body.toml.")
 @click.option("--no-masks", is_flag=True, help="Do not write gt/masks and gt/shadows.")
 @click.option("--force", is_flag=True, help="Replace OUT if it is an existing capture folder.")
-def command(out, motion, n_frames, seed, n_cameras, size, fps, height, no_masks, force):
+def command(out, motion, n_frames, seed, n_cameras, size, fps, height, body_text, no_masks, force):
     """Render the body model moving in a textured room and write capture folder OUT.
 
     OUT gets calibration/Calib.toml, videos/camXX.avi (lossless), background/camXX.png,
-    capture.toml and the ground truth gt/joints.trc, gt/poses.csv, and the true
+    capture.toml and the ground truth gt/joints.trc, gt/poses.csv, gt/body.toml, and the true
     silhouettes and shadows gt/masks/camXX/*.png, gt/shadows/camXX/*.png.
     """
+    from hmcpso_dist.bodyshape import BodySpec
     from hmcpso_dist.synth import make_capture
 
     width_height = parse_size(size)
+    body = None
+    if body_text is not None:
+        body = "random" if body_text == "random" else BodySpec.load(body_text)
     start = time.perf_counter()
     with LazyProgress(n_frames * n_cameras, f"rendering {n_cameras} x {n_frames} views") as progress:
         path = make_capture(out, motion=motion, n_frames=n_frames, seed=seed, n_cameras=n_cameras,
                             size=width_height, fps=fps, height=height, write_masks=not no_masks, force=force,
-                            progress=progress.update)
+                            progress=progress.update, body=body)
     click.echo(f"wrote {path} ({n_cameras} cameras, {n_frames} frames, {width_height[0]}x{width_height[1]}, "
                f"{fps:g} fps) in {time.perf_counter() - start:.1f} s")
 

@@ -36,7 +36,7 @@ from hmcpso_dist.body import PART_NAMES, BodyModel, Kinematics
 from hmcpso_dist.camera import Camera
 
 __all__ = ["N_AROUND", "N_ALONG", "OUTFITS", "Outfit", "PersonMesh", "Layer", "ShadowLayer",
-           "rasterize_person", "rasterize_shadow"]
+           "random_outfit", "rasterize_person", "rasterize_shadow"]
 
 N_AROUND = 24  # vertices around each ring
 N_ALONG = 6  # facet rows along each part
@@ -67,6 +67,57 @@ OUTFITS = (
     Outfit("white shirt, brown trousers", (0.85, 0.85, 0.82), (0.30, 0.17, 0.08), (0.66, 0.46, 0.34),
            (0.06, 0.05, 0.04), (0.05, 0.05, 0.05), 0.06),
 )
+
+# Skin tones from light to dark (RGB albedo, after the Fitzpatrick types' typical
+# reflectance), hair from blond to black: a drawn subject takes a point between two
+# neighbours, so every shade in the range occurs.
+_SKIN_TONES = ((0.90, 0.74, 0.64), (0.80, 0.60, 0.48), (0.66, 0.46, 0.34), (0.50, 0.34, 0.24),
+               (0.36, 0.24, 0.17), (0.24, 0.16, 0.11))
+_HAIR_TONES = ((0.62, 0.50, 0.30), (0.45, 0.30, 0.14), (0.22, 0.14, 0.08), (0.06, 0.05, 0.04))
+
+
+def _between(rng: np.random.Generator, tones) -> tuple[float, float, float]:
+    t = rng.uniform(0, len(tones) - 1)
+    i = min(int(t), len(tones) - 2)
+    a, b = np.asarray(tones[i]), np.asarray(tones[i + 1])
+    return tuple(float(v) for v in np.clip((a + (t - i) * (b - a)) * rng.uniform(0.95, 1.05, 3), 0, 1))
+
+
+def _garment(rng: np.random.Generator, value: tuple[float, float]) -> tuple[float, float, float]:
+    """A cloth colour: any hue, saturation 0-0.85 (greys occur), value in ``value``."""
+    hsv = np.array([[[rng.uniform(0, 180), rng.uniform(0, 0.85) * 255, rng.uniform(*value) * 255]]], np.float32)
+    rgb = cv2.cvtColor(hsv.astype(np.uint8), cv2.COLOR_HSV2RGB)[0, 0] / 255.0
+    return tuple(float(v) for v in rgb)
+
+
+def _hex(rgb) -> str:
+    return "#" + "".join(f"{int(round(255 * v)):02x}" for v in rgb)
+
+
+def random_outfit(rng: np.random.Generator) -> Outfit:
+    """A subject's clothes, skin and hair drawn at random (``hmcpso synth --body``).
+
+    The shirt and trousers take any hue (greys included), the trousers darker
+    on average; skin and hair lie anywhere between the palest and darkest
+    tones of :data:`_SKIN_TONES` and :data:`_HAIR_TONES`. Nothing is kept
+    apart from the room's colours: a shirt as grey as the floor is a real
+    case the silhouettes must cope with.
+
+    Parameters
+    ----------
+    rng : np.random.Generator
+
+    Returns
+    -------
+    Outfit
+        Named after its colours, e.g. ``"shirt #a03020, trousers #203050, skin #c89070"``.
+    """
+    shirt, trousers = _garment(rng, (0.2, 0.9)), _garment(rng, (0.08, 0.7))
+    skin, hair = _between(rng, _SKIN_TONES), _between(rng, _HAIR_TONES)
+    shoes = _garment(rng, (0.04, 0.8))
+    name = f"shirt {_hex(shirt)}, trousers {_hex(trousers)}, skin {_hex(skin)}"
+    return Outfit(name, shirt, trousers, skin, hair, shoes, float(rng.uniform(0.0, 0.12)))
+
 
 # Which garment covers each part (PART_NAMES order).
 _GARMENT = {

@@ -16,11 +16,19 @@ plus ``gt/masks`` and ``gt/shadows``)::
       capture.toml                fps, subject_height, model "34dof", [synthetic] table
       gt/joints.trc               the 15 virtual markers (TRC, Pose2Sim axes)
       gt/poses.csv                the true poses
+      gt/body.toml                the true body (BODY.toml; the tracker never reads it)
       gt/masks/camXX/000000.png   true person silhouette, 1-bit PNG (255 = person)
       gt/shadows/camXX/000000.png true shadow mask, 1-bit PNG (255 = shadow)
 
 The whole folder is assembled beside ``OUT`` and renamed into place at the end,
 so an interrupted run never leaves a half capture at ``OUT``.
+
+The subject is the average body at the given height unless ``body`` says
+otherwise: ``"random"`` draws one from adult variation
+(:func:`hmcpso_dist.bodyshape.random_body`, seeded by the capture's seed) and
+dresses it in drawn colours (:func:`hmcpso_dist.synth.render.random_outfit`);
+a :class:`~hmcpso_dist.bodyshape.BodySpec` gives it exactly. ``capture.toml``
+keeps only the nominal height, as a user would state it.
 """
 
 from __future__ import annotations
@@ -35,14 +43,16 @@ import cv2
 import numpy as np
 
 from hmcpso_dist.body import DOF_NAMES_34, MARKER_NAMES, BodyModel
+from hmcpso_dist.bodyshape import BodySpec, random_body
 from hmcpso_dist.camera import Camera
 from hmcpso_dist.errors import CaptureError, HmcpsoError
-from hmcpso_dist.export import atomic_write_bytes
+from hmcpso_dist.export import atomic_write_bytes, atomic_write_text
+from hmcpso_dist.synth.render import Outfit, random_outfit
 from hmcpso_dist.synth.rig import make_rig
 from hmcpso_dist.synth.scene import make_scene
 from hmcpso_dist.synth.sequence import RENDERER_VERSION, SHADOW_MASK_DARKENING, SyntheticSequence
 
-__all__ = ["MOTIONS", "build_sequence", "make_capture", "load_motion", "fit_rig"]
+__all__ = ["MOTIONS", "build_sequence", "make_capture", "load_motion", "fit_rig", "subject"]
 
 #: Built-in motion names (hmcpso_dist.motion.make_motion).
 MOTIONS = ("walk", "jog", "balance")
@@ -51,7 +61,8 @@ _MARGIN_PX = 6  # every marker at least this far inside every image, else the ri
 _MAX_RADIUS_M = 8.0
 
 
-def load_motion(motion, n_frames: int, fps: float, seed: int, height: float) -> tuple[np.ndarray, str]:
+def load_motion(motion, n_frames: int, fps: float, seed: int, height: float,
+                model: BodyModel | None = None) -> tuple[np.ndarray, str]:
     """The poses of a motion, and a label for it.
 
     Parameters
@@ -60,6 +71,11 @@ def load_motion(motion, n_frames: int, fps: float, seed: int, height: float) -> 
         A built-in name (:data:`MOTIONS`), a ``.bvh`` file, or ``(n, 34)`` poses.
     n_frames, fps, seed, height
         As :func:`hmcpso_dist.motion.make_motion` takes them (frames, Hz, seed, metres).
+    model : BodyModel, optional
+        The subject when it is not ``BodyModel(height)``: a built-in motion is
+        made for it (feet on the floor, the balance's stance ankle pinned); a
+        file's poses, fitted to the average body, are lifted or lowered frame by
+        frame so that this body's lowest sole point is where the average's was.
 
     Returns
     -------
@@ -85,9 +101,17 @@ def load_motion(motion, n_frames: int, fps: float, seed: int, height: float) -> 
     if is_file and not Path(text).is_file():
         raise HmcpsoError(f"{text}: motion file not found")
     from hmcpso_dist.motion import make_motion  # lazily: BVH parsing is not needed to render arrays
+    from hmcpso_dist.motion.parametric import lowest_foot_z, make_parametric
 
     try:
-        poses = make_motion(text, n_frames=n_frames, fps=fps, seed=seed, height=height)
+        if model is not None and not is_file:
+            poses = make_parametric(text, n_frames, fps=fps, seed=seed, height=height, model=model)
+        else:
+            poses = make_motion(text, n_frames=n_frames, fps=fps, seed=seed, height=height)
+            if model is not None:
+                poses = np.atleast_2d(np.asarray(poses, dtype=np.float64)).copy()
+                average = BodyModel(height)
+                poses[:, DOF_NAMES_34.index("root_tz")] += lowest_foot_z(average, poses) - lowest_foot_z(model, poses)
     except HmcpsoError:
         raise
     except Exception as exc:
@@ -155,9 +179,44 @@ def _check_replaceable(out: Path, force: bool) -> None:
         raise HmcpsoError(f"{out}: is a folder that is not a capture; refusing to replace it, even with --force")
 
 
+def subject(body, seed: int, height: float) -> tuple[BodySpec | None, Outfit | None]:
+    """The subject a capture shows: its body and its clothes.
+
+    Parameters
+    ----------
+    body : None, "random" or BodySpec
+        None: the average body at ``height`` in one of the fixed
+        :data:`~hmcpso_dist.synth.render.OUTFITS` (chosen by the sequence);
+        ``"random"``: :func:`random_body` at ``height``; a BodySpec: that body.
+        Both of the latter wear a :func:`random_outfit`.
+    seed : int
+        The capture's seed: body and outfit come from their own streams of it
+        (``SeedSequence([seed, 0xB0D7])`` and ``[seed, 0x0F17]``), so the
+        motion, room and noise of a seed stay those of the average subject.
+    height : float
+        Nominal height, m.
+
+    Returns
+    -------
+    (BodySpec or None, Outfit or None)
+        None, None for the average subject.
+    """
+    if body is None:
+        return None, None
+    if isinstance(body, str):
+        if body != "random":
+            raise HmcpsoError(f"--body {body!r}: use 'random' or a BODY.toml file")
+        body = random_body(np.random.default_rng(np.random.SeedSequence([int(seed), 0xB0D7])), height)
+        body = BodySpec(body.height, body.segments, source="random")
+    elif not isinstance(body, BodySpec):
+        raise TypeError(f"body must be None, 'random' or a BodySpec, got {type(body).__name__}")
+    return body, random_outfit(np.random.default_rng(np.random.SeedSequence([int(seed), 0x0F17])))
+
+
 def build_sequence(motion="walk", n_frames: int = 60, seed: int = 0, n_cameras: int = 4,
                    size: tuple[int, int] = (656, 490), fps: float = 60.0, height: float = 1.75, *,
-                   noise_sigma: float = 2.5, flicker: float = 0.025) -> tuple[SyntheticSequence, str]:
+                   noise_sigma: float = 2.5, flicker: float = 0.025,
+                   body: BodySpec | str | None = None) -> tuple[SyntheticSequence, str]:
     """The sequence :func:`make_capture` renders, without writing anything.
 
     Same parameters as :func:`make_capture`. The rig is :func:`fit_rig` on the
@@ -166,17 +225,20 @@ def build_sequence(motion="walk", n_frames: int = 60, seed: int = 0, n_cameras: 
     Returns
     -------
     sequence : SyntheticSequence
+        ``sequence.body`` is the subject's :class:`BodyModel`.
     label : str
         The motion's name or file (see :func:`load_motion`).
     """
-    body = BodyModel(height=height)
-    poses, label = load_motion(motion, int(n_frames), fps, seed, height)
+    spec, outfit = subject(body, seed, height)
+    model = BodyModel(height=height) if spec is None else spec.model()
+    poses, label = load_motion(motion, int(n_frames), fps, seed, height, None if spec is None else model)
+    body = model
     markers = body.markers(poses)
     cameras = fit_rig(markers, n_cameras, size, seed, height)
     # The room must hold the rig: walls at least 1 m behind the farthest camera.
     reach = max(float(np.abs(c.center[:2]).max()) for c in cameras) + 1.0
     scene = make_scene(seed, half_size=(max(5.5, reach), max(5.0, reach)))
-    seq = SyntheticSequence(cameras, body, poses, seed=seed, fps=fps, scene=scene,
+    seq = SyntheticSequence(cameras, body, poses, seed=seed, fps=fps, scene=scene, outfit=outfit,
                             noise_sigma=noise_sigma, flicker=flicker)
     return seq, label
 
@@ -197,6 +259,7 @@ def make_capture(
     noise_sigma: float = 2.5,
     flicker: float = 0.025,
     progress: Callable[[int], None] | None = None,
+    body: BodySpec | str | None = None,
 ) -> Path:
     """Render a motion and write it as a synthetic capture folder with ground truth.
 
@@ -217,7 +280,8 @@ def make_capture(
     fps : float
         Frame rate, Hz.
     height : float
-        Subject height, metres.
+        Subject height, metres (nominal: written to capture.toml; a BodySpec
+        ``body`` brings its own).
     write_masks : bool
         Also write ``gt/masks`` and ``gt/shadows``.
     force : bool
@@ -230,6 +294,9 @@ def make_capture(
         Largest relative light gain change (0.025: +-2.5 %).
     progress : callable, optional
         Called with 1 after each rendered view (``click.progressbar.update``).
+    body : None, "random" or BodySpec
+        The subject (:func:`subject`): the average body (default), one drawn from
+        adult variation with the seed, or this one. Saved as ``gt/body.toml``.
 
     Returns
     -------
@@ -250,8 +317,10 @@ def make_capture(
     if not (math.isfinite(fps) and fps > 0):
         raise HmcpsoError(f"--fps must be a positive number, got {fps}")
     _check_replaceable(out, force)
+    if isinstance(body, BodySpec):
+        height = float(body.height)
     seq, label = build_sequence(motion, n_frames, seed, n_cameras, size, fps, height,
-                                noise_sigma=noise_sigma, flicker=flicker)
+                                noise_sigma=noise_sigma, flicker=flicker, body=body)
     n_frames, cameras, scene, poses, markers = seq.n_frames, seq.cameras, seq.scene, seq.poses, seq.markers
     stems = [f"cam{i + 1:02d}" for i in range(len(cameras))]
 
@@ -280,6 +349,7 @@ def make_capture(
             "outfit": seq.outfit.name, "noise_sigma": float(noise_sigma), "flicker": float(flicker),
             "shadow_depth": seq.shadow_depth, "shadow_mask_darkening": SHADOW_MASK_DARKENING,
             "light_dir": [float(v) for v in scene.light_dir],
+            "body": "average" if body is None else "random" if isinstance(body, str) else str(body.source),
         }
         if write_masks:
             synthetic["masks"] = "gt/masks/camXX/%06d.png"
@@ -292,6 +362,9 @@ def make_capture(
             truth=GroundTruth(marker_names=MARKER_NAMES, markers=markers, dof_names=DOF_NAMES_34, poses=poses),
             video_format=video_format, overwrite=True,
         )
+        true_body = BodySpec.from_model(seq.body, source="gt/body.toml")
+        atomic_write_text(capture_dir / "gt" / "body.toml", true_body.to_toml(
+            f"The true body of this synthetic capture ({synthetic['body']}); for evaluation only, never for tracking."))
         if write_masks:
             for kind in ("masks", "shadows"):
                 os.rename(staging / kind, capture_dir / "gt" / kind)

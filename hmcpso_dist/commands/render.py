@@ -1,0 +1,50 @@
+"""`hmcpso render`: a video of the fitted model drawn over every camera of the capture."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from hmcpso_dist.errors import HmcpsoError
+
+
+@click.command("render")
+@click.argument("result", type=click.Path(file_okay=False, exists=True, path_type=Path))
+@click.option("--capture", "capture_path", default=None, type=click.Path(file_okay=False, path_type=Path),
+              help="The capture the result was tracked on (default: the one run.json names).")
+@click.option("--out", "out", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="The video to write (.mp4, .avi, .mkv or .mov; mp4v codec).")
+@click.option("--frames", "frames_text", default=None, metavar="A:B",
+              help="Draw only these frames (B exclusive; within the result's).")
+@click.option("--tile-height", type=click.IntRange(min=32, max=2160), default=480, show_default=True,
+              help="Height of each camera's tile in the grid, px.")
+@click.option("--force", is_flag=True, help="Replace OUT if it exists.")
+def command(result, capture_path, out, frames_text, tile_height, force):
+    """Write OUT: every camera of CAPTURE in a grid, with RESULT's model drawn over it.
+
+    The parts are filled translucent (left limbs warm colours, right limbs cool)
+    with a white outline; each frame carries its number and the fit's cost.
+    """
+    from hmcpso_dist.capture import Capture
+    from hmcpso_dist.commands.synth import LazyProgress
+    from hmcpso_dist.commands.track import parse_frames
+    from hmcpso_dist.heldout import read_result
+    from hmcpso_dist.overlay import write_overlay
+
+    if out.exists() and not force:
+        raise HmcpsoError(f"{out}: already exists (pass --force to replace it)")
+    run = read_result(result)
+    if capture_path is None:
+        if not run.capture_path:
+            raise HmcpsoError(f"{result / 'run.json'}: names no capture; pass --capture CAPTURE")
+        capture_path = Path(run.capture_path)
+    frames = None
+    if frames_text:
+        frames = list(parse_frames(frames_text, int(run.frames.min()), int(run.frames.max()) + 1))
+    with Capture.open(capture_path) as capture:
+        total = len(frames) if frames is not None else len(run.frames)
+        with LazyProgress(total, f"drawing {total} frames") as progress:
+            n, (w, h) = write_overlay(run, capture, out, frames=frames, tile_height=tile_height, force=force,
+                                      progress=progress.update)
+    click.echo(f"wrote {out} ({n} frames, {w}x{h}, {len(capture.cameras)} cameras)")

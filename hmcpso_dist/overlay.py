@@ -1,0 +1,180 @@
+"""Seeing a result: the fitted model drawn over every camera's footage, as one video.
+
+Each output frame is a grid of the capture's cameras (:func:`grid_shape`),
+every view scaled to the same tile height with the model's parts painted over
+it (:meth:`hmcpso_dist.modelview.ModelView.paint`: translucent fill, left limbs
+warm, right limbs cool, white outline) and the camera's name in its corner;
+a banner above the grid gives the frame number, the fit's cost and whether the
+frame was (re-)initialised. The video is written with OpenCV's FFmpeg writer
+(``mp4v``) into a temporary file beside the output and renamed into place when
+complete, so an interrupted render never leaves half a video under the name.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from hmcpso_dist.errors import HmcpsoError
+
+__all__ = ["VIDEO_SUFFIXES", "grid_shape", "tile_size", "compose_frame", "write_overlay"]
+
+VIDEO_SUFFIXES = (".mp4", ".avi", ".mkv", ".mov")
+_BANNER_PX = 36
+_FONT = cv2.FONT_HERSHEY_SIMPLEX
+
+
+def grid_shape(n: int) -> tuple[int, int]:
+    """``(rows, cols)`` of the most nearly square grid that holds ``n`` tiles (cols >= rows)."""
+    if n < 1:
+        raise ValueError("need at least one tile")
+    cols = math.ceil(math.sqrt(n))
+    return math.ceil(n / cols), cols
+
+
+def _even(v: int) -> int:
+    return v + (v % 2)
+
+
+def tile_size(sizes: Sequence[tuple[int, int]], tile_height: int) -> tuple[int, int]:
+    """``(width, height)`` of one grid cell: ``tile_height`` high, as wide as the widest camera scaled to it."""
+    width = max(round(w * tile_height / h) for w, h in sizes)
+    return _even(width), _even(tile_height)
+
+
+def _text(image: np.ndarray, text: str, origin: tuple[int, int], scale: float) -> None:
+    thick = max(1, round(2 * scale))
+    cv2.putText(image, text, origin, _FONT, scale, (0, 0, 0), thick + 2, cv2.LINE_AA)
+    cv2.putText(image, text, origin, _FONT, scale, (255, 255, 255), thick, cv2.LINE_AA)
+
+
+def compose_frame(views: Sequence[np.ndarray], names: Sequence[str], banner: str, tile: tuple[int, int]
+                  ) -> np.ndarray:
+    """One video frame: the views in a grid under a banner.
+
+    Parameters
+    ----------
+    views : sequence of np.ndarray, (h_c, w_c, 3) uint8 BGR
+        One painted image per camera, any sizes.
+    names : sequence of str
+        Camera names, written in each tile's top-left corner.
+    banner : str
+        The line above the grid (frame number, cost).
+    tile : (int, int)
+        ``(width, height)`` of a grid cell (:func:`tile_size`); each view is
+        scaled to fit it, keeping its aspect, and centred.
+
+    Returns
+    -------
+    np.ndarray, (_BANNER_PX + rows * tile_h, cols * tile_w, 3) uint8 BGR
+    """
+    rows, cols = grid_shape(len(views))
+    tw, th = tile
+    frame = np.zeros((_BANNER_PX + rows * th, cols * tw, 3), np.uint8)
+    for i, (view, name) in enumerate(zip(views, names)):
+        h, w = view.shape[:2]
+        s = min(tw / w, th / h)
+        sw, sh = max(1, round(w * s)), max(1, round(h * s))
+        small = cv2.resize(view, (sw, sh), interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
+        r, c = divmod(i, cols)
+        y0 = _BANNER_PX + r * th + (th - sh) // 2
+        x0 = c * tw + (tw - sw) // 2
+        frame[y0:y0 + sh, x0:x0 + sw] = small
+        _text(frame, name, (x0 + 6, y0 + 20), 0.55)
+    _text(frame, banner, (8, _BANNER_PX - 11), 0.7)
+    return frame
+
+
+def write_overlay(result, capture, out: str | os.PathLike, *, frames: Sequence[int] | None = None,
+                  tile_height: int = 480, force: bool = False,
+                  progress: Callable[[int], None] | None = None) -> tuple[int, tuple[int, int]]:
+    """Write the overlay video of a result over its capture.
+
+    Parameters
+    ----------
+    result : hmcpso_dist.heldout.ResultRun
+        The result (:func:`hmcpso_dist.heldout.read_result`): poses, costs, body.
+    capture : hmcpso_dist.capture.Capture
+    out : str or os.PathLike
+        The video file (``.mp4``, ``.avi``, ``.mkv`` or ``.mov``).
+    frames : sequence of int, optional
+        Capture frames to draw (default: every frame of the result); each must be in the result.
+    tile_height : int
+        Height of each camera's tile, px.
+    force : bool
+        Replace an existing ``out``.
+    progress : callable, optional
+        Called with 1 after each written frame.
+
+    Returns
+    -------
+    (int, (int, int))
+        Frames written and the video's ``(width, height)``.
+
+    Raises
+    ------
+    HmcpsoError
+        ``out`` exists (without ``force``) or has another suffix, a frame the
+        result lacks, or a video OpenCV cannot write.
+    """
+    from hmcpso_dist.body import layout_by_name
+    from hmcpso_dist.modelview import ModelView
+
+    out = Path(out)
+    if out.suffix.lower() not in VIDEO_SUFFIXES:
+        raise HmcpsoError(f"{out}: the overlay video must end in {', '.join(VIDEO_SUFFIXES)}")
+    if out.exists() and not force:
+        raise HmcpsoError(f"{out}: already exists (pass --force to replace it)")
+    if out.exists() and not out.is_file():
+        raise HmcpsoError(f"{out}: exists and is not a file; refusing to replace it")
+    if not out.parent.is_dir():
+        raise HmcpsoError(f"{out.parent}: no such folder for the overlay video")
+    frames = [int(k) for k in (result.frames if frames is None else frames)]
+    missing = sorted(set(frames) - set(result.frames.tolist()))
+    if missing:
+        raise HmcpsoError(f"{result.path}: frame {missing[0]} was not tracked in this result")
+    bad = [k for k in frames if not 0 <= k < capture.n_frames]
+    if bad:
+        raise HmcpsoError(f"{capture.path}: has no frame {bad[0]} (frames 0..{capture.n_frames - 1})")
+    view = ModelView(result.body.model(layout_by_name(capture.model_name)))
+    names = [c.name for c in capture.cameras]
+    tile = tile_size([tuple(c.size) for c in capture.cameras], int(tile_height))
+    rows, cols = grid_shape(len(names))
+    size = (cols * tile[0], _BANNER_PX + rows * tile[1])
+    flags = {int(r["frame"]): r for r in result.run.get("frames", []) if isinstance(r, dict) and "frame" in r}
+
+    partial = out.with_name(f".{out.stem}.partial{out.suffix}")
+    writer = cv2.VideoWriter(str(partial), cv2.CAP_FFMPEG, cv2.VideoWriter_fourcc(*"mp4v"), float(capture.fps), size)
+    if not writer.isOpened():
+        partial.unlink(missing_ok=True)
+        raise HmcpsoError(f"{out}: this OpenCV cannot write mp4v video")
+    try:
+        for k in frames:
+            pose = result.pose_of(k)
+            images = capture.frame(k)
+            painted = [view.paint(image, camera, pose) for image, camera in zip(images, capture.cameras)]
+            cost = result.costs[np.flatnonzero(result.frames == k)[0]]
+            record = flags.get(k, {})
+            note = " (initialised)" if record.get("initialised") else " (lost, recovered)" if record.get("lost") else ""
+            banner = f"frame {k}   cost {cost:.4f}{note}" if np.isfinite(cost) else f"frame {k}   cost -{note}"
+            writer.write(compose_frame(painted, names, banner, tile))
+            if progress is not None:
+                progress(1)
+    except BaseException:
+        writer.release()
+        partial.unlink(missing_ok=True)
+        raise
+    writer.release()
+    check = cv2.VideoCapture(str(partial), cv2.CAP_FFMPEG)
+    readable = check.isOpened() and check.read()[0]
+    check.release()
+    if not readable:
+        partial.unlink(missing_ok=True)
+        raise HmcpsoError(f"{out}: written, but OpenCV cannot read it back")
+    os.replace(partial, out)
+    return len(frames), size

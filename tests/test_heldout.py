@@ -1,0 +1,170 @@
+"""The held-out-camera check (hmcpso_dist.heldout, ``hmcpso eval --heldout-camera``) and the
+model's projected silhouette it rests on (hmcpso_dist.modelview).
+
+One small synthetic capture of a drawn (non-average) subject -- 4 cameras,
+160 x 120, 6 frames of the walk, seed 2 -- is tracked twice with a light
+configuration (its first frame initialises reliably at this size): with the
+true body (a good fit) and with a body far too small (a wrong fit). The
+check must score the first high in a camera it never saw, and the second
+clearly lower.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+
+from hmcpso_dist.bodyshape import BodySpec
+from hmcpso_dist.capture import Capture
+from hmcpso_dist.export import read_poses_csv
+from hmcpso_dist.heldout import CameraSubset, heldout_check, read_result
+from hmcpso_dist.modelview import ModelView, silhouette_iou
+from hmcpso_dist.synth import make_capture
+from hmcpso_dist.trackers.config import TrackerConfig
+from hmcpso_dist.trackers.loop import track
+
+CONFIG = TrackerConfig(particles=20, iterations=15, init_restarts=1)
+#: Held-out IoU a good fit must reach at 160 x 120 px. The tracker's own silhouette of
+#: this capture has an IoU of 0.74-0.90 with the true one (per camera), which caps it.
+GOOD_IOU = 0.6
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "hmcpso_dist.cli", *args], capture_output=True, text=True,
+                          timeout=600)
+
+
+@pytest.fixture(scope="module")
+def capture_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("heldout") / "capture"
+    make_capture(out, motion="walk", n_frames=6, seed=2, n_cameras=4, size=(160, 120), body="random")
+    return out
+
+
+@pytest.fixture(scope="module")
+def good_result(capture_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("good") / "result"
+    with Capture.open(capture_dir) as capture:
+        track(capture, CONFIG, out, body=BodySpec.load(capture_dir / "gt" / "body.toml"))
+    return out
+
+
+@pytest.fixture(scope="module")
+def wrong_result(capture_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("wrong") / "result"
+    with Capture.open(capture_dir) as capture:
+        track(capture, CONFIG, out, body=BodySpec(1.35))  # the subject is drawn about 1.75 m tall
+    return out
+
+
+def _true(capture_dir):
+    _names, _frames, _times, poses = read_poses_csv(capture_dir / "gt" / "poses.csv")
+    return BodySpec.load(capture_dir / "gt" / "body.toml").model(), poses
+
+
+def test_model_mask_is_the_rendered_silhouette_pixel_for_pixel(capture_dir):
+    body, poses = _true(capture_dir)
+    view = ModelView(body)
+    with Capture.open(capture_dir) as capture:
+        for k in (0, 5):
+            for c, mask in enumerate(view.masks(capture.cameras, poses[k])):
+                truth = cv2.imread(str(capture_dir / "gt" / "masks" / f"cam{c + 1:02d}" / f"{k:06d}.png"), 0) > 127
+                assert mask.sum() > 300
+                assert silhouette_iou(mask, truth) == 1.0
+        moved = poses[0].copy()
+        moved[0] += 0.3  # 30 cm aside: a wrong pose overlaps little
+        ious = [silhouette_iou(m, cv2.imread(str(capture_dir / "gt" / "masks" / f"cam{c + 1:02d}" / "000000.png"), 0))
+                for c, m in enumerate(view.masks(capture.cameras, moved))]
+        assert max(ious) < 0.6 and np.mean(ious) < 0.45
+
+
+def test_silhouette_iou_by_hand():
+    a = np.zeros((4, 4), bool)
+    b = np.zeros((4, 4), bool)
+    a[:2] = True  # 8 px
+    b[1:3] = True  # 8 px, 4 shared
+    assert silhouette_iou(a, b) == pytest.approx(4 / 12)
+    assert silhouette_iou(a, a) == 1.0
+    assert np.isnan(silhouette_iou(np.zeros((2, 2)), np.zeros((2, 2))))
+    with pytest.raises(ValueError):
+        silhouette_iou(a, np.zeros((3, 3)))
+
+
+def test_camera_subset_keeps_the_chosen_views(capture_dir):
+    with Capture.open(capture_dir) as capture:
+        subset = CameraSubset(capture, [0, 2, 3])
+        assert [c.name for c in subset.cameras] == [capture.cameras[i].name for i in (0, 2, 3)]
+        full, part = capture.frame(1), subset.frame(1)
+        assert len(part) == 3 and all(np.array_equal(p, full[i]) for p, i in zip(part, (0, 2, 3)))
+        assert len(subset.background) == 3 and np.array_equal(subset.background[1], capture.background[2])
+        assert subset.n_frames == capture.n_frames and subset.subject_height == capture.subject_height
+
+
+def test_heldout_check_scores_a_good_fit_high_and_a_wrong_body_lower(capture_dir, good_result, wrong_result):
+    with Capture.open(capture_dir) as capture:
+        good = heldout_check(good_result, capture, leave_out=[1, 3])
+        wrong = heldout_check(wrong_result, capture, leave_out=[1, 3])
+    for report in (good, wrong):
+        assert [c["camera"] for c in report["cameras"]] == ["cam_02", "cam_04"]
+        assert report["frames"] == [0, 6] and len(report["fitness"]["per_frame"]) == 6
+        for cam in report["cameras"]:
+            assert len(cam["heldout_iou"]["per_frame"]) == 6
+            assert cam["heldout_iou"]["min"] <= cam["heldout_iou"]["median"] <= cam["heldout_iou"]["max"]
+    good_means = [c["heldout_iou"]["mean"] for c in good["cameras"]]
+    wrong_means = [c["heldout_iou"]["mean"] for c in wrong["cameras"]]
+    assert min(good_means) > GOOD_IOU, good_means
+    assert max(wrong_means) < min(good_means) - 0.08, (good_means, wrong_means)
+    # The re-track never saw the held-out camera: it really is another track.
+    run = read_result(good_result)
+    retrack = read_result(good_result / "heldout" / "without_cam_02")
+    assert retrack.run["heldout_camera"] == "cam_02"
+    assert len(retrack.run["config"]) and not np.array_equal(retrack.poses, run.poses)
+    on_disk = json.loads((good_result / "heldout.json").read_text())
+    assert on_disk["worst_camera_mean_iou"] == pytest.approx(min(good_means))
+
+
+def test_heldout_command_prints_a_table_and_refuses_to_replace_the_report(capture_dir, good_result, tmp_path):
+    import shutil
+
+    result = tmp_path / "result"
+    shutil.copytree(good_result, result, ignore=shutil.ignore_patterns("heldout*"))
+    run = run_cli("eval", str(result), "--heldout-camera", "--capture", str(capture_dir), "--cameras", "3",
+                  "--frames", "0:4")
+    assert run.returncode == 0, run.stderr
+    assert "cam_03" in run.stdout and "held-out IoU" in run.stdout and "fit's own score" in run.stdout
+    report = json.loads((result / "heldout.json").read_text())
+    assert report["frames"] == [0, 4] and report["cameras"][0]["heldout_iou"]["mean"] > GOOD_IOU
+    before = (result / "heldout.json").read_bytes()
+    again = run_cli("eval", str(result), "--heldout-camera", "--capture", str(capture_dir), "--cameras", "3")
+    assert again.returncode == 2 and "Traceback" not in again.stderr
+    assert again.stderr.strip().splitlines()[-1].startswith("error: ") and "--force" in again.stderr
+    assert (result / "heldout.json").read_bytes() == before
+    for name in ("joints.trc", "poses.csv", "body.toml", "run.json"):
+        assert (result / name).read_bytes() == (good_result / name).read_bytes()
+
+
+@pytest.mark.parametrize("args, fault", [
+    ((), "--truth"),
+    (("--heldout-camera", "--force", "--cameras", "cam_09"), "cam_09"),  # fails before anything is replaced
+    (("--frames", "0:3"), "--heldout-camera"),
+])
+def test_eval_bad_arguments_are_one_line_errors(good_result, capture_dir, args, fault):
+    extra = ("--capture", str(capture_dir)) if "--heldout-camera" in args else ()
+    run = run_cli("eval", str(good_result), *args, *extra)
+    assert run.returncode == 2 and "Traceback" not in run.stderr
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and fault in lines[0]
+
+
+def test_heldout_needs_three_cameras(tmp_path):
+    capture_dir = make_capture(tmp_path / "two", n_frames=2, seed=0, n_cameras=2, size=(160, 120))
+    with Capture.open(capture_dir) as capture:
+        track(capture, CONFIG, tmp_path / "result")
+        with pytest.raises(Exception, match="at least 3 cameras"):
+            heldout_check(tmp_path / "result", capture)
+    assert not (tmp_path / "result" / "heldout.json").exists()

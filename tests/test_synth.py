@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 import pytest
 
-from hmcpso_dist.body import DOF_NAMES_34, MARKER_NAMES, BodyModel
+from hmcpso_dist.body import DOF_NAMES_34, MARKER_NAMES, PART_NAMES, BodyModel
 from hmcpso_dist.capture import Capture
 from hmcpso_dist.export import read_poses_csv, read_trc
 from hmcpso_dist.synth import (build_sequence, check_capture, fit_rig, make_capture, make_rig)
@@ -265,3 +265,103 @@ def test_demo_renders_tracks_with_local_workers_and_reports_the_error(tmp_path):
     assert check.marker_inside >= 0.98
     evaluation = json.loads((tmp_path / "demo" / "result" / "eval.json").read_text())
     assert evaluation["n_frames"] == 3 and evaluation["mean_mm"] < 80.0
+
+
+# --------------------------------------------------------------------------- subjects who are not the average
+
+
+def _segments_equal(a: BodyModel, b: BodyModel) -> bool:
+    return (np.array_equal(a.part_lengths, b.part_lengths) and np.array_equal(a.part_radii, b.part_radii)
+            and a.hip_width == b.hip_width and a.shoulder_width == b.shoulder_width)
+
+
+def test_synth_random_body_is_saved_and_differs_from_the_average(tmp_path):
+    from hmcpso_dist.bodyshape import BodySpec
+
+    out = tmp_path / "cap"
+    run = run_cli("synth", str(out), "--body", "random", "--frames", "2", "--seed", "7", "--cameras", "2",
+                  "--size", "160x120")
+    assert run.returncode == 0, run.stderr
+    body = BodySpec.load(out / "gt" / "body.toml")
+    model = body.model()
+    average = BodyModel(1.75)
+    assert not _segments_equal(model, average)
+    # Within adult variation of the average: lengths +-10 %, radii +-20 %.
+    ratio = model.part_lengths / average.part_lengths
+    assert np.all((ratio > 0.89) & (ratio < 1.11)) and np.ptp(ratio) > 0.02
+    radii = np.asarray(model.part_radii) / np.asarray(average.part_radii)
+    assert np.all((radii > 0.79) & (radii < 1.21))
+    depth, width = radii[PART_NAMES.index("torso"), 0]  # scales of section axes a and b, drawn apart
+    assert abs(depth - width) > 1e-6
+    # It is the body that was rendered (round trip through BODY.toml), and the tracker is not told.
+    seq, _ = build_sequence("walk", 2, 7, 2, (160, 120), body="random")
+    assert _segments_equal(seq.body, model)
+    assert BodySpec.from_model(BodySpec.load(out / "gt" / "body.toml").model()).to_dict() == \
+        BodySpec.from_model(seq.body).to_dict()
+    with Capture.open(out) as capture:
+        assert capture.subject_height == 1.75 and capture.settings["synthetic"]["body"] == "random"
+        assert "body" not in capture.settings
+
+
+def test_random_bodies_and_outfits_depend_on_the_seed():
+    from hmcpso_dist.synth import OUTFITS
+
+    a, _ = build_sequence("walk", 1, 11, 1, (160, 120), body="random")
+    b, _ = build_sequence("walk", 1, 12, 1, (160, 120), body="random")
+    again, _ = build_sequence("walk", 1, 11, 1, (160, 120), body="random")
+    assert not _segments_equal(a.body, b.body) and _segments_equal(a.body, again.body)
+    assert a.outfit != b.outfit and a.outfit == again.outfit
+    assert a.outfit not in OUTFITS and a.outfit.skin != b.outfit.skin
+    # The default subject is the average body in one of the fixed outfits: old captures keep their images.
+    plain, _ = build_sequence("walk", 1, 11, 1, (160, 120))
+    assert _segments_equal(plain.body, BodyModel(1.75)) and plain.outfit in OUTFITS
+    assert np.array_equal(plain.poses[:, 3:], build_sequence("walk", 1, 11, 1, (160, 120))[0].poses[:, 3:])
+
+
+def test_a_wider_torso_gives_a_wider_silhouette():
+    from hmcpso_dist.bodyshape import BodySpec
+
+    average = BodyModel(1.75)
+    wide = BodySpec.from_model(average).to_dict()
+    radii = np.asarray(wide["segments"]["torso"]["radii"])
+    radii[:, 1] *= 1.3  # section axis b: the width
+    wide["segments"]["torso"]["radii"] = radii.tolist()
+    spec = BodySpec.from_mapping(wide, "wide torso")
+    plain, _ = build_sequence("balance", 1, 3, 3, (320, 240), body=BodySpec.from_model(average))
+    broad, _ = build_sequence("balance", 1, 3, 3, (320, 240), body=spec)
+    assert np.allclose(plain.poses, broad.poses)  # same pose: only the torso differs
+    grown = 0
+    for c in range(3):
+        a, b = plain.render(0, c).person, broad.render(0, c).person
+        assert (a & ~b).sum() <= 2  # the wide torso covers the average one
+        grown += b.sum() > a.sum() + 50  # (a camera that sees the subject side-on sees the depth only)
+    assert grown >= 2
+    # Seen from the front or back the silhouette is wider at the chest.
+    chest = plain.markers[0, [MARKER_NAMES.index("LShoulder"), MARKER_NAMES.index("RShoulder")]].mean(axis=0)
+    widths = []
+    for c, camera in enumerate(plain.cameras):
+        uv, _ = camera.project((chest - [0, 0, 0.15])[None])
+        row = int(round(uv[0, 1]))
+        widths.append((plain.render(0, c).person[row].sum(), broad.render(0, c).person[row].sum()))
+    assert max(b - a for a, b in widths) >= 3, widths
+
+
+def test_synth_body_from_a_file_and_a_bad_file(tmp_path):
+    from hmcpso_dist.bodyshape import BodySpec, random_body
+
+    spec = random_body(np.random.default_rng(5), 1.62)
+    file = tmp_path / "subject.toml"
+    file.write_text(spec.to_toml("a test subject"))
+    out = tmp_path / "cap"
+    run = run_cli("synth", str(out), "--body", str(file), "--frames", "2", "--cameras", "2", "--size", "160x120")
+    assert run.returncode == 0, run.stderr
+    assert _segments_equal(BodySpec.load(out / "gt" / "body.toml").model(), spec.model())
+    with Capture.open(out) as capture:
+        assert capture.subject_height == pytest.approx(1.62)
+    bad = tmp_path / "bad.toml"
+    bad.write_text("height = 1.7\n[segments.torso]\nlength = -1\n")
+    run = run_cli("synth", str(tmp_path / "cap2"), "--body", str(bad), "--frames", "2", "--size", "160x120")
+    assert run.returncode == 2 and "Traceback" not in run.stderr
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and "bad.toml" in lines[0]
+    assert not (tmp_path / "cap2").exists()

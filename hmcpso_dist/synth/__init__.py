@@ -6,7 +6,8 @@ real recording -- HumanEva-II-like cameras (656 x 490 px, 60 Hz, about 3.5 m
 from the subject), lossless video, a clean background plate per camera, a
 calibration, ``capture.toml`` -- plus ground truth: ``gt/joints.trc`` (the 15
 virtual markers), ``gt/poses.csv`` and the true silhouette and shadow of every
-view (``gt/masks``, ``gt/shadows``). ``check_capture(out)`` reads it back and
+view (``gt/masks``, ``gt/shadows``) and the true body (``gt/body.toml``; ``body="random"``
+draws a subject who is not the average, in drawn colours). ``check_capture(out)`` reads it back and
 checks the markers against the silhouettes.
 
 Modules: :mod:`.rig` (cameras), :mod:`.scene` (room, textures, light),
@@ -17,12 +18,12 @@ whole rendered sequence), :mod:`.writer` (folders on disk), :mod:`.check`
 """
 
 from hmcpso_dist.synth.check import CaptureCheck, check_capture
-from hmcpso_dist.synth.render import OUTFITS, Outfit, PersonMesh
+from hmcpso_dist.synth.render import OUTFITS, Outfit, PersonMesh, random_outfit
 from hmcpso_dist.synth.rig import RIG_DEFAULTS, look_at, make_rig
 from hmcpso_dist.synth.scene import Plate, Scene, make_scene, render_plate
 from hmcpso_dist.synth.sensor import noise_seed, sensor
 from hmcpso_dist.synth.sequence import RENDERER_VERSION, SHADOW_MASK_DARKENING, SyntheticSequence, View
-from hmcpso_dist.synth.writer import MOTIONS, build_sequence, fit_rig, load_motion, make_capture
+from hmcpso_dist.synth.writer import MOTIONS, build_sequence, fit_rig, load_motion, make_capture, subject
 
 __all__ = [
     "MOTIONS",
@@ -46,6 +47,8 @@ __all__ = [
     "make_rig",
     "make_scene",
     "noise_seed",
+    "random_outfit",
     "render_plate",
     "sensor",
+    "subject",
 ]

@@ -29,11 +29,22 @@ _BANNER_PX = 36
 _FONT = cv2.FONT_HERSHEY_SIMPLEX
 
 
-def grid_shape(n: int) -> tuple[int, int]:
-    """``(rows, cols)`` of the most nearly square grid that holds ``n`` tiles (cols >= rows)."""
+def grid_shape(n: int, tile_aspect: float = 4 / 3) -> tuple[int, int]:
+    """``(rows, cols)`` of a grid of ``n`` tiles that comes near a 16:9 picture.
+
+    ``cols = round(sqrt(n (16/9) / tile_aspect))`` within 1..n: four landscape
+    (4:3) views make 2 x 2, four portrait (9:16) views one row of 4.
+
+    Parameters
+    ----------
+    n : int
+        Tiles (>= 1).
+    tile_aspect : float
+        Width / height of one tile.
+    """
     if n < 1:
         raise ValueError("need at least one tile")
-    cols = math.ceil(math.sqrt(n))
+    cols = min(n, max(1, round(math.sqrt(n * (16 / 9) / tile_aspect))))
     return math.ceil(n / cols), cols
 
 
@@ -60,7 +71,7 @@ def compose_frame(views: Sequence[np.ndarray], names: Sequence[str], banner: str
     Parameters
     ----------
     views : sequence of np.ndarray, (h_c, w_c, 3) uint8 BGR
-        One painted image per camera, any sizes.
+        One painted image per camera, any sizes, laid out by :func:`grid_shape`.
     names : sequence of str
         Camera names, written in each tile's top-left corner.
     banner : str
@@ -73,8 +84,8 @@ def compose_frame(views: Sequence[np.ndarray], names: Sequence[str], banner: str
     -------
     np.ndarray, (_BANNER_PX + rows * tile_h, cols * tile_w, 3) uint8 BGR
     """
-    rows, cols = grid_shape(len(views))
     tw, th = tile
+    rows, cols = grid_shape(len(views), tw / th)
     frame = np.zeros((_BANNER_PX + rows * th, cols * tw, 3), np.uint8)
     for i, (view, name) in enumerate(zip(views, names)):
         h, w = view.shape[:2]
@@ -144,7 +155,7 @@ def write_overlay(result, capture, out: str | os.PathLike, *, frames: Sequence[i
     view = ModelView(result.body.model(layout_by_name(capture.model_name)))
     names = [c.name for c in capture.cameras]
     tile = tile_size([tuple(c.size) for c in capture.cameras], int(tile_height))
-    rows, cols = grid_shape(len(names))
+    rows, cols = grid_shape(len(names), tile[0] / tile[1])
     size = (cols * tile[0], _BANNER_PX + rows * tile[1])
     flags = {int(r["frame"]): r for r in result.run.get("frames", []) if isinstance(r, dict) and "frame" in r}
 

@@ -65,8 +65,8 @@ def test_render_writes_a_grid_video_with_the_model_over_each_camera(scene, tmp_p
                   "--tile-height", str(TILE_H))
     assert run.returncode == 0, run.stderr
     count, size, images = _frames(out)
-    rows, cols = grid_shape(3)
     tw, th = tile_size([SIZE] * 3, TILE_H)
+    rows, cols = grid_shape(3, tw / th)
     assert (rows, cols) == (2, 2) and size == (cols * tw, _BANNER_PX + rows * th)
     assert count == N_FRAMES and len(images) == N_FRAMES
     with Capture.open(capture_dir) as capture:
@@ -85,6 +85,13 @@ def test_render_writes_a_grid_video_with_the_model_over_each_camera(scene, tmp_p
     # The banner carries text (frame and cost) and the empty fourth cell stays black.
     assert images[0][:_BANNER_PX].max() > 200
     assert images[0][_BANNER_PX + th + 4:, tw + 4:].max() < 40
+
+
+def test_grid_shape():
+    assert grid_shape(4, 4 / 3) == (2, 2) and grid_shape(4, 1088 / 1920) == (1, 4)
+    assert grid_shape(1) == (1, 1) and grid_shape(3) == (2, 2) and grid_shape(6, 4 / 3) == (2, 3)
+    with pytest.raises(ValueError):
+        grid_shape(0)
 
 
 def test_render_refuses_to_overwrite_and_bad_suffix(scene, tmp_path):

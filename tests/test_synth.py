@@ -293,6 +293,9 @@ def test_synth_random_body_is_saved_and_differs_from_the_average(tmp_path):
     assert np.all((radii > 0.79) & (radii < 1.21))
     depth, width = radii[PART_NAMES.index("torso"), 0]  # scales of section axes a and b, drawn apart
     assert abs(depth - width) > 1e-6
+    # The joints sit elsewhere in the flesh: hips and shoulders move front or back (up to 25 mm).
+    assert average.hip_forward == 0.0 and 0 < abs(model.hip_forward) <= 0.025
+    assert 0 < abs(model.shoulder_forward) <= 0.025
     # It is the body that was rendered (round trip through BODY.toml), and the tracker is not told.
     seq, _ = build_sequence("walk", 2, 7, 2, (160, 120), body="random")
     assert _segments_equal(seq.body, model)

@@ -232,13 +232,12 @@ def build_sequence(motion="walk", n_frames: int = 60, seed: int = 0, n_cameras: 
     spec, outfit = subject(body, seed, height)
     model = BodyModel(height=height) if spec is None else spec.model()
     poses, label = load_motion(motion, int(n_frames), fps, seed, height, None if spec is None else model)
-    body = model
-    markers = body.markers(poses)
+    markers = model.markers(poses)
     cameras = fit_rig(markers, n_cameras, size, seed, height)
     # The room must hold the rig: walls at least 1 m behind the farthest camera.
     reach = max(float(np.abs(c.center[:2]).max()) for c in cameras) + 1.0
     scene = make_scene(seed, half_size=(max(5.5, reach), max(5.0, reach)))
-    seq = SyntheticSequence(cameras, body, poses, seed=seed, fps=fps, scene=scene, outfit=outfit,
+    seq = SyntheticSequence(cameras, model, poses, seed=seed, fps=fps, scene=scene, outfit=outfit,
                             noise_sigma=noise_sigma, flicker=flicker)
     return seq, label
 

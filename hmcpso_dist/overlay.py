@@ -5,7 +5,12 @@ every view scaled to the same tile height with the model's parts painted over
 it (:meth:`hmcpso_dist.modelview.ModelView.paint`: translucent fill, left limbs
 warm, right limbs cool, white outline) and the camera's name in its corner;
 a banner above the grid gives the frame number, the fit's cost and whether the
-frame was (re-)initialised. The video is written with OpenCV's FFmpeg writer
+frame was (re-)initialised. With ``silhouettes``, the silhouette the tracker
+observes in each view (its own maps, the capture volume around the frame's
+tracked root) is outlined in magenta and the model's IoU with it is written in
+the tile: where magenta runs outside the white outline the person is wider than
+the model (or the silhouette holds a shadow); white outside magenta, the model
+covers background (or the silhouette has a hole). The video is written with OpenCV's FFmpeg writer
 (``mp4v``) into a temporary file beside the output and renamed into place when
 complete, so an interrupted render never leaves half a video under the name.
 """
@@ -101,8 +106,13 @@ def compose_frame(views: Sequence[np.ndarray], names: Sequence[str], banner: str
     return frame
 
 
+def _outline(image: np.ndarray, mask: np.ndarray, colour: tuple[int, int, int]) -> None:
+    contours, _ = cv2.findContours((mask > 0).astype(np.uint8), cv2.RETR_LIST, cv2.CHAIN_APPROX_SIMPLE)
+    cv2.drawContours(image, contours, -1, colour, max(1, round(max(image.shape[:2]) / 400)), cv2.LINE_AA)
+
+
 def write_overlay(result, capture, out: str | os.PathLike, *, frames: Sequence[int] | None = None,
-                  tile_height: int = 480, force: bool = False,
+                  tile_height: int = 480, force: bool = False, silhouettes: bool = False,
                   progress: Callable[[int], None] | None = None) -> tuple[int, tuple[int, int]]:
     """Write the overlay video of a result over its capture.
 
@@ -119,6 +129,10 @@ def write_overlay(result, capture, out: str | os.PathLike, *, frames: Sequence[i
         Height of each camera's tile, px.
     force : bool
         Replace an existing ``out``.
+    silhouettes : bool
+        Also outline each view's observed silhouette and give the model's IoU
+        with it (builds the maps: without plates the background is first
+        learned from the video).
     progress : callable, optional
         Called with 1 after each written frame.
 
@@ -134,7 +148,7 @@ def write_overlay(result, capture, out: str | os.PathLike, *, frames: Sequence[i
         result lacks, or a video OpenCV cannot write.
     """
     from hmcpso_dist.body import layout_by_name
-    from hmcpso_dist.modelview import ModelView
+    from hmcpso_dist.modelview import ModelView, silhouette_iou
 
     out = Path(out)
     if out.suffix.lower() not in VIDEO_SUFFIXES:
@@ -157,6 +171,13 @@ def write_overlay(result, capture, out: str | os.PathLike, *, frames: Sequence[i
     tile = tile_size([tuple(c.size) for c in capture.cameras], int(tile_height))
     rows, cols = grid_shape(len(names), tile[0] / tile[1])
     size = (cols * tile[0], _BANNER_PX + rows * tile[1])
+    builder = None
+    if silhouettes:
+        from hmcpso_dist.imaging.volume import CaptureVolume
+        from hmcpso_dist.maps import MapBuilder
+
+        builder = MapBuilder.from_capture(capture)
+        half = builder.volume.half_extents
     flags = {int(r["frame"]): r for r in result.run.get("frames", []) if isinstance(r, dict) and "frame" in r}
 
     partial = out.with_name(f".{out.stem}.partial{out.suffix}")
@@ -169,11 +190,19 @@ def write_overlay(result, capture, out: str | os.PathLike, *, frames: Sequence[i
             pose = result.pose_of(k)
             images = capture.frame(k)
             painted = [view.paint(image, camera, pose) for image, camera in zip(images, capture.cameras)]
+            labels = list(names)
+            if builder is not None:
+                builder.set_volume(CaptureVolume.around(pose[:3], half))
+                masks = view.masks(capture.cameras, pose)
+                for c, image in enumerate(images):
+                    observed = builder.view(c, image)["silhouette"]
+                    _outline(painted[c], observed, (255, 0, 255))
+                    labels[c] = f"{names[c]}  IoU {silhouette_iou(masks[c], observed):.2f}"
             cost = result.costs[np.flatnonzero(result.frames == k)[0]]
             record = flags.get(k, {})
             note = " (initialised)" if record.get("initialised") else " (lost, recovered)" if record.get("lost") else ""
             banner = f"frame {k}   cost {cost:.4f}{note}" if np.isfinite(cost) else f"frame {k}   cost -{note}"
-            writer.write(compose_frame(painted, names, banner, tile))
+            writer.write(compose_frame(painted, labels, banner, tile))
             if progress is not None:
                 progress(1)
     except BaseException:

@@ -87,6 +87,22 @@ def test_render_writes_a_grid_video_with_the_model_over_each_camera(scene, tmp_p
     assert images[0][_BANNER_PX + th + 4:, tw + 4:].max() < 40
 
 
+def test_render_outlines_the_observed_silhouettes(scene, tmp_path):
+    capture_dir, result = scene
+    out = tmp_path / "sil.mp4"
+    run = run_cli("render", str(result), "--capture", str(capture_dir), "--out", str(out), "--frames", "0:1",
+                  "--tile-height", str(2 * SIZE[1]), "--silhouettes")
+    assert run.returncode == 0, run.stderr
+    _count, _size, images = _frames(out)
+    tw, th = tile_size([SIZE] * 3, 2 * SIZE[1])
+    tile = images[0][_BANNER_PX:_BANNER_PX + th, :tw].astype(np.int16)
+    magenta = (tile[..., 0] > 170) & (tile[..., 2] > 170) & (tile[..., 1] < 110)
+    truth = cv2.imread(str(capture_dir / "gt" / "masks" / "cam01" / "000000.png"), 0) > 127
+    truth = cv2.resize(truth.astype(np.uint8), (tw, th), interpolation=cv2.INTER_NEAREST)
+    edge = cv2.dilate(truth, np.ones((9, 9), np.uint8)) - cv2.erode(truth, np.ones((9, 9), np.uint8))
+    assert magenta.sum() > 40 and (magenta & (edge > 0)).sum() > 0.7 * magenta.sum()
+
+
 def test_grid_shape():
     assert grid_shape(4, 4 / 3) == (2, 2) and grid_shape(4, 1088 / 1920) == (1, 4)
     assert grid_shape(1) == (1, 1) and grid_shape(3) == (2, 2) and grid_shape(6, 4 / 3) == (2, 3)

@@ -19,12 +19,17 @@ from hmcpso_dist.errors import HmcpsoError
               help="Draw only these frames (B exclusive; within the result's).")
 @click.option("--tile-height", type=click.IntRange(min=32, max=2160), default=480, show_default=True,
               help="Height of each camera's tile in the grid, px.")
+@click.option("--silhouettes", is_flag=True,
+              help="Also outline the silhouette each camera observes (magenta) and print the model's IoU with it "
+                   "(without background plates the background is first learned from the video).")
 @click.option("--force", is_flag=True, help="Replace OUT if it exists.")
-def command(result, capture_path, out, frames_text, tile_height, force):
+def command(result, capture_path, out, frames_text, tile_height, silhouettes, force):
     """Write OUT: every camera of CAPTURE in a grid, with RESULT's model drawn over it.
 
     The parts are filled translucent (left limbs warm colours, right limbs cool)
     with a white outline; each frame carries its number and the fit's cost.
+    With --silhouettes, each camera's observed silhouette is outlined in magenta
+    and the model's IoU with it written beside the camera's name.
     """
     from hmcpso_dist.capture import Capture
     from hmcpso_dist.commands.synth import LazyProgress
@@ -46,5 +51,5 @@ def command(result, capture_path, out, frames_text, tile_height, force):
         total = len(frames) if frames is not None else len(run.frames)
         with LazyProgress(total, f"drawing {total} frames") as progress:
             n, (w, h) = write_overlay(run, capture, out, frames=frames, tile_height=tile_height, force=force,
-                                      progress=progress.update)
+                                      silhouettes=silhouettes, progress=progress.update)
     click.echo(f"wrote {out} ({n} frames, {w}x{h}, {len(capture.cameras)} cameras)")

@@ -14,6 +14,7 @@ _COMMANDS = {
     "body": "hmcpso_dist.commands.body:command",
     "eval": "hmcpso_dist.commands.eval:command",
     "maps": "hmcpso_dist.commands.maps:command",
+    "render": "hmcpso_dist.commands.render:command",
     "keys": "hmcpso_dist.commands.keys:command",
     "experiment": "hmcpso_dist.commands.experiment:command",
     "bench": "hmcpso_dist.bench.group:command",

@@ -11,13 +11,18 @@ joints bend, against the same silhouette and edge likelihood the tracker uses:
    track was lost are left out), so that every joint is seen bent and straight.
 3. **Alternate**, ``rounds`` times:
 
-   a. *shape step*: one PSO (eq 1-2, :mod:`hmcpso_dist.swarm`) over the free
-      shape parameters of :data:`~hmcpso_dist.bodyshape.SHAPE_PARAMETERS`
-      plus each key frame's root translation, minimising the mean cost over
-      the key frames plus a weak pull towards the average body (adult
-      anthropometry, normalised by each parameter's range);
+   a. *shape step*, region by region (:data:`REGIONS`: trunk, legs, arms): a
+      small PSO (eq 1-2, :mod:`hmcpso_dist.swarm`) over that region's shape
+      parameters of :data:`~hmcpso_dist.bodyshape.SHAPE_PARAMETERS`; each
+      candidate shape is scored after a short local PSO over the region's pose
+      DOFs in every key frame, plus a weak pull towards the average body
+      (adult anthropometry, normalised by each parameter's range);
    b. *pose step*: each key frame's pose searched again with the new body
       (one regular H-MCPSO frame from its last pose, ``pose_passes`` times).
+
+   Both steps score the bidirectional silhouette term alone, at sample
+   density ``density`` (docs/body.md says why: the edge term and sparse
+   interior samples both bias the shape).
 
 The body that comes out is a :class:`~hmcpso_dist.bodyshape.BodySpec`; the
 caller tracks the whole clip with it. Everything is seeded from the
@@ -30,7 +35,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
 import numpy as np

@@ -84,9 +84,9 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
     with resume_hint(out), Capture.open(capture_path) as capture:
         frames = parse_frames(frames_text, capture.start, capture.stop)
         # The master calibrates before any worker starts: the welcome carries the body.
-        body, calibration = resolve_body(capture, config, out, body_path=body_path, calibrate=calibrate,
-                                         frames=frames, resume=resume, progress=say,
-                                         settings=ShapeFitSettings(window=calibration_frames))
+        body, calibration, start_pose = resolve_body(
+            capture, config, out, body_path=body_path, calibrate=calibrate, frames=frames, resume=resume,
+            progress=say, settings=ShapeFitSettings(window=calibration_frames))
         server = MasterServer(bind, keys=keys, insecure=insecure, heartbeat_timeout=heartbeat_timeout)
         workers = runner = source = progress = None
         info = {"command": sys.argv, "calibration": calibration}
@@ -103,7 +103,7 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
                 source = PrefetchSource(source, frames)
             progress = ProgressLine(extra=runner.status)
             summary = track(capture, config, out, frames=frames, runner=runner, source=source, force=force,
-                            resume=resume, progress=progress, run_info=info, body=body)
+                            resume=resume, progress=progress, run_info=info, body=body, start_pose=start_pose)
         finally:
             if progress is not None:
                 progress.end()

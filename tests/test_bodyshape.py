@@ -119,4 +119,5 @@ def test_key_frames_are_spread_and_skip_lost_frames():
     costs[[5, 17]] = 0.9  # lost
     rows = choose_key_frames(poses, costs, names, 6)
     assert len(rows) == 6 and len(set(rows)) == 6 and not {5, 17} & set(rows.tolist())
+    assert rows[0] == 0  # the track starts from the first frame's calibrated pose
     assert np.all(np.diff(rows) > 0) and rows.max() - rows.min() >= 25

@@ -89,10 +89,11 @@ def command(capture_path, out, algorithm, seed, particles, subswarms, iterations
     ResultFolder.check(out, force=force, resume=resume)  # a bad OUT is refused before any decoding
     with resume_hint(out), Capture.open(capture_path) as capture, ProgressLine() as progress:
         frames = parse_frames(frames_text, capture.start, capture.stop)
-        body, calibration = resolve_body(capture, config, out, body_path=body_path, calibrate=calibrate,
-                                         frames=frames, resume=resume, progress=say,
-                                         settings=ShapeFitSettings(window=calibration_frames))
+        body, calibration, start_pose = resolve_body(
+            capture, config, out, body_path=body_path, calibrate=calibrate, frames=frames, resume=resume,
+            progress=say, settings=ShapeFitSettings(window=calibration_frames))
         summary = track(capture, config, out, frames=frames, force=force, resume=resume, body=body,
+                        start_pose=start_pose,
                         progress=progress, run_info={"command": sys.argv, "calibration": calibration})
     n = len(summary.records)
     click.echo(f"tracked {n} frames with {algorithm} in {summary.wall_s:.1f} s -> {out}")

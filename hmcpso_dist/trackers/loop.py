@@ -188,7 +188,7 @@ def track(capture: Capture, config: TrackerConfig, out, *, frames: range | None 
           source: FrameSource | None = None, force: bool = False, resume: bool = False,
           progress: Callable[[FrameRecord, int, int], None] | None = None,
           run_info: dict | None = None, inject: dict[int, np.ndarray] | None = None,
-          body: BodySpec | None = None) -> TrackSummary:
+          body: BodySpec | None = None, start_pose: np.ndarray | None = None) -> TrackSummary:
     """Track ``frames`` of ``capture`` and write the result folder ``out``.
 
     Parameters
@@ -214,6 +214,10 @@ def track(capture: Capture, config: TrackerConfig, out, *, frames: range | None 
         previous frame's best: the self-recovery experiment. Recorded in run.json.
     body : BodySpec, optional
         The subject's body (default: the average body at ``capture.subject_height``).
+    start_pose : np.ndarray, (n_dof,), optional
+        Where the first frame's search starts, instead of the automatic
+        initialisation: the shape calibration's pose of that frame, found with
+        this body (the calibration has initialised it already).
 
     Returns
     -------
@@ -241,7 +245,7 @@ def track(capture: Capture, config: TrackerConfig, out, *, frames: range | None 
     if records and not done.issubset(set(frames)):
         raise ValueError(f"{result.journal}: journaled frames lie outside {frames}")
     started = time.perf_counter()
-    pose = records[-1].pose_array if records else None
+    pose = records[-1].pose_array if records else start_pose
     for k in frames:
         if k in done:
             continue

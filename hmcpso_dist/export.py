@@ -5,12 +5,27 @@ Pose2Sim and OpenSim users can open ours and we can read theirs:
 
 * metres, Y up: a TRC row ``(X, Y, Z)`` is the world point ``(x, y, z) = (Z, X, Y)``
   (the world frame is the calibration's, Z up);
-* ``Frame#`` counts from 1 at the capture's first frame (frame index 0), and
-  ``Time`` is ``frame index / fps``;
 * the five header lines are exactly Pose2Sim's (``PathFileType``, the key line,
-  the value line, the marker-name line, the ``X1 Y1 Z1 ...`` line), data from
-  line 6 on (OpenSim's ``TRCFileAdapter`` reads data from line 6 as well);
+  the value line, the marker-name line with three tabs after every name, the
+  ``X1 Y1 Z1 ...`` line), data from line 6 on (OpenSim's ``TRCFileAdapter``
+  reads data from line 6 as well);
 * a missing value is an empty cell.
+
+Frame numbering (``TRC_STYLES``), for capture frame index ``k`` (0 = the
+capture's first frame) and ``OrigDataStartFrame`` = the first row's ``k``:
+
+==================  ==========  ================  ===================================
+style               ``Frame#``  ``Time``          who writes it
+==================  ==========  ================  ===================================
+``pose2sim``        ``k``       ``k / fps``       Pose2Sim 0.10 (our default)
+``pose2sim-0.8``    ``k + 1``   ``(k + 1) / fps`` Pose2Sim 0.8 (the demo's reference)
+(read only)         ``k + 1``   ``k / fps``       hmcpso before 0.2
+==================  ==========  ================  ===================================
+
+So a time-aligned signal (force plates, EMG) lines up with the style its own
+software wrote. :func:`read_trc` reads all three: the first row's ``Frame#``
+minus ``OrigDataStartFrame`` (0 or 1) says whether ``Frame#`` counts from 0 or
+from 1, and :attr:`TrcData.frame_indices` are capture frame indices either way.
 
 Pose CSV files (``poses.csv`` of a result, ``gt/poses.csv`` of a capture) hold
 ``frame,time,<dof names...>``; floats are written with ``repr``, the shortest
@@ -38,6 +53,7 @@ from hmcpso_dist.errors import ResultError
 log = logging.getLogger(__name__)
 
 __all__ = [
+    "TRC_STYLES",
     "TrcData",
     "atomic_write_bytes",
     "atomic_write_text",
@@ -46,6 +62,11 @@ __all__ = [
     "write_poses_csv",
     "write_trc",
 ]
+
+#: TRC frame-numbering styles :func:`write_trc` writes: name -> (Frame# of frame index 0,
+#: Time of frame index 0 in frames). See the module docstring.
+TRC_STYLES: dict[str, tuple[int, int]] = {"pose2sim": (0, 0), "pose2sim-0.8": (1, 1)}
+DEFAULT_TRC_STYLE = "pose2sim"
 
 # Units a TRC may declare, as a factor to metres (mocap exports are often mm).
 _UNIT_TO_METRES = {"m": 1.0, "mm": 1e-3, "cm": 1e-2}
@@ -154,11 +175,14 @@ class TrcData:
     positions : np.ndarray
         ``(n_frames, n_markers, 3)`` float64 world points (Z up), metres; NaN where missing.
     frame_numbers : np.ndarray
-        ``(n_frames,)`` int64 ``Frame#`` column: 1 at capture frame index 0.
+        ``(n_frames,)`` int64 ``Frame#`` column, as written in the file.
     times : np.ndarray
         ``(n_frames,)`` float64 ``Time`` column, seconds, as written in the file.
     fps : float
         ``DataRate`` of the header, frames per second.
+    frame_base : int
+        ``Frame#`` of capture frame index 0: 0 (Pose2Sim 0.10) or 1 (Pose2Sim
+        0.8, older hmcpso files); see the module docstring.
     """
 
     marker_names: list[str]
@@ -166,11 +190,12 @@ class TrcData:
     frame_numbers: np.ndarray
     times: np.ndarray
     fps: float
+    frame_base: int = 1
 
     @property
     def frame_indices(self) -> np.ndarray:
-        """``(n_frames,)`` int64 capture frame indices (``Frame# - 1``)."""
-        return self.frame_numbers - 1
+        """``(n_frames,)`` int64 capture frame indices (``Frame# - frame_base``)."""
+        return self.frame_numbers - self.frame_base
 
     @property
     def n_frames(self) -> int:
@@ -208,8 +233,9 @@ def write_trc(
     positions_world: np.ndarray,
     fps: float,
     frame_indices: Sequence[int] | np.ndarray | None = None,
+    style: str = DEFAULT_TRC_STYLE,
 ) -> Path:
-    """Write markers as a Pose2Sim-style TRC file (atomically).
+    """Write markers as a TRC file the way Pose2Sim writes it (atomically).
 
     Parameters
     ----------
@@ -222,8 +248,11 @@ def write_trc(
     fps : float
         Frame rate, frames per second (> 0).
     frame_indices : array_like of int, optional
-        ``(n_frames,)`` capture frame indices of the rows (default ``0 .. n_frames-1``);
-        written as ``Frame# = index + 1`` and ``Time = index / fps``.
+        ``(n_frames,)`` capture frame indices of the rows (default ``0 .. n_frames-1``).
+    style : {"pose2sim", "pose2sim-0.8"}
+        Frame numbering (``TRC_STYLES``): ``Frame# = index``, ``Time = index / fps``
+        as Pose2Sim 0.10, or ``Frame# = index + 1``, ``Time = (index + 1) / fps``
+        as Pose2Sim 0.8.
 
     Returns
     -------
@@ -243,6 +272,9 @@ def write_trc(
     fps = float(fps)
     if not fps > 0:
         raise ValueError(f"fps must be > 0, got {fps}")
+    if style not in TRC_STYLES:
+        raise ValueError(f"TRC style {style!r} is unknown (known: {', '.join(TRC_STYLES)})")
+    frame_base, time_base = TRC_STYLES[style]
     n_frames, n_markers = positions.shape[:2]
     if frame_indices is None:
         indices = np.arange(n_frames, dtype=np.int64)
@@ -259,12 +291,12 @@ def write_trc(
         "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate"
         "\tOrigDataStartFrame\tOrigNumFrames",
         f"{rate}\t{rate}\t{n_frames}\t{n_markers}\tm\t{rate}\t{start}\t{n_frames}",
-        "Frame#\tTime\t" + "\t\t\t".join(names) + "\t\t",
+        "Frame#\tTime\t" + "\t\t\t".join(names) + "\t\t\t",
         "\t\t" + "\t".join(f"{axis}{i + 1}" for i in range(n_markers) for axis in "XYZ"),
     ]
     rows = _world_to_trc(positions).reshape(n_frames, 3 * n_markers).tolist()
     for index, row in zip(indices.tolist(), rows):
-        cells = [str(index + 1), repr(index / fps)]
+        cells = [str(index + frame_base), repr((index + time_base) / fps)]
         cells.extend(_format_cell(value) for value in row)
         lines.append("\t".join(cells))
     return atomic_write_text(path, "\n".join(lines) + "\n")
@@ -375,6 +407,7 @@ def read_trc(path: str | os.PathLike) -> TrcData:
         row = [_parse_float(cell, path, line_no) for cell in cells[2:]]
         row.extend([math.nan] * (3 * n_markers - len(row)))
         rows.append(row)
+    frame_base = _frame_base(header, frame_numbers)
     if len(rows) != n_frames_header:
         raise ResultError(
             f"{path}: the header says NumFrames {n_frames_header} but {len(rows)} rows follow "
@@ -387,7 +420,18 @@ def read_trc(path: str | os.PathLike) -> TrcData:
         frame_numbers=np.asarray(frame_numbers, dtype=np.int64),
         times=np.asarray(times, dtype=np.float64),
         fps=fps,
+        frame_base=frame_base,
     )
+
+
+def _frame_base(header: dict[str, str], frame_numbers: list[int]) -> int:
+    # Pose2Sim 0.10 numbers rows from OrigDataStartFrame, Pose2Sim 0.8 and older
+    # hmcpso files from OrigDataStartFrame + 1; anything else is read as from 1.
+    try:
+        start = int(float(header.get("OrigDataStartFrame", "")))
+    except ValueError:
+        return 1
+    return 0 if frame_numbers and frame_numbers[0] == start else 1
 
 
 # --------------------------------------------------------------------------- pose CSV

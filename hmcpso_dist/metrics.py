@@ -143,7 +143,7 @@ class ErrorTable:
     mean_mm, std_mm : float
         Mean and population std over every valid (joint, frame) error.
     frame_numbers : np.ndarray
-        ``(n_frames,)`` int ``Frame#`` present in both files.
+        ``(n_frames,)`` int ``Frame#`` (as the estimate writes it) of the frames in both files.
     frame_mean_mm : np.ndarray
         ``(n_frames,)`` eq 15 per frame over the matched joints (the per-frame curve).
     errors_mm : np.ndarray
@@ -208,8 +208,11 @@ def error_table(
 ) -> ErrorTable:
     """Per-joint and overall eq 15 errors between two marker sets.
 
-    Markers are matched by name (:func:`match_markers`), frames by ``Frame#``
-    (only frames in both files count). NaN entries are left out of every mean.
+    Markers are matched by name (:func:`match_markers`), frames by capture
+    frame index (``TrcData.frame_indices``: ``Frame#`` less each file's own
+    frame base, so a Pose2Sim 0.10 file numbered from 0 meets a Pose2Sim 0.8 one
+    numbered from 1; only frames in both files count). NaN entries are left out
+    of every mean.
 
     Parameters
     ----------
@@ -243,7 +246,7 @@ def error_table(
             f"({', '.join(estimated.marker_names[:5])}... vs {', '.join(truth.marker_names[:5])}...)"
         )
     common, est_rows, truth_rows = np.intersect1d(
-        estimated.frame_numbers, truth.frame_numbers, assume_unique=False, return_indices=True
+        estimated.frame_indices, truth.frame_indices, assume_unique=False, return_indices=True
     )
     if common.size == 0:
         raise ResultError(f"{est_name} and {truth_name}: no frame numbers (Frame#) in common")
@@ -260,7 +263,7 @@ def error_table(
         joint_count=valid.sum(axis=0),
         mean_mm=float(_nanmean(errors)),
         std_mm=float(_nanstd(errors)),
-        frame_numbers=common.astype(np.int64),
+        frame_numbers=estimated.frame_numbers[est_rows].astype(np.int64),
         frame_mean_mm=_nanmean(errors, axis=1),
         errors_mm=errors,
     )

@@ -3,7 +3,7 @@
 ::
 
     RESULT/
-      joints.trc      the 15 virtual markers per frame (Pose2Sim TRC)
+      joints.trc      the virtual markers per frame (Pose2Sim TRC; markers.py, ``--markers``)
       poses.csv       frame, time, one column per DOF
       body.toml       the body tracked with (every dimension; ``--body`` reads it back)
       run.json        version, command line, configuration, seed, per-frame records
@@ -28,10 +28,11 @@ from pathlib import Path
 import numpy as np
 
 from hmcpso_dist import __version__
-from hmcpso_dist.body import MARKER_NAMES, BodyModel
+from hmcpso_dist.body import BodyModel
 from hmcpso_dist.errors import ResultError
 from hmcpso_dist.bodyshape import BodySpec
-from hmcpso_dist.export import atomic_write_text, write_poses_csv, write_trc
+from hmcpso_dist.export import DEFAULT_TRC_STYLE, atomic_write_text, write_poses_csv, write_trc
+from hmcpso_dist.markers import DEFAULT_MARKER_SET, marker_names, marker_positions
 
 JOURNAL = "journal"
 FINAL_FILES = ("joints.trc", "poses.csv", "body.toml", "run.json")
@@ -155,12 +156,19 @@ class ResultFolder:
         atomic_write_text(self.journal / f"frame_{record.frame:06d}.json", record.to_json())
 
     def finish(self, model: BodyModel, records: list[FrameRecord], fps: float, run_info: dict) -> None:
-        """Write joints.trc, poses.csv and run.json (each atomically)."""
+        """Write joints.trc, poses.csv and run.json (each atomically).
+
+        ``run_info["markers"]`` names the marker set of joints.trc
+        (``markers.MARKER_SETS``) and ``run_info["trc_style"]`` its frame
+        numbering (``export.TRC_STYLES``); both default to Pose2Sim's.
+        """
         if not records:
             raise ResultError(f"{self.path}: no frame was tracked")
         frames = np.array([r.frame for r in records], dtype=np.int64)
         poses = np.stack([r.pose_array for r in records])
-        write_trc(self.path / "joints.trc", MARKER_NAMES, model.markers(poses), fps, frames)
+        names = marker_names(run_info.get("markers", DEFAULT_MARKER_SET))
+        write_trc(self.path / "joints.trc", names, marker_positions(model, poses, names), fps, frames,
+                  style=run_info.get("trc_style", DEFAULT_TRC_STYLE))
         write_poses_csv(self.path / "poses.csv", model.dof_names, poses, frames, fps)
         body = BodySpec.from_model(model, source=str(self.path / "body.toml"))
         atomic_write_text(self.path / "body.toml", body.to_toml(

@@ -45,6 +45,21 @@ def tracker_options(function):
     return function
 
 
+def output_options(function):
+    """The result-file settings of `hmcpso track`: marker set and TRC frame numbering."""
+    from hmcpso_dist.export import DEFAULT_TRC_STYLE, TRC_STYLES
+    from hmcpso_dist.markers import DEFAULT_MARKER_SET, MARKER_SETS
+
+    function = click.option("--trc-style", type=click.Choice(list(TRC_STYLES)), default=DEFAULT_TRC_STYLE,
+                            show_default=True,
+                            help="joints.trc frame numbering: Pose2Sim 0.10 (Frame# and Time from 0) or "
+                                 "Pose2Sim 0.8 (Frame# from 1, Time = Frame#/rate).")(function)
+    return click.option("--markers", "marker_set", type=click.Choice(list(MARKER_SETS)),
+                        default=DEFAULT_MARKER_SET, show_default=True,
+                        help="joints.trc markers: Pose2Sim's HALPE_26 names (scaling and IK accept them "
+                             "as they are) or the body's 15 joints.")(function)
+
+
 def make_config(algorithm: str, seed: int, particles: int, subswarms: int, iterations: int,
                 fitness_kind: str) -> TrackerConfig:
     try:
@@ -59,8 +74,9 @@ def make_config(algorithm: str, seed: int, particles: int, subswarms: int, itera
 @click.option("--out", "out", required=True, type=click.Path(file_okay=False), help="Result folder to write.")
 @click.option("--algorithm", type=click.Choice(ALGORITHMS), default="hmcpso", show_default=True)
 @tracker_options
+@output_options
 def command(capture_path, out, algorithm, seed, particles, subswarms, iterations, fitness_kind, frames_text,
-            force, resume):
+            force, resume, marker_set, trc_style):
     """Track CAPTURE in this process and write the result folder OUT.
 
     Writes OUT/joints.trc (Pose2Sim TRC), OUT/poses.csv and OUT/run.json, and
@@ -73,6 +89,6 @@ def command(capture_path, out, algorithm, seed, particles, subswarms, iterations
     with Capture.open(capture_path) as capture:
         frames = parse_frames(frames_text, capture.start, capture.stop)
         summary = track(capture, config, out, frames=frames, force=force, resume=resume,
-                        progress=ProgressLine(), run_info={"command": sys.argv})
+                        progress=ProgressLine(), run_info={"command": sys.argv, "markers": marker_set, "trc_style": trc_style})
     n = len(summary.records)
     click.echo(f"tracked {n} frames with {algorithm} in {summary.wall_s:.1f} s -> {out}")

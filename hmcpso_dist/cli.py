@@ -12,6 +12,8 @@ _COMMANDS = {
     "synth": "hmcpso_dist.commands.synth:command",
     "track": "hmcpso_dist.commands.track:command",
     "eval": "hmcpso_dist.commands.eval:command",
+    "export": "hmcpso_dist.commands.export:command",
+    "kinematics": "hmcpso_dist.commands.kinematics:command",
     "maps": "hmcpso_dist.commands.maps:command",
     "keys": "hmcpso_dist.commands.keys:command",
     "experiment": "hmcpso_dist.commands.experiment:command",

@@ -292,7 +292,7 @@ def write_trc(
         "\tOrigDataStartFrame\tOrigNumFrames",
         f"{rate}\t{rate}\t{n_frames}\t{n_markers}\tm\t{rate}\t{start}\t{n_frames}",
         "Frame#\tTime\t" + "\t\t\t".join(names) + "\t\t\t",
-        "\t\t" + "\t".join(f"{axis}{i + 1}" for i in range(n_markers) for axis in "XYZ"),
+        "\t\t" + "\t".join(f"{axis}{i + 1}" for i in range(n_markers) for axis in "XYZ") + "\t",
     ]
     rows = _world_to_trc(positions).reshape(n_frames, 3 * n_markers).tolist()
     for index, row in zip(indices.tolist(), rows):

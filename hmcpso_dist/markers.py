@@ -28,11 +28,16 @@ offset)``:
   neck (``Thorax``) to the top of the head, and Neck, Nose and Head sit on it
   with its orientation.
 
-Where each marker sits was taken from anatomy, not fitted to any recording:
-Nose at two thirds of the head segment and in front of its surface, Head at
-the top of the head, Neck just above the base of the neck towards the throat,
-Heel behind the ankle 40 % of the way down to the sole, the toes on the sole at
-the front of the foot (big toe medial, small toe lateral).
+Where each marker sits was not fitted to any recording: the new markers sit
+where Pose2Sim's own OpenSim model puts them (``Markers_Halpe26.xml`` on
+``Model_Pose2Sim_muscles_flex.osim`` in its default pose), measured from the
+neighbouring joint and expressed in our segment's proportions -- Neck 17 % up
+the head segment and a little forward, Nose 42 % up and in front of the face,
+Head (HALPE's head point) near the top of the head and forward of its axis,
+toes on the sole near the front of the foot (big toe medial, small toe
+lateral), Heel behind and below the ankle. Pose2Sim scales the head from the
+Head-Nose and Head-Neck distances and the foot from Heel-BigToe, so markers in
+the model's proportions let its scaling and IK agree with ours.
 
 Named sets (:data:`MARKER_SETS`): ``joints`` is the body's 15 markers as before;
 ``pose2sim`` (the default) is the 22 markers of Pose2Sim's HALPE_26 OpenSim
@@ -41,8 +46,6 @@ synthetic capture's ground truth by name.
 """
 
 from __future__ import annotations
-
-from typing import Sequence
 
 import numpy as np
 
@@ -59,19 +62,19 @@ MARKER_TABLE: tuple[tuple[str, str | tuple[str, ...], tuple[float, float, float]
     ("RHip", "r_hip", None),
     ("RKnee", "r_knee", None),
     ("RAnkle", "r_ankle", None),
-    ("RBigToe", "r_foot", (0.80, -1.0, -0.25)),  # b points right on both feet: medial is - on the right
-    ("RSmallToe", "r_foot", (0.60, -1.0, 0.80)),
-    ("RHeel", "r_foot", (-0.25, -0.45, 0.0)),
+    ("RBigToe", "r_foot", (0.975, -0.82, -0.44)),  # b points right on both feet: medial is - on the right
+    ("RSmallToe", "r_foot", (0.785, -0.82, 0.51)),
+    ("RHeel", "r_foot", (-0.175, -0.60, -0.26)),
     ("LHip", "l_hip", None),
     ("LKnee", "l_knee", None),
     ("LAnkle", "l_ankle", None),
-    ("LBigToe", "l_foot", (0.80, -1.0, 0.25)),
-    ("LSmallToe", "l_foot", (0.60, -1.0, -0.80)),
-    ("LHeel", "l_foot", (-0.25, -0.45, 0.0)),
+    ("LBigToe", "l_foot", (0.975, -0.82, 0.44)),
+    ("LSmallToe", "l_foot", (0.785, -0.82, -0.51)),
+    ("LHeel", "l_foot", (-0.175, -0.60, 0.26)),
     ("Thorax", "head", None),
-    ("Neck", "head", (0.10, 0.40, 0.0)),
-    ("Head", "head", (1.0, 0.0, 0.0)),
-    ("Nose", "head", (0.64, 1.25, 0.0)),
+    ("Neck", "head", (0.17, 0.18, 0.0)),
+    ("Head", "head", (0.89, 0.32, 0.0)),
+    ("Nose", "head", (0.42, 1.72, 0.0)),
     ("RShoulder", "r_shoulder", None),
     ("RElbow", "r_elbow", None),
     ("RWrist", "r_wrist", None),
@@ -115,12 +118,6 @@ def marker_names(marker_set: str) -> tuple[str, ...]:
         raise HmcpsoError(f"marker set {marker_set!r} is unknown (known: {', '.join(MARKER_SETS)})") from None
 
 
-def _row(name: str):
-    if name in _ROWS:
-        return _ROWS[name]
-    raise HmcpsoError(f"marker {name!r} is in no marker table")
-
-
 def _on_part(model: BodyModel, kin: Kinematics, part: str, offset) -> np.ndarray:
     """``(n, 3)`` world points at ``offset`` = (t, u, v) in part ``part``'s frame."""
     p = PART_NAMES.index(part)
@@ -134,8 +131,8 @@ def _on_part(model: BodyModel, kin: Kinematics, part: str, offset) -> np.ndarray
     return kin.part_start[:, p] + kin.part_rotation[:, p] @ local
 
 
-def marker_positions(model: BodyModel, poses_or_kinematics, names: Sequence[str]) -> np.ndarray:
-    """World positions of named virtual markers.
+def marker_positions(model: BodyModel, poses_or_kinematics, marker_set: str = DEFAULT_MARKER_SET) -> np.ndarray:
+    """World positions of a marker set's virtual markers.
 
     Parameters
     ----------
@@ -144,22 +141,24 @@ def marker_positions(model: BodyModel, poses_or_kinematics, names: Sequence[str]
     poses_or_kinematics : np.ndarray or Kinematics
         ``(n, n_dof)`` or ``(n_dof,)`` poses in ``model.layout``, or their
         :meth:`BodyModel.forward` output.
-    names : sequence of str
-        ``n_markers`` names from :data:`MARKER_TABLE` (or ``body.MARKER_NAMES``).
+    marker_set : str
+        A key of :data:`MARKER_SETS`: ``"joints"`` is ``Kinematics.markers`` as
+        it is (Head = top of the head); ``"pose2sim"`` places the rows of
+        :data:`MARKER_TABLE` (Head = HALPE's head point).
 
     Returns
     -------
     np.ndarray
-        ``(n, n_markers, 3)`` float64 world points (Z up), metres. The body's
-        own markers come out bit-identical to ``Kinematics.markers``.
+        ``(n, n_markers, 3)`` float64 world points (Z up), metres, in the order
+        of :func:`marker_names`.
     """
+    names = marker_names(marker_set)
     kin = poses_or_kinematics if isinstance(poses_or_kinematics, Kinematics) else model.forward(poses_or_kinematics)
+    if marker_set == "joints":
+        return kin.markers.copy()
     out = np.empty((len(kin), len(names), 3))
     for k, name in enumerate(names):
-        if name in MARKER_NAMES:
-            out[:, k] = kin.markers[:, MARKER_NAMES.index(name)]
-            continue
-        _, segment, offset = _row(name)
+        _, segment, offset = _ROWS[name]
         if isinstance(segment, tuple):
             out[:, k] = np.mean([kin.joint_positions[:, JOINT_NAMES.index(j)] for j in segment], axis=0)
         elif offset is None:

@@ -21,7 +21,8 @@ import numpy as np
 from hmcpso_dist.body import LAYOUT_31, LAYOUT_34, BodyModel
 from hmcpso_dist.errors import HmcpsoError, ResultError
 
-__all__ = ["EXPORT_FORMATS", "LoadedResult", "load_result", "write_markers_csv", "write_c3d", "export_result"]
+__all__ = ["EXPORT_FORMATS", "LoadedResult", "load_result", "body_markers", "write_markers_csv", "write_c3d",
+           "export_result"]
 
 #: Format -> default file name inside the result folder.
 EXPORT_FORMATS = {"bvh": "motion.bvh", "trc": "markers.trc", "csv": "markers.csv", "c3d": "markers.c3d"}
@@ -115,6 +116,30 @@ def load_result(path: str | os.PathLike) -> LoadedResult:
     except HmcpsoError as exc:
         raise ResultError(str(exc)) from None
     return LoadedResult(path, model, frames, poses, _fps(path, frames, times), run_info)
+
+
+def body_markers(result: LoadedResult):
+    """The body's own 15 markers (``body.MARKER_NAMES``) of a result, as a TRC would hold them.
+
+    Whatever marker set ``joints.trc`` was written with, these are the markers
+    the tracker is scored on (``hmcpso eval``): Head is the top of the head, as
+    in a synthetic capture's ``gt/joints.trc``.
+
+    Returns
+    -------
+    hmcpso_dist.export.TrcData
+        ``positions`` ``(n_frames, 15, 3)``; ``Frame#`` numbered as the result's
+        ``joints.trc`` (from 0 when it has none).
+    """
+    from hmcpso_dist.body import MARKER_NAMES
+    from hmcpso_dist.export import TrcData, read_trc
+    from hmcpso_dist.markers import marker_positions
+
+    trc = result.path / "joints.trc"
+    base = read_trc(trc).frame_base if trc.is_file() else 0
+    return TrcData(marker_names=list(MARKER_NAMES), positions=marker_positions(result.model, result.poses, "joints"),
+                   frame_numbers=result.frames + base, times=result.frames / result.fps, fps=result.fps,
+                   frame_base=base)
 
 
 def write_markers_csv(path: str | os.PathLike, names, positions: np.ndarray, frames: np.ndarray, fps: float) -> Path:

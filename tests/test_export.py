@@ -74,9 +74,11 @@ def test_trc_round_trip_ours(tmp_path: Path) -> None:
     data = read_trc(path)
     assert data.marker_names == MARKERS
     assert data.fps == 60.0
-    np.testing.assert_array_equal(data.frame_numbers, indices + 1)
+    # Pose2Sim 0.10: Frame# is the frame index, Time = index / rate.
+    np.testing.assert_array_equal(data.frame_numbers, indices)
     np.testing.assert_array_equal(data.frame_indices, indices)
     np.testing.assert_array_equal(data.times, indices / 60.0)
+    assert data.frame_base == 0
     # Bit-exact, NaN where missing (assert_array_equal treats NaN == NaN).
     np.testing.assert_array_equal(data.positions, positions)
     assert np.isnan(data.positions[2, 1]).all() and np.isnan(data.positions[4, 3, 2])
@@ -88,10 +90,52 @@ def test_trc_header_matches_pose2sim_layout(tmp_path: Path, balancing_capture: P
     positions = np.zeros((100, len(names), 3))
     path = write_trc(tmp_path / "S00_P00_T01_BalancingTrial_0-100.trc", names, positions, 60)
     ours = path.read_text().splitlines()
-    # The five header lines are Pose2Sim's byte for byte; data starts on line 6.
-    assert ours[:5] == theirs[:5]
-    assert ours[5].split("\t")[:2] == ["1", "0.0"]
+    # The header lines are Pose2Sim's byte for byte, but for the tab after the last
+    # name on line 4 and after Z21 on line 5 that Pose2Sim 0.10 writes and 0.8 did not
+    # (its trc_plot reads names as columns[2::3][:-1]); data starts on line 6.
+    assert ours[:3] == theirs[:3]
+    assert ours[3] == theirs[3] + "\t" and ours[4] == theirs[4] + "\t"
+    assert ours[5].split("\t")[:2] == ["0", "0.0"]
     assert len(ours) == 5 + 100
+    old = write_trc(tmp_path / "old.trc", names, positions, 60, style="pose2sim-0.8").read_text().splitlines()
+    assert old[1:3] == theirs[1:3] and old[5].split("\t")[:2] == ["1", repr(1 / 60)]
+    assert old[5].split("\t")[0] == theirs[5].split("\t")[0]
+
+
+def _trc_plot_names(path: Path) -> list[str]:
+    # Pose2Sim 0.10's trc_plot: pd.read_csv(path, sep="\t", skiprows=3, nrows=0).columns[2::3][:-1],
+    # i.e. every third cell of line 4 from the third on, less the last.
+    return [c for c in path.read_text().splitlines()[3].split("\t")[2::3][:-1]]
+
+
+def test_trc_styles_number_frames_as_each_pose2sim_did_and_every_marker_reaches_trc_plot(tmp_path: Path) -> None:
+    positions = np.arange(4 * 2 * 3, dtype=float).reshape(4, 2, 3)
+    indices = [5, 6, 7, 8]
+    new = write_trc(tmp_path / "new.trc", ["Nose", "LAnkle"], positions, 50.0, indices)
+    old = write_trc(tmp_path / "old.trc", ["Nose", "LAnkle"], positions, 50.0, indices, style="pose2sim-0.8")
+    rows = lambda p: [line.split("\t")[:2] for line in p.read_text().splitlines()[5:]]  # noqa: E731
+    assert rows(new) == [[str(k), repr(k / 50.0)] for k in indices]
+    assert rows(old) == [[str(k + 1), repr((k + 1) / 50.0)] for k in indices]
+    for path in (new, old):
+        assert _trc_plot_names(path) == ["Nose", "LAnkle"]
+        assert path.read_text().splitlines()[2].split("\t")[6] == "5"  # OrigDataStartFrame
+        np.testing.assert_array_equal(read_trc(path).frame_indices, indices)
+        np.testing.assert_array_equal(read_trc(path).positions, positions)
+    with pytest.raises(ValueError, match="style"):
+        write_trc(tmp_path / "x.trc", ["A"], np.zeros((1, 1, 3)), 50.0, style="vicon")
+
+
+def test_older_hmcpso_trc_files_still_read_with_their_frame_indices(tmp_path: Path) -> None:
+    # hmcpso before 0.2 wrote Frame# = index + 1, Time = index / rate, OrigDataStartFrame = first index.
+    lines = ["PathFileType\t4\t(X/Y/Z)\tjoints.trc",
+             "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
+             "60\t60\t2\t1\tm\t60\t3\t2", "Frame#\tTime\tHead\t\t", "\t\tX1\tY1\tZ1",
+             "4\t0.05\t1.0\t2.0\t3.0", "5\t0.06666666666666667\t1.0\t2.0\t3.5"]
+    (tmp_path / "old.trc").write_text("\n".join(lines) + "\n")
+    data = read_trc(tmp_path / "old.trc")
+    assert data.frame_base == 1
+    np.testing.assert_array_equal(data.frame_indices, [3, 4])
+    np.testing.assert_array_equal(data.positions[1, 0], [3.5, 1.0, 2.0])
 
 
 def test_trc_axis_convention_and_frame_numbers(tmp_path: Path) -> None:
@@ -99,10 +143,10 @@ def test_trc_axis_convention_and_frame_numbers(tmp_path: Path) -> None:
     world = np.array([[[1.0, 2.0, 3.0]]])
     path = write_trc(tmp_path / "one.trc", ["Head"], world, 50.0)
     row = path.read_text().splitlines()[5].split("\t")
-    assert row == ["1", "0.0", "2.0", "3.0", "1.0"]
+    assert row == ["0", "0.0", "2.0", "3.0", "1.0"]
     # Missing values are empty cells.
     write_trc(tmp_path / "gap.trc", ["Head"], np.full((1, 1, 3), np.nan), 50.0)
-    assert (tmp_path / "gap.trc").read_text().splitlines()[5] == "1\t0.0\t\t\t"
+    assert (tmp_path / "gap.trc").read_text().splitlines()[5] == "0\t0.0\t\t\t"
 
 
 def test_read_pose2sim_reference_trc(balancing_capture: Path) -> None:
@@ -136,8 +180,13 @@ def test_pose2sim_trc_rewritten_by_us_reads_back_the_same(tmp_path: Path, balanc
     ours = read_trc(path)
     assert ours.marker_names == theirs.marker_names
     np.testing.assert_array_equal(ours.positions, theirs.positions)
-    np.testing.assert_array_equal(ours.frame_numbers, theirs.frame_numbers)
-    # Their rows, cell for cell as numbers (ours: Time = index / fps, theirs Frame# / fps).
+    np.testing.assert_array_equal(ours.frame_indices, theirs.frame_indices)
+    assert theirs.frame_base == 1 and ours.frame_base == 0
+    again = read_trc(write_trc(tmp_path / "copy08.trc", theirs.marker_names, theirs.positions, theirs.fps,
+                               frame_indices=theirs.frame_indices, style="pose2sim-0.8"))
+    np.testing.assert_array_equal(again.frame_numbers, theirs.frame_numbers)
+    np.testing.assert_allclose(again.times, theirs.times, rtol=1e-14, atol=0)
+    # Their rows, cell for cell as numbers.
     their_rows = (balancing_capture / "reference" / "keypoints_butterworth.trc").read_text().splitlines()[5:]
     our_rows = path.read_text().splitlines()[5:]
     for a, b in zip(their_rows[:3], our_rows[:3]):

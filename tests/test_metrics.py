@@ -73,11 +73,13 @@ def test_error_table_matches_by_name_and_frame_number(tmp_path: Path) -> None:
     truth_names = ["C", "X", "A", "B"]
     ref = np.full((3, 4, 3), 7.0)
     ref[1:, [2, 3, 0]] = truth
+    # Frames meet by capture frame index even when the two files number them
+    # differently (Pose2Sim 0.10 from 0, Pose2Sim 0.8 from 1).
     est_path = write_trc(tmp_path / "est.trc", est_names, estimated, 60, frame_indices=[1, 2])
-    ref_path = write_trc(tmp_path / "ref.trc", truth_names, ref, 60, frame_indices=[0, 1, 2])
+    ref_path = write_trc(tmp_path / "ref.trc", truth_names, ref, 60, frame_indices=[0, 1, 2], style="pose2sim-0.8")
     table = error_table(est_path, ref_path)
     assert table.joint_names == ["A", "B", "C"]
-    np.testing.assert_array_equal(table.frame_numbers, [2, 3])
+    np.testing.assert_array_equal(table.frame_numbers, [1, 2])  # the estimate's Frame#
     np.testing.assert_allclose(table.joint_mean_mm, [2.5, 11.0, 8.0], atol=1e-9)
     np.testing.assert_allclose(table.joint_std_mm, [2.5, 1.0, 1.0], atol=1e-9)
     np.testing.assert_array_equal(table.joint_count, [2, 2, 2])

@@ -16,7 +16,12 @@ POSE2SIM_JOINTS = ("RShoulder", "RElbow", "RWrist", "LShoulder", "LElbow", "LWri
 
 
 def evaluate_result(result: Path, truth: Path, joints=None, plot: bool = True):
-    """Compare ``result/joints.trc`` with ``truth``; write eval.json and the per-frame plot.
+    """Compare the result's body markers with ``truth``; write eval.json and the per-frame plot.
+
+    The estimate is the body's own 15 markers (Head = top of the head), rebuilt
+    from ``poses.csv`` on ``body.toml`` whatever marker set ``joints.trc`` holds
+    (:func:`hmcpso_dist.result_export.body_markers`); a folder without them is
+    read from ``joints.trc`` as it is.
 
     Returns
     -------
@@ -25,10 +30,15 @@ def evaluate_result(result: Path, truth: Path, joints=None, plot: bool = True):
     from hmcpso_dist.export import atomic_write_text
     from hmcpso_dist.metrics import error_table
     from hmcpso_dist.plots import line_plot
+    from hmcpso_dist.result_export import body_markers, load_result
 
-    estimate = result / "joints.trc"
-    if not estimate.is_file():
-        raise ResultError(f"{estimate}: not found; is {result} a finished result folder?")
+    trc = result / "joints.trc"
+    if (result / "poses.csv").is_file() and ((result / "body.toml").is_file() or (result / "run.json").is_file()):
+        estimate = body_markers(load_result(result))
+    elif trc.is_file():
+        estimate = trc
+    else:
+        raise ResultError(f"{trc}: not found; is {result} a finished result folder?")
     table = error_table(estimate, truth, joints=joints)
     report = {"result": str(result), "truth": str(truth), **table.to_dict()}
     atomic_write_text(result / "eval.json", json.dumps(report, indent=1))

@@ -166,10 +166,10 @@ class ResultFolder:
             raise ResultError(f"{self.path}: no frame was tracked")
         frames = np.array([r.frame for r in records], dtype=np.int64)
         poses = np.stack([r.pose_array for r in records])
-        marker_set = run_info.get("markers", DEFAULT_MARKER_SET)
+        run_info = {"markers": DEFAULT_MARKER_SET, "trc_style": DEFAULT_TRC_STYLE, **run_info}
+        marker_set = run_info["markers"]
         write_trc(self.path / "joints.trc", marker_names(marker_set), marker_positions(model, poses, marker_set),
-                  fps, frames,
-                  style=run_info.get("trc_style", DEFAULT_TRC_STYLE))
+                  fps, frames, style=run_info["trc_style"])
         write_poses_csv(self.path / "poses.csv", model.dof_names, poses, frames, fps)
         body = BodySpec.from_model(model, source=str(self.path / "body.toml"))
         atomic_write_text(self.path / "body.toml", body.to_toml(

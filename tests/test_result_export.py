@@ -158,3 +158,16 @@ def test_kinematics_without_the_extra_says_how_to_install(tracked):
     done = run_cli("kinematics", str(tracked / "result"))
     assert done.returncode == 2 and 'pip install ".[opensim]"' in done.stderr
     assert len(done.stderr.strip().splitlines()) == 1 and not (tracked / "result" / "kinematics").exists()
+
+
+def test_track_writes_the_marker_set_and_trc_style_it_is_told(tracked, tmp_path):
+    out = tmp_path / "joints_08"
+    done = run_cli("track", str(tracked / "capture"), "--out", str(out), "--frames", "2:3", "--iterations", "2",
+                   "--particles", "6", "--subswarms", "2", "--markers", "joints", "--trc-style", "pose2sim-0.8")
+    assert done.returncode == 0, done.stderr
+    trc = read_trc(out / "joints.trc")
+    assert trc.marker_names == list(MARKER_NAMES)
+    np.testing.assert_array_equal(trc.frame_numbers, [3])
+    assert trc.times[0] == 3 / trc.fps
+    run = json.loads((out / "run.json").read_text())
+    assert run["markers"] == "joints" and run["trc_style"] == "pose2sim-0.8"

@@ -22,7 +22,7 @@ import sys
 import click
 
 from hmcpso_dist.cli_support import common_options, configure_logging, run_main
-from hmcpso_dist.commands.track import make_config, parse_frames, tracker_options
+from hmcpso_dist.commands.track import make_config, output_options, parse_frames, tracker_options
 
 log = logging.getLogger("hmcpso.master")
 
@@ -41,6 +41,7 @@ PSO_FAMILY = ("hmcpso", "mcpso", "pso", "hpso")
               help="Where to listen (port 0: any free port). A non-loopback address needs --keys or --insecure.")
 @click.option("--algorithm", type=click.Choice(PSO_FAMILY), default="hmcpso", show_default=True)
 @tracker_options
+@output_options
 @click.option("--keys", type=click.Path(file_okay=False), default=None, metavar="DIR",
               help="CURVE keys of `hmcpso keys generate DIR`: only workers in DIR/workers/*.key may join.")
 @click.option("--insecure", is_flag=True, help="Allow a non-loopback bind without keys (anyone may join).")
@@ -56,7 +57,7 @@ PSO_FAMILY = ("hmcpso", "mcpso", "pso", "hpso")
               help="Iterations a worker runs between two reports [5]. The poses do not depend on it.")
 @common_options
 def command(capture_path, out, local, expect_workers, bind, algorithm, seed, particles, subswarms, iterations,
-            fitness_kind, frames_text, force, resume, keys, insecure, heartbeat_timeout, stall_timeout,
+            fitness_kind, frames_text, force, resume, marker_set, trc_style, keys, insecure, heartbeat_timeout, stall_timeout,
             join_timeout, prefetch, report_every, verbose, quiet):
     """Track CAPTURE with sub-swarm workers and write the result folder OUT.
 
@@ -82,7 +83,7 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
         frames = parse_frames(frames_text, capture.start, capture.stop)
         server = MasterServer(bind, keys=keys, insecure=insecure, heartbeat_timeout=heartbeat_timeout)
         workers = runner = source = None
-        info = {"command": sys.argv}
+        info = {"command": sys.argv, "markers": marker_set, "trc_style": trc_style}
         try:
             body = BodySpec(capture.subject_height, source="subject_height")
             runner = DistributedRunner(server, config, capture.cameras, capture.model_name, body,

@@ -7,6 +7,8 @@ the test's temporary folder (``HMCPSO_INTEROP_PYTHON`` names an existing
 interpreter instead). When pip cannot install it (no package index, no
 space, over :data:`INSTALL_TIMEOUT_S`), the test skips and says why and how
 long it tried. The checks themselves run in that interpreter as a script.
+Measured on the shared 2-core development machine: the install took 712 s
+(about 53 s on an idle one), the checks with a 12-frame kinematics run 55 s.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -72,11 +75,13 @@ def _has_extra() -> bool:
 
 
 @pytest.fixture(scope="module")
-def interop_python(tmp_path_factory) -> str:
+def interop_python(tmp_path_factory):
     if os.environ.get("HMCPSO_INTEROP_PYTHON"):
-        return os.environ["HMCPSO_INTEROP_PYTHON"]
+        yield os.environ["HMCPSO_INTEROP_PYTHON"]
+        return
     if _has_extra():
-        return sys.executable
+        yield sys.executable
+        return
     env_dir = tmp_path_factory.mktemp("opensim-venv")
     venv.create(env_dir, with_pip=True)
     python = str(env_dir / "bin" / "python")
@@ -85,14 +90,17 @@ def interop_python(tmp_path_factory) -> str:
         done = subprocess.run([python, "-m", "pip", "install", "-q", f"{REPO}[opensim,bvhcheck]"],
                               capture_output=True, text=True, timeout=INSTALL_TIMEOUT_S)
     except subprocess.TimeoutExpired:
+        shutil.rmtree(env_dir, ignore_errors=True)
         pytest.skip(f"pip install '.[opensim]' took over {INSTALL_TIMEOUT_S} s; skipped the Pose2Sim/OpenSim checks")
     took = time.perf_counter() - started
     if done.returncode != 0:
+        shutil.rmtree(env_dir, ignore_errors=True)
         errors = [line for line in done.stderr.splitlines() if "ERROR" in line or "rror" in line]
         pytest.skip(f"pip install '.[opensim]' failed after {took:.0f} s "
                     f"({(errors or done.stderr.splitlines() or ['no message'])[-1].strip()[:200]})")
     print(f"installed .[opensim,bvhcheck] into {env_dir} in {took:.0f} s")
-    return python
+    yield python
+    shutil.rmtree(env_dir, ignore_errors=True)  # 2.5 GB; pytest would keep it with its last three runs
 
 
 @pytest.fixture(scope="module")

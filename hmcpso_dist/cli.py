@@ -13,6 +13,8 @@ _COMMANDS = {
     "track": "hmcpso_dist.commands.track:command",
     "body": "hmcpso_dist.commands.body:command",
     "eval": "hmcpso_dist.commands.eval:command",
+    "export": "hmcpso_dist.commands.export:command",
+    "kinematics": "hmcpso_dist.commands.kinematics:command",
     "maps": "hmcpso_dist.commands.maps:command",
     "render": "hmcpso_dist.commands.render:command",
     "keys": "hmcpso_dist.commands.keys:command",

@@ -21,7 +21,7 @@ import sys
 import click
 
 from hmcpso_dist.cli_support import common_options, configure_logging, interrupt_on_sigterm, resume_hint, run_main
-from hmcpso_dist.commands.track import make_config, parse_frames, tracker_options
+from hmcpso_dist.commands.track import make_config, output_options, parse_frames, tracker_options
 
 log = logging.getLogger("hmcpso.master")
 
@@ -40,6 +40,7 @@ PSO_FAMILY = ("hmcpso", "mcpso", "pso", "hpso")
               help="Where to listen (port 0: any free port). A non-loopback address needs --keys or --insecure.")
 @click.option("--algorithm", type=click.Choice(PSO_FAMILY), default="hmcpso", show_default=True)
 @tracker_options
+@output_options
 @click.option("--keys", type=click.Path(file_okay=False), default=None, metavar="DIR",
               help="CURVE keys of `hmcpso keys generate DIR`: only workers in DIR/workers/*.key may join.")
 @click.option("--insecure", is_flag=True, help="Allow a non-loopback bind without keys (anyone may join).")
@@ -55,8 +56,8 @@ PSO_FAMILY = ("hmcpso", "mcpso", "pso", "hpso")
               help="Iterations a worker runs between two reports [5]. The poses do not depend on it.")
 @common_options
 def command(capture_path, out, local, expect_workers, bind, algorithm, seed, particles, subswarms, iterations,
-            fitness_kind, frames_text, body_path, calibrate, calibration_frames, force, resume, keys, insecure,
-            heartbeat_timeout, stall_timeout,
+            fitness_kind, frames_text, body_path, calibrate, calibration_frames, force, resume, marker_set, trc_style,
+            keys, insecure, heartbeat_timeout, stall_timeout,
             join_timeout, prefetch, report_every, verbose, quiet):
     """Track CAPTURE with sub-swarm workers and write the result folder OUT.
 
@@ -89,7 +90,7 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
             progress=say, settings=ShapeFitSettings(window=calibration_frames))
         server = MasterServer(bind, keys=keys, insecure=insecure, heartbeat_timeout=heartbeat_timeout)
         workers = runner = source = progress = None
-        info = {"command": sys.argv, "calibration": calibration}
+        info = {"command": sys.argv, "calibration": calibration, "markers": marker_set, "trc_style": trc_style}
         try:
             runner = DistributedRunner(server, config, capture.cameras, capture.model_name, body,
                                        expect_workers=local or expect_workers, join_timeout=join_timeout,

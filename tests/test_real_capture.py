@@ -20,11 +20,12 @@ from hmcpso_dist.capture import Capture, write_capture
 pytestmark = pytest.mark.slow
 
 SCALE = 0.25  # 1088 x 1920 -> 272 x 480
-N_FRAMES = 12
-#: Mean error over the 12 limb joints, mm. Full-size tracking of all 100 frames
-#: is measured in the closing notes; a quarter-size, 12-frame run with a short
-#: calibration is coarser, and this bound says only that it tracks the person.
-BOUND_MM = 140.0
+N_FRAMES = 12  # tracked; all 100 are written, since the background is learned from the whole video
+#: Mean error over the 12 limb joints, mm. Measured: 78.9 mm calibrated (72.4
+#: with --no-calibrate); full-size tracking of all 100 frames is quoted in the
+#: closing notes. The bound says the track stays on the person (a lost track is
+#: 300-500 mm; the reference keypoints themselves carry about 40 mm).
+BOUND_MM = 110.0
 
 
 def _smaller(camera: Camera, scale: float) -> Camera:
@@ -41,7 +42,7 @@ def small_capture(balancing_capture, tmp_path_factory):
     out = tmp_path_factory.mktemp("real") / "cap"
     with Capture.open(balancing_capture) as capture:
         cameras = [_smaller(c, SCALE) for c in capture.cameras]
-        frames = [capture.frame(k) for k in range(N_FRAMES)]
+        frames = [capture.frame(k) for k in range(capture.start, capture.stop)]
         per_camera = [[cv2.resize(f[c], cameras[c].size, interpolation=cv2.INTER_AREA) for f in frames]
                       for c in range(len(cameras))]
         write_capture(out, cameras, per_camera, capture.fps, subject_height=capture.subject_height)
@@ -51,7 +52,7 @@ def small_capture(balancing_capture, tmp_path_factory):
 def test_real_capture_tracks_within_bound(small_capture, balancing_capture, tmp_path):
     result = tmp_path / "result"
     done = subprocess.run([sys.executable, "-m", "hmcpso_dist.cli", "track", str(small_capture), "--out", str(result),
-                           "--calibration-frames", str(N_FRAMES)], capture_output=True, text=True, timeout=1200)
+                           "--frames", f"0:{N_FRAMES}", "--calibration-frames", str(N_FRAMES)], capture_output=True, text=True, timeout=1200)
     assert done.returncode == 0, done.stderr[-2000:]
     truth = balancing_capture / "reference" / "keypoints_raw.trc"
     done = subprocess.run([sys.executable, "-m", "hmcpso_dist.cli", "eval", str(result), "--truth", str(truth),

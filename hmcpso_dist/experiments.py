@@ -139,7 +139,8 @@ def run_job(job: Job, capture_path: str, out_dir: str) -> dict:
         summary = track(capture, config, result, force=True, inject=inject)
         wall = time.perf_counter() - started
         table = error_table(result / "joints.trc", capture.truth_trc)
-    regular = [r for r in summary.records if not r.initialised]
+    records = summary.records  # read back from the journal
+    regular = [r for r in records if not r.initialised]
     frame_s = float(np.mean([r.wall_s for r in regular])) if regular else math.nan
     evals = float(np.mean([r.evaluations for r in regular])) if regular else math.nan
     return {
@@ -147,7 +148,7 @@ def run_job(job: Job, capture_path: str, out_dir: str) -> dict:
         "mean_mm": table.mean_mm, "std_mm": table.std_mm, "per_frame_mm": table.frame_mean_mm.tolist(),
         "frame_numbers": table.frame_numbers.tolist(), "frame_s": frame_s, "evaluations_per_frame": evals,
         "us_per_evaluation": frame_s / evals * 1e6 if evals else math.nan, "wall_s": wall,
-        "inject_at": job.inject_at, "init_evaluations": summary.records[0].evaluations,
+        "inject_at": job.inject_at, "init_evaluations": records[0].evaluations,
     }
 
 

@@ -6,7 +6,7 @@
       joints.trc      the 15 virtual markers per frame (Pose2Sim TRC)
       poses.csv       frame, time, one column per DOF
       body.toml       the body tracked with (every dimension; ``--body`` reads it back)
-      run.json        version, command line, configuration, seed, per-frame records
+      run.json        version, command line, configuration, seed, a summary of the frames
       journal/        one JSON record per finished frame, written atomically (for --resume)
 
 A run refuses to start over an existing result unless told ``force`` (start
@@ -15,6 +15,12 @@ are written atomically only when the run ends; until then the folder holds the
 journal, so an interrupted run never leaves half a result and never replaces a
 good one. Floats go through JSON with ``repr``, which reads back bit-exact, so a
 resumed run continues from exactly the numbers an uninterrupted one had.
+
+The per-frame records stay in the journal (one small file a frame); run.json
+holds a summary of them whose size does not grow with the frame count
+(:func:`frames_summary`), and :meth:`ResultFolder.finish` reads the records one
+at a time, so a long recording (108,000 frames for half an hour at 60 Hz) keeps
+a flat footprint.
 """
 
 from __future__ import annotations
@@ -130,13 +136,23 @@ class ResultFolder:
 
     def journaled(self) -> list[FrameRecord]:
         """The frames an earlier run finished, in frame order (empty for a new run)."""
-        records = []
+        return list(self.iter_journal())
+
+    def iter_journal(self):
+        """The journaled frame records one at a time, in frame order (a generator: flat memory).
+
+        Raises
+        ------
+        ResultError
+            When a record is unreadable, or frames repeat or are out of order.
+        """
+        previous = None
         for file in sorted(self.journal.glob("frame_*.json")):
-            records.append(FrameRecord.from_json(file.read_text(encoding="utf-8"), file))
-        frames = [r.frame for r in records]
-        if frames != sorted(set(frames)):
-            raise ResultError(f"{self.journal}: frame records repeat or are out of order")
-        return records
+            record = FrameRecord.from_json(file.read_text(encoding="utf-8"), file)
+            if previous is not None and record.frame <= previous:
+                raise ResultError(f"{self.journal}: frame records repeat or are out of order")
+            previous = record.frame
+            yield record
 
     def check_run(self, description: dict) -> None:
         """Refuse to resume a journal made with other settings (``journal/run.json``)."""
@@ -154,12 +170,23 @@ class ResultFolder:
         """Journal one finished frame atomically (before the next frame starts)."""
         atomic_write_text(self.journal / f"frame_{record.frame:06d}.json", record.to_json())
 
-    def finish(self, model: BodyModel, records: list[FrameRecord], fps: float, run_info: dict) -> None:
-        """Write joints.trc, poses.csv and run.json (each atomically)."""
-        if not records:
+    def finish(self, model: BodyModel, records, fps: float, run_info: dict) -> None:
+        """Write joints.trc, poses.csv and run.json (each atomically).
+
+        ``records``: the frame records in frame order, any iterable (the journal's
+        :meth:`iter_journal` by default is read one record at a time).
+        """
+        summary = FramesSummary()
+        frame_list, pose_list = [], []
+        for r in records:
+            summary.add(r)
+            frame_list.append(r.frame)
+            pose_list.append(r.pose_array)
+        if not frame_list:
             raise ResultError(f"{self.path}: no frame was tracked")
-        frames = np.array([r.frame for r in records], dtype=np.int64)
-        poses = np.stack([r.pose_array for r in records])
+        frames = np.array(frame_list, dtype=np.int64)
+        poses = np.stack(pose_list)
+        del pose_list
         write_trc(self.path / "joints.trc", MARKER_NAMES, model.markers(poses), fps, frames)
         write_poses_csv(self.path / "poses.csv", model.dof_names, poses, frames, fps)
         body = BodySpec.from_model(model, source=str(self.path / "body.toml"))
@@ -169,9 +196,70 @@ class ResultFolder:
             "body": body.to_dict(),
             "version": __version__,
             **run_info,
-            "frames": [json.loads(r.to_json()) for r in records],
-            "evaluations_per_frame": [r.evaluations for r in records],
-            "fitness_per_frame": [_finite_or_none(r.cost) for r in records],
-            "wall_s_per_frame": [r.wall_s for r in records],
+            "frames_summary": summary.to_dict(),  # bounded: each frame's record is in journal/
         }
         atomic_write_text(self.path / "run.json", json.dumps(info, indent=1, sort_keys=True))
+
+
+class FramesSummary:
+    """A summary of the frame records whose size does not grow with their number (run.json).
+
+    Totals, extremes and means; the frame numbers of the first :attr:`KEEP` initialised,
+    lost and failure-seeing frames (each with its total count). Every frame's full
+    record stays in ``journal/frame_NNNNNN.json``.
+    """
+
+    KEEP = 20
+
+    def __init__(self):
+        self.n = 0
+        self.first = self.last = None
+        self.evaluations = self.extra_evaluations = 0
+        self.evaluations_min = self.evaluations_max = None
+        self.cost_sum, self.cost_n, self.cost_min, self.cost_max = 0.0, 0, math.inf, -math.inf
+        self.wall_s = self.wall_s_max = self.maps_s = 0.0
+        self.marked = {"initialised": [0, []], "lost": [0, []], "with_failures": [0, []]}
+        self.workers: set[str] = set()
+
+    def add(self, r: FrameRecord) -> None:
+        """Count one frame."""
+        self.n += 1
+        self.first = r.frame if self.first is None else self.first
+        self.last = r.frame
+        self.evaluations += r.evaluations
+        self.extra_evaluations += r.extra_evaluations
+        self.evaluations_min = r.evaluations if self.evaluations_min is None else min(self.evaluations_min,
+                                                                                      r.evaluations)
+        self.evaluations_max = r.evaluations if self.evaluations_max is None else max(self.evaluations_max,
+                                                                                      r.evaluations)
+        if math.isfinite(r.cost):
+            self.cost_sum += r.cost
+            self.cost_n += 1
+            self.cost_min, self.cost_max = min(self.cost_min, r.cost), max(self.cost_max, r.cost)
+        self.wall_s += r.wall_s
+        self.wall_s_max = max(self.wall_s_max, r.wall_s)
+        self.maps_s += r.maps_s
+        for key, flag in (("initialised", r.initialised), ("lost", r.lost), ("with_failures", bool(r.failures))):
+            if flag:
+                entry = self.marked[key]
+                entry[0] += 1
+                if len(entry[1]) < self.KEEP:
+                    entry[1].append(r.frame)
+        if len(self.workers) < 64:  # names of the workers that ran sub-swarms (a few, normally)
+            self.workers.update(r.workers[:64])
+
+    def to_dict(self) -> dict:
+        """Plain data for run.json."""
+        return {
+            "count": self.n, "first": self.first, "last": self.last,
+            "evaluations": {"total": self.evaluations, "extra": self.extra_evaluations,
+                            "min": self.evaluations_min, "max": self.evaluations_max},
+            "cost": {"mean": self.cost_sum / self.cost_n if self.cost_n else None,
+                     "min": _finite_or_none(self.cost_min), "max": _finite_or_none(self.cost_max)},
+            "wall_s": {"total": self.wall_s, "mean": self.wall_s / self.n if self.n else None,
+                       "max": self.wall_s_max},
+            "maps_s": self.maps_s,
+            **{key: {"count": n, "first_frames": frames} for key, (n, frames) in self.marked.items()},
+            "workers": sorted(self.workers),
+            "details": f"{JOURNAL}/frame_NNNNNN.json",
+        }

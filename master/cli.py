@@ -15,9 +15,11 @@ import os
 for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_name, "1")
 
+import contextlib
 import logging
 import signal
 import sys
+import tempfile
 
 import click
 
@@ -43,7 +45,9 @@ PSO_FAMILY = ("hmcpso", "mcpso", "pso", "hpso")
 @tracker_options
 @click.option("--keys", type=click.Path(file_okay=False), default=None, metavar="DIR",
               help="CURVE keys of `hmcpso keys generate DIR`: only workers in DIR/workers/*.key may join.")
-@click.option("--insecure", is_flag=True, help="Allow a non-loopback bind without keys (anyone may join).")
+@click.option("--insecure", is_flag=True,
+              help="Allow a non-loopback bind without keys (anyone may join); with --local, skip the run's "
+                   "own CURVE keys (any local process may join).")
 @click.option("--heartbeat-timeout", type=click.FloatRange(min=0.05), default=2.0, show_default=True,
               help="A worker whose connection is silent this long (s) is lost.")
 @click.option("--stall-timeout", type=click.FloatRange(min=0.1), default=60.0, show_default=True,
@@ -78,7 +82,7 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
     from master.runner import DEFAULT_REPORT_EVERY, DistributedRunner
     from master.server import MasterServer
 
-    with Capture.open(capture_path) as capture:
+    with Capture.open(capture_path) as capture, run_keys(keys, local and not insecure) as keys:
         frames = parse_frames(frames_text, capture.start, capture.stop)
         server = MasterServer(bind, keys=keys, insecure=insecure, heartbeat_timeout=heartbeat_timeout)
         workers = runner = source = None
@@ -106,8 +110,25 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
                 source.close()
             server.close()
     drops = server.drop_summary()
-    click.echo(f"tracked {len(summary.records)} frames with {algorithm} over workers in {summary.wall_s:.1f} s "
+    click.echo(f"tracked {summary.n_frames} frames with {algorithm} over workers in {summary.wall_s:.1f} s "
                f"({runner.pool.joined} joined, {runner.pool.lost} lost, {sum(drops.values())} messages dropped) -> {out}")
+
+
+@contextlib.contextmanager
+def run_keys(keys, ephemeral: bool):
+    """The key folder of the run: ``keys`` when given; else, for ``--local`` (``ephemeral``), a fresh
+    CURVE pair for the master and one for its own workers in a private temporary folder (mode 0700,
+    secrets 0600), removed when the run ends, so no other process that cannot read it may join;
+    else None (no CURVE)."""
+    if keys is not None or not ephemeral:
+        yield keys
+        return
+    from hmcpso_dist.commands.keys import generate_keys
+
+    with tempfile.TemporaryDirectory(prefix="hmcpso-run-keys-") as folder:  # mkdtemp: mode 0700
+        generate_keys(folder)
+        log.info("--local: CURVE with keys made for this run only (pass --insecure to go without)")
+        yield folder
 
 
 def _interrupt(signum, _frame):

@@ -17,11 +17,13 @@ from __future__ import annotations
 
 import logging
 import time
+from collections import OrderedDict
 from collections.abc import Callable
 
 from hmcpso_dist import protocol
 from hmcpso_dist.errors import HmcpsoError
 from hmcpso_dist.protocol import Expectations, Message, MessageType
+from master.failures import FailureLog
 from master.registry import Registry, WorkerInfo
 from master.server import Incoming, MasterServer, show_identity
 
@@ -31,6 +33,14 @@ POLL_MS = 50  # longest single wait for traffic; every wait loop re-checks its d
 MAX_NAME = 128
 ANSWER_EVERY_S = 1.0  # a peer that floods gets at most one answer (reject / bye) a second
 _LOGGED_REJECTIONS = 20
+_LOGGED_JOINS = 50  # joins logged one by one (info) before they are logged at debug level only
+#: Hellos: at most one a second per identity, and HELLO_RATE a second over all identities (bursts
+#: of HELLO_BURST), so a flood of hellos costs the master a bounded number of welcomes and losses.
+HELLO_EVERY_S = 1.0
+HELLO_RATE, HELLO_BURST = 20.0, 40
+#: Workers in the pool at most; a hello beyond it is dropped (``capacity``).
+MAX_WORKERS = 256
+MAX_REASON = 200  # characters of a peer-supplied text quoted in a reason or log line
 
 #: What a worker may send outside a stage (reports are checked by the runner's stage expectations).
 BASE_SPECS = {
@@ -38,6 +48,49 @@ BASE_SPECS = {
     "heartbeat": {},
     "bye": {},
 }
+
+
+class HelloLimiter:
+    """Which hellos to take: one a second per identity, ``rate`` a second overall (a token bucket).
+
+    Pure: the caller passes ``now`` (s, monotonic). The per-identity memory is bounded
+    (the oldest entries are forgotten first).
+    """
+
+    def __init__(self, every_s: float = HELLO_EVERY_S, rate: float = HELLO_RATE, burst: int = HELLO_BURST,
+                 remember: int = 4096):
+        self.every_s, self.rate, self.burst, self.remember = every_s, rate, float(burst), remember
+        self.tokens = float(burst)
+        self.stamp: float | None = None
+        self._last: OrderedDict[bytes, float] = OrderedDict()
+
+    def allow(self, identity: bytes, now: float) -> tuple[bool, str]:
+        """``(taken, why not)`` for a hello from ``identity`` at ``now``."""
+        if self.stamp is not None:
+            self.tokens = min(self.burst, self.tokens + (now - self.stamp) * self.rate)
+        self.stamp = now
+        last = self._last.get(identity)
+        if last is not None and now - last < self.every_s:
+            return False, f"hello again within {self.every_s:g} s"
+        if self.tokens < 1.0:
+            return False, f"over {self.rate:g} hellos a second overall"
+        self.tokens -= 1.0
+        self._last[identity] = now
+        self._last.move_to_end(identity)
+        while len(self._last) > self.remember:
+            self._last.popitem(last=False)
+        return True, ""
+
+
+def int_versions(versions: list) -> list[int]:
+    """The protocol versions of a hello that are integers (``True`` and ``1.0`` are not)."""
+    return [v for v in versions if type(v) is int]
+
+
+def quoted(value, limit: int = MAX_REASON) -> str:
+    """``repr(value)`` cut to ``limit`` characters, for reasons and logs quoting what a peer sent."""
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 class WorkerPool:
@@ -51,13 +104,13 @@ class WorkerPool:
         Plain data for every ``welcome`` (settings, cameras, body).
     on_report : callable(WorkerInfo, Message, now)
         Called with every report from a joined worker.
-    on_lost : callable(WorkerInfo, reason)
-        Called once per lost worker, after it left the registry.
+    on_lost : callable(WorkerInfo, reason, kind)
+        Called once per lost worker, after it left the registry (``kind``: see :meth:`lose`).
     """
 
     def __init__(self, server: MasterServer, run_id: str, welcome_config: dict,
                  on_report: Callable[[WorkerInfo, Message, float], None],
-                 on_lost: Callable[[WorkerInfo, str], None]):
+                 on_lost: Callable[[WorkerInfo, str, str], None]):
         self.server = server
         self.run_id = run_id
         self.welcome_config = welcome_config
@@ -68,6 +121,9 @@ class WorkerPool:
         self.started = False  # the first frame went out: a new worker gets work at the next one
         self.joined = self.lost = self.rejected = 0
         self._answered: dict[bytes, float] = {}
+        self.hellos = HelloLimiter()
+        #: Every loss and fault of the run: counts by kind, the first details (run.json), throttled logs.
+        self.failures = FailureLog(log)
 
     def __len__(self) -> int:
         return len(self.registry)
@@ -136,7 +192,8 @@ class WorkerPool:
         self.registry.seen(identity, now)
         if mtype == MessageType.BYE:
             reason = message.meta.get("reason")
-            self.lose(info, f"left ({reason if isinstance(reason, str) else 'no reason'})"[:200])
+            said = reason[:MAX_REASON] if isinstance(reason, str) and reason.isprintable() else "no reason"
+            self.lose(info, f"left ({said})", "left")
 
     def _hello(self, incoming: Incoming, now: float) -> None:
         identity, message = incoming.identity, incoming.message
@@ -146,17 +203,28 @@ class WorkerPool:
         if not 0 < len(name) <= MAX_NAME or not name.isprintable():
             self.server.drop("schema", identity, "hello with an unusable name")
             return
-        if protocol.PROTOCOL_VERSION not in versions:
+        taken, why = self.hellos.allow(identity, now)
+        if not taken:
+            self.server.drop("rate", identity, why)
+            return
+        if protocol.PROTOCOL_VERSION not in int_versions(versions):
             self._reject_version(identity, versions, name)
             return
         previous = self.registry.get(identity)
+        if previous is None and len(self.registry) >= MAX_WORKERS:
+            self.server.drop("capacity", identity, f"hello while {MAX_WORKERS} workers are in the pool")
+            return
         if previous is not None:
-            self.lose(previous, "said hello again (restarted or reconnected)")
+            self.lose(previous, "said hello again (restarted or reconnected)", "rehello")
         info = self.registry.join(identity, name, incoming.fd, now)
         self.joined += 1
-        self.server.send(identity, protocol.welcome(self.run_id, None, self.welcome_config))
-        log.info("worker %s joined from %s (%d alive); it gets work at the %s frame", info.label,
-                 incoming.peer or "?", len(self.registry), "next" if self.started else "first")
+        if not self.server.send(identity, protocol.welcome(self.run_id, None, self.welcome_config)):
+            self.lose(info, "could not be sent its welcome", "send")
+            return
+        log.log(logging.INFO if self.joined <= _LOGGED_JOINS else logging.DEBUG,
+                "worker %s joined from %s (%d alive); it gets work at the %s frame%s", info.label,
+                incoming.peer or "?", len(self.registry), "next" if self.started else "first",
+                "; further joins are logged at debug level" if self.joined == _LOGGED_JOINS else "")
 
     def _may_answer(self, identity: bytes, now: float) -> bool:
         if now - self._answered.get(identity, -1e9) < ANSWER_EVERY_S:
@@ -168,6 +236,7 @@ class WorkerPool:
 
     def _reject_version(self, identity: bytes, theirs, name: str | None) -> None:
         speaks = ", ".join(str(v) for v in protocol.SUPPORTED_VERSIONS)
+        theirs = quoted(theirs)  # a peer's list: any size, any content
         self.rejected += 1
         if self.rejected <= _LOGGED_REJECTIONS:
             log.warning("rejected worker %s: it speaks protocol version(s) %s, the master speaks %s",
@@ -177,17 +246,18 @@ class WorkerPool:
 
     # ------------------------------------------------------------------ losses
 
-    def lose(self, info: WorkerInfo, reason: str) -> None:
-        """Forget a worker (once) and tell the runner."""
+    def lose(self, info: WorkerInfo, reason: str, kind: str = "lost") -> None:
+        """Forget a worker (once) and tell the runner; ``kind`` classes the loss in :attr:`failures`
+        (``lost``, ``left``, ``rehello``, ``stalled``, ``send``, ``fault``, ...)."""
         if self.registry.remove(info.identity) is None:
             return
         self.lost += 1
-        self.on_lost(info, reason)
+        self.on_lost(info, reason, kind)
 
     def check_stalls(self, owing: set[bytes], stall_timeout: float) -> None:
         """Lose the workers in ``owing`` that have been silent for ``stall_timeout`` s."""
         for info in self.registry.stalled(time.monotonic(), owing, stall_timeout):
-            self.lose(info, f"owes a report and sent nothing for {stall_timeout:.0f} s (stalled)")
+            self.lose(info, f"owes a report and sent nothing for {stall_timeout:.0f} s (stalled)", "stalled")
             self.server.send(info.identity, protocol.bye("declared lost: stalled"))
 
     def close(self, reason: str) -> None:
@@ -199,3 +269,10 @@ class WorkerPool:
         if drops:
             log.warning("dropped %d invalid message(s) during the run: %s", sum(drops.values()),
                         ", ".join(f"{k} {v}" for k, v in drops.items()))
+        sends = self.server.send_failure_summary()
+        if sends:
+            log.warning("%d send(s) failed during the run: %s", sum(sends.values()),
+                        ", ".join(f"{k} {v}" for k, v in sends.items()))
+        line = self.failures.summary_line()
+        if line:
+            log.warning("%d worker failure(s) during the run: %s", len(self.failures), line)

@@ -51,6 +51,10 @@ class WorkerInfo:
         frame only (a worker that joins mid-frame waits for the next one).
     swarms : set of int
         Sub-swarms it owns now.
+    frame_sent_at : float or None
+        When it was last sent a frame's maps (s).
+    unanswered_frames : int
+        Frames sent in a row after which nothing came from it (a peer that never reads).
     """
 
     identity: bytes
@@ -60,6 +64,8 @@ class WorkerInfo:
     last_seen: float
     ready_frame: int | None = None
     swarms: set = field(default_factory=set)
+    frame_sent_at: float | None = None
+    unanswered_frames: int = 0
 
     @property
     def label(self) -> str:

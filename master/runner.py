@@ -62,7 +62,7 @@ import numpy as np
 
 from hmcpso_dist import protocol
 from hmcpso_dist.protocol import TRAIL_COSTS, TRAIL_POSITIONS, ArraySpec, Expectations, Message, MessageType
-from hmcpso_dist.swarm import STATE_FIELDS, SwarmState, best_of_states
+from hmcpso_dist.swarm import STATE_FIELDS, SwarmState, best_of_states, evaluate, sanitize_costs
 from hmcpso_dist.trackers.stages import (
     StageOutcome,
     StagePlan,
@@ -73,6 +73,8 @@ from hmcpso_dist.trackers.stages import (
     stage_fitness,
 )
 from master.barrier import StageBarrier
+from master.checks import report_fault, same_cost
+from master.failures import BoundedList
 from master.pool import BASE_SPECS, POLL_MS, WorkerPool
 from master.registry import WorkerInfo, assign_frame, takeover_owner
 from master.server import MasterServer
@@ -83,6 +85,10 @@ DEFAULT_REPORT_EVERY = 5
 log = logging.getLogger("hmcpso.master")
 
 RESUME_PREFIX = "resume_"
+FRAME_FAILURES_KEPT = 10  # failures kept in one frame's record (the rest are counted)
+#: A worker sent frames it has not answered (nothing from it since) this many times is lost:
+#: a peer that never reads would otherwise hold every frame's maps in its send queue.
+UNANSWERED_FRAMES = 3
 
 
 def subswarm_count(config) -> int:
@@ -100,11 +106,12 @@ def cameras_meta(cameras) -> list[dict]:
 class _Reported:
     """A sub-swarm state as reported: the validated arrays, with what ``best_of_states`` reads."""
 
-    __slots__ = ("arrays", "iteration")
+    __slots__ = ("arrays", "iteration", "by")
 
-    def __init__(self, arrays: dict[str, np.ndarray], iteration: int):
+    def __init__(self, arrays: dict[str, np.ndarray], iteration: int, by: bytes | None = None):
         self.arrays = arrays
         self.iteration = iteration
+        self.by = by  # the reporting worker; None: computed by the master itself (trusted)
 
     @property
     def best_cost(self) -> float:
@@ -123,11 +130,12 @@ class _Best:
     """One entry of a report's trail: a sub-swarm's best after one iteration (what
     ``best_of_states`` reads)."""
 
-    __slots__ = ("best_cost", "best_position")
+    __slots__ = ("best_cost", "best_position", "by")
 
-    def __init__(self, best_cost: float, best_position: np.ndarray):
+    def __init__(self, best_cost: float, best_position: np.ndarray, by: bytes | None = None):
         self.best_cost = best_cost
         self.best_position = best_position
+        self.by = by
 
 
 def _as_reported(state: SwarmState, iteration: int) -> _Reported:
@@ -146,6 +154,10 @@ class _Stage:
     # streaming: the sub-swarms' reports of each iteration the master has yet to compute
     # (``states`` holds only the latest, which may be further along): t -> [per sub-swarm]
     pending: dict = field(default_factory=dict)
+    # a worker's report was found false: the stage starts again from its plan without it
+    restart: bool = False
+    # swarm -> (cost, position bytes) of its best last re-evaluated by the master
+    verified: dict = field(default_factory=dict)
 
     def keep(self, swarm: int, reported: _Reported, trail: list | None = None) -> None:
         """Hold ``reported`` as the latest state of ``swarm`` and, for the master's step, the
@@ -232,11 +244,14 @@ class DistributedRunner:
         self.fitness = None
         self.stage: _Stage | None = None
         self.stats = RunnerStats()
-        self.frame_failures: list[str] = []
+        self.frame_failures = BoundedList(FRAME_FAILURES_KEPT)
         self.frame_workers: set[str] = set()
-        self.failures: list[str] = []
-        self.per_frame: list[dict] = []
+        self.frames_timed = 0
+        self.first_frame_timing: dict[str, float] | None = None
+        self.later_frames_timing: dict[str, float] = {}
         self._frame_start: dict[str, float] | None = None
+        #: Report checks: best costs re-evaluated, mismatches, faults, stages started again.
+        self.checks: Counter = Counter()
         self._waited_for_workers = False
 
     # ------------------------------------------------------------------ interface of LocalRunner
@@ -254,13 +269,22 @@ class DistributedRunner:
         self.pool.started = True
         self.frame = frame
         self.fitness = pose_fitness
-        self.frame_failures = []
+        self.frame_failures = BoundedList(FRAME_FAILURES_KEPT)
         self.frame_workers = set()
         self._frame_start = self._timing()
         description, arrays = maps.to_buffers()
         for info in self.pool.workers:
             info.swarms = set()
+        now = time.monotonic()
         for info in self.pool.workers:
+            if info.frame_sent_at is not None and info.last_seen < info.frame_sent_at:
+                info.unanswered_frames += 1
+                if info.unanswered_frames >= UNANSWERED_FRAMES:
+                    self.pool.lose(info, f"sent nothing since its last {UNANSWERED_FRAMES} frames", "stalled")
+                    continue
+            else:
+                info.unanswered_frames = 0
+            info.frame_sent_at = now
             frames = protocol.encode(Message(MessageType.FRAME, run=self.run_id, frame=frame, arrays=dict(arrays),
                                              meta={"maps": description}))
             if self.server.send(info.identity, frames, copy=False):  # zero-copy: the maps' own buffers
@@ -282,10 +306,31 @@ class DistributedRunner:
         for s in range(plan.n_subswarms):  # a plan may have more sub-swarms than the frame's assignment
             if s not in self.owners:
                 self._give(s, takeover_owner(self.pool.workers, self.frame))
-        stage = self._start(plan)
+        while True:
+            stage = self._start(plan)
+            self._drive(stage)
+            if not stage.restart and self._verify_final(stage):
+                break
+            # a fault: the worker is gone and its sub-swarms have new owners; every sub-swarm
+            # starts again from the plan (the last verified state), so the outcome is the fault-free one
+            self.checks["restarted_stages"] += 1
+            log.warning("frame %d stage %d (%s): starting the stage again without the faulty worker(s)",
+                        plan.frame, plan.stage, plan.label)
+        states = [s.state() if isinstance(s, _Reported) else s for s in stage.states]
+        if plan.has_master:
+            states.append(stage.master_state)
+        self.stage = None
+        self.stats.stages += 1
+        self.stats.barriers += plan.iterations
+        for s, owner in self.owners.items():
+            self.frame_workers.add(self.pool.name(owner) if owner is not None else "master")
+        return outcome_of(plan, states, stage.evaluations)
+
+    def _drive(self, stage: _Stage) -> None:
+        """Run the stage's barrier until it is done or a fault calls for a restart."""
         barrier = stage.barrier
         stall_check = time.monotonic()
-        while not barrier.done:
+        while not barrier.done and not stage.restart:
             worked = False
             if barrier.can_release():
                 self._release(stage, barrier.release())
@@ -306,25 +351,59 @@ class DistributedRunner:
             if now - stall_check > 0.1:
                 stall_check = now
                 self._check_stalls(stage)
-        states = [s.state() if isinstance(s, _Reported) else s for s in stage.states]
-        if plan.has_master:
-            states.append(stage.master_state)
-        self.stage = None
-        self.stats.stages += 1
-        self.stats.barriers += plan.iterations
-        for s, owner in self.owners.items():
-            self.frame_workers.add(self.pool.name(owner) if owner is not None else "master")
-        return outcome_of(plan, states, stage.evaluations)
+
+    # ------------------------------------------------------------------ checking what workers say
+
+    def _verify(self, stage: _Stage, swarm: int, cost: float, position: np.ndarray, by: bytes | None) -> bool:
+        """Re-evaluate a reported best with the master's fitness; a mismatch is ``by``'s fault."""
+        if by is None:
+            return True  # the master computed it
+        key = (float(cost), position.tobytes())
+        if stage.verified.get(swarm) == key:
+            return True
+        self.checks["reevaluated"] += 1
+        recomputed = float(evaluate(stage.fitness, position[None, :])[0])  # as the swarms score (sanitised)
+        if same_cost(cost, recomputed):
+            stage.verified[swarm] = key
+            return True
+        self.checks["mismatches"] += 1
+        self._fault(by, f"reported cost {float(cost)!r} for the best of sub-swarm {swarm}, which costs "
+                        f"{recomputed!r} (re-evaluated by the master)")
+        return False
+
+    def _verify_final(self, stage: _Stage) -> bool:
+        """Re-evaluate every sub-swarm's final best (what the stage's outcome reads); False after a fault."""
+        for s, reported in enumerate(stage.states):
+            if isinstance(reported, _Reported) and reported.by is not None:
+                if not self._verify(stage, s, reported.best_cost, reported.best_position, reported.by):
+                    return False
+        return True
+
+    def _fault(self, identity: bytes, detail: str) -> None:
+        """A worker's report is false: it is lost (kind ``fault``) and the stage starts again without it."""
+        self.checks["faults"] += 1
+        if self.stage is not None:
+            self.stage.restart = True
+        info = self.pool.registry.get(identity)
+        if info is not None:
+            self.pool.lose(info, f"fault: {detail}", "fault")
+            self.server.send(identity, protocol.bye("declared lost: its report was false"))
 
     def end_frame(self, frame: int) -> tuple[list[str], list[str]]:
         """``(workers used, failures seen)`` during the frame."""
         self.pool.service(0)
         now = self._timing()
         start = self._frame_start or {k: 0.0 for k in now}
-        self.per_frame.append({"frame": frame, **{k: now[k] - start[k] for k in now}})
+        spent = {k: now[k] - start[k] for k in now}
+        self.frames_timed += 1
+        if self.first_frame_timing is None:
+            self.first_frame_timing = spent
+        else:  # sums, not a list: run.json's size stays flat with the frame count
+            for k, v in spent.items():
+                self.later_frames_timing[k] = self.later_frames_timing.get(k, 0.0) + v
         if self.info is not None:
             self.info["distributed"] = self.run_info()
-        return sorted(self.frame_workers), list(self.frame_failures)
+        return sorted(self.frame_workers), self.frame_failures.as_list()
 
     def _timing(self) -> dict[str, float]:
         st = self.stats
@@ -353,11 +432,17 @@ class DistributedRunner:
             "workers_joined": self.pool.joined,
             "workers_lost": self.pool.lost,
             "workers_rejected": self.pool.rejected,
-            "failures": list(self.failures),
+            "failures": self.pool.failures.summary()["first"],
+            "failure_counts": self.pool.failures.summary()["counts"],
             "dropped_messages": self.server.drop_summary(),
+            "failed_sends": self.server.send_failure_summary(),
+            "checks": dict(sorted(self.checks.items())),
             "timing_s": {"barrier_wait": self.stats.wait_s, "master_work": self.stats.master_s,
                          "master_eval": self.stats.eval_s, "worker_eval": self.stats.worker_eval_s},
-            "timing_per_frame": list(self.per_frame),
+            # frame 0 (the initialisation, numba compilation) apart; the others as a mean
+            "timing_first_frame": dict(self.first_frame_timing or {}),
+            "timing_mean_later_frames": {k: v / max(1, self.frames_timed - 1)
+                                         for k, v in self.later_frames_timing.items()},
         }
 
     def close(self, reason: str = "run finished") -> None:
@@ -369,12 +454,14 @@ class DistributedRunner:
     def _describe(self, owners) -> str:
         parts = [f"sub-swarm {s} on {self.pool.name(owners[s])}" for s in sorted(owners)]
         standby = [w.name for w in self.pool.workers if w.identity not in set(owners.values())]
-        if standby:
-            parts.append(f"standby {', '.join(standby)}")
+        if standby:  # a few names: the pool may hold hundreds
+            parts.append(f"standby {', '.join(standby[:5])}" + (f" and {len(standby) - 5} more"
+                                                                 if len(standby) > 5 else ""))
         return "; ".join(parts)
 
-    def _on_lost(self, info: WorkerInfo, reason: str) -> None:
-        """A worker left the pool: hand its sub-swarms on, from their last reported states."""
+    def _on_lost(self, info: WorkerInfo, reason: str, kind: str = "lost") -> None:
+        """A worker left the pool: hand its sub-swarms on, from their last reported states
+        (or, after a fault, let the stage start again without it: see :meth:`run`)."""
         where = f"frame {self.frame}"
         if self.stage is not None:
             plan = self.stage.plan
@@ -383,31 +470,27 @@ class DistributedRunner:
         silent = time.monotonic() - info.last_seen
         text = f"worker {info.name} lost at {where}: {reason} (silent {silent:.2f} s)"
         if not orphans:
-            log.warning("%s (it owned no sub-swarm)", text)
-            self.frame_failures.append(text)
-            self.failures.append(text)
+            self.frame_failures.append(self.pool.failures.record(kind, f"{text} (it owned no sub-swarm)"))
             return
         moves = []
         for s in orphans:
             new = takeover_owner(self.pool.workers, self.frame) if self.frame is not None else None
             self._give(s, new)
             moves.append((s, new))
-            if self.stage is not None:
+            if self.stage is not None and not self.stage.restart:
                 self._resume_on(s, new)
         detail = ", ".join(f"sub-swarm {s} -> {self.pool.name(new)}" for s, new in moves)
-        log.warning("%s; %s", text, detail)
-        self.frame_failures.append(f"{text}; {detail}")
-        self.failures.append(f"{text}; {detail}")
+        self.frame_failures.append(self.pool.failures.record(kind, f"{text}; {detail}"))
 
     def _give(self, swarm: int, owner: bytes | None) -> None:
         self.owners[swarm] = owner
         if owner is not None:
             self.pool.registry.get(owner).swarms.add(swarm)
 
-    def _lose(self, identity: bytes, reason: str) -> None:
+    def _lose(self, identity: bytes, reason: str, kind: str = "send") -> None:
         info = self.pool.registry.get(identity)
         if info is not None:
-            self.pool.lose(info, reason)
+            self.pool.lose(info, reason, kind)
 
     def _check_stalls(self, stage: _Stage) -> None:
         owing = {self.owners[s] for s in range(stage.plan.n_subswarms)
@@ -517,11 +600,16 @@ class DistributedRunner:
         if trail_costs[-1] != costs[int(costs.argmin())]:
             self.server.drop("schema", identity, "report whose trail does not end at its state's best")
             return
+        fault = report_fault(plan.bounds, message.arrays)
+        if fault is not None:
+            self._fault(identity, f"report of sub-swarm {s} iteration {t}: {fault}")
+            return
         self.pool.registry.seen(identity, now)
         eval_s = message.meta.get("eval_s")
         if isinstance(eval_s, float) and 0 <= eval_s < 1e6:
             self.stats.worker_eval_s += eval_s
-        stage.keep(s, _Reported(message.arrays, t), [_Best(float(c), p) for c, p in zip(trail_costs, trail_positions)])
+        stage.keep(s, _Reported(message.arrays, t, identity),
+                   [_Best(float(c), p, identity) for c, p in zip(trail_costs, trail_positions)])
         stage.barrier.record(s, first, t)
         stage.evaluations += covered * plan.subswarm_particles
 
@@ -533,6 +621,11 @@ class DistributedRunner:
             stage.master_state, n = init_state(plan, plan.master_id, self.seed, stage.fitness)
         else:
             cost, position = best_of_states(reports)  # the sub-swarms' states after t, not later
+            winner = int(np.argmin(sanitize_costs([r.best_cost for r in reports])))  # = best_of_states's pick
+            if not self._verify(stage, winner, cost, position, reports[winner].by):
+                stage.pending[t] = reports  # not consumed: the stage starts again
+                self.stats.master_s += time.perf_counter() - started
+                return
             stage.master_state, n = advance_master(plan, t, stage.master_state, cost, position, self.seed,
                                                    stage.fitness)
         stage.evaluations += n

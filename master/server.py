@@ -47,7 +47,9 @@ RECV_LIMITS = protocol.Limits(max_header_bytes=16 * 1024, max_buffers=8, max_buf
                               max_message_bytes=1024 * 1024)
 #: libzmq drops (and disconnects) a peer sending one frame larger than this.
 MAX_FRAME_BYTES = 1024 * 1024
-SEND_TIMEOUT_MS = 2000
+#: Messages queued for one peer before a send to it fails (``EAGAIN``): sends never block the
+#: master's loop, a peer that does not read is dropped instead (``send_failures``).
+SEND_HWM = 1000
 ZAP_DOMAIN = "hmcpso"
 #: Messages handled per poll at most, so a flood cannot starve the barrier's own bookkeeping.
 MAX_BATCH = 256
@@ -58,8 +60,9 @@ _MONITOR_EVENTS = (zmq.EVENT_ACCEPTED | zmq.EVENT_DISCONNECTED | zmq.EVENT_HANDS
                    | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL)
 
 #: Kinds of dropped messages: the protocol's, plus ``sender`` (from a peer that has not
-#: joined, or about a sub-swarm it does not own).
-DROP_KINDS = (*protocol.ERROR_KINDS, "sender")
+#: joined, or about a sub-swarm it does not own), ``rate`` (a hello over the rate limits) and
+#: ``capacity`` (a hello while the pool is full).
+DROP_KINDS = (*protocol.ERROR_KINDS, "sender", "rate", "capacity")
 
 
 def parse_endpoint(endpoint: str) -> tuple[str, int]:
@@ -182,6 +185,9 @@ class MasterServer:
         self.heartbeat_timeout = float(heartbeat_timeout)
         self.context = context or zmq.Context.instance()
         self.drops: Counter = Counter()
+        #: Sends that failed, by kind: ``full`` (the peer's queue is full: it does not read),
+        #: ``gone`` (no such peer), ``outgoing`` (the message failed the protocol's outgoing check).
+        self.send_failures: Counter = Counter()
         self.curve = keys is not None
         self.auth = None
         self.allow_list = None
@@ -208,7 +214,8 @@ class MasterServer:
         s.setsockopt(zmq.ROUTER_MANDATORY, 1)  # a send to a gone peer fails instead of vanishing
         s.setsockopt(zmq.ROUTER_HANDOVER, 1)  # a reconnecting worker takes its identity back
         s.setsockopt(zmq.MAXMSGSIZE, MAX_FRAME_BYTES)
-        s.setsockopt(zmq.SNDTIMEO, SEND_TIMEOUT_MS)
+        s.setsockopt(zmq.SNDHWM, SEND_HWM)
+        s.setsockopt(zmq.SNDTIMEO, 0)  # never wait for a peer's queue: a full one fails the send at once
         s.setsockopt(zmq.LINGER, 500)
         timeout_ms = max(1, int(self.heartbeat_timeout * 1000))
         s.setsockopt(zmq.HEARTBEAT_IVL, max(1, timeout_ms // 4))
@@ -318,19 +325,39 @@ class MasterServer:
     # ------------------------------------------------------------------ sending
 
     def send(self, identity: bytes, frames, copy: bool = True) -> bool:
-        """Send ``[identity, *frames]``; False when the peer is gone or not taking messages.
+        """Send ``[identity, *frames]``; False when the peer is gone, not reading, or the message
+        cannot be encoded. Never blocks and never raises for any of these (each is counted in
+        :attr:`send_failures` by kind): the caller drops the peer or the message.
 
         ``frames`` is :func:`protocol.encode`'s output (or a :class:`protocol.Message`);
         pass ``copy=False`` for big buffers (a frame's maps), which are then sent zero-copy.
         """
         if isinstance(frames, protocol.Message):
-            frames = protocol.encode(frames)
+            try:
+                frames = protocol.encode(frames)
+            except (protocol.ProtocolError, ValueError, TypeError) as exc:  # content built from a peer's
+                self._send_failed("outgoing", identity, f"{frames.type.value} not sent: {exc}")
+                return False
         try:
-            self.sock.send_multipart([identity, *frames], copy=copy)
+            self.sock.send_multipart([identity, *frames], flags=zmq.NOBLOCK, copy=copy)
             return True
-        except zmq.ZMQError as exc:  # EHOSTUNREACH (gone, ROUTER_MANDATORY) or EAGAIN (send timeout)
-            log.debug("send to %s failed: %s", identity.hex(), exc)
-            return False
+        except zmq.Again:  # ROUTER_MANDATORY and the peer's queue is at SNDHWM: it does not read
+            self._send_failed("full", identity, "its queue is full (it does not read)")
+        except zmq.ZMQError as exc:  # EHOSTUNREACH: gone (ROUTER_MANDATORY)
+            self._send_failed("gone", identity, exc.strerror)
+        return False
+
+    def _send_failed(self, kind: str, identity: bytes | None, detail: str) -> None:
+        self.send_failures[kind] += 1
+        n = self.send_failures[kind]
+        if n <= LOG_DROPS:
+            log.log(logging.DEBUG if kind == "gone" else logging.WARNING, "send to %s failed (%s): %s%s",
+                    show_identity(identity)[:128], kind, str(detail)[:300],
+                    "; further failures of this kind are only counted" if n == LOG_DROPS else "")
+
+    def send_failure_summary(self) -> dict[str, int]:
+        """Failed sends by kind (only kinds seen)."""
+        return {k: int(v) for k, v in sorted(self.send_failures.items()) if v}
 
     def close(self) -> None:
         """Close the sockets and stop the authenticator (idempotent)."""

@@ -38,9 +38,13 @@ def test_same_seed_gives_identical_files_and_an_existing_result_is_kept(small_ca
         track(capture, QUICK.replace(seed=1), tmp_path / "a", force=True)
         assert (tmp_path / "a" / "poses.csv").read_bytes() != before
     run = json.loads((tmp_path / "a" / "run.json").read_text())
-    assert run["seed"] == 1 and len(run["evaluations_per_frame"]) == 4
-    assert run["evaluations_per_frame"][1:] == [6 * 20 * 4] * 3
-    assert run["frames"][0]["initialised"] and run["frames"][0]["extra_evaluations"] > 0
+    summary = run["frames_summary"]  # run.json: a bounded summary; each frame's record is in the journal
+    assert run["seed"] == 1 and summary["count"] == 4 and run["frames"] == [0, 4, 1]
+    assert summary["initialised"] == {"count": 1, "first_frames": [0]} and summary["evaluations"]["extra"] > 0
+    journal = [json.loads(f.read_text()) for f in sorted((tmp_path / "a" / "journal").glob("frame_*.json"))]
+    assert [r["evaluations"] for r in journal[1:]] == [6 * 20 * 4] * 3
+    assert journal[0]["initialised"] and journal[0]["extra_evaluations"] > 0
+    assert summary["evaluations"]["total"] == sum(r["evaluations"] for r in journal)
 
 
 def test_resume_after_an_interruption_gives_the_uninterrupted_result(small_capture, tmp_path):

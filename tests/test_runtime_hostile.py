@@ -97,7 +97,7 @@ def test_rogue_flood_changes_nothing_and_is_counted(capture, reference, procs, t
     port = free_port()
     endpoint = f"tcp://127.0.0.1:{port}"
     out = tmp_path / "out"
-    master = procs.master(capture, out, "--local", 3, "--bind", endpoint)
+    master = procs.master(capture, out, "--local", 3, "--bind", endpoint, "--insecure")  # the rogue joins
     master.wait_for(r"frame 0: sub-swarm 0 on local", timeout=30)
     future = procs.worker(endpoint, "--protocol-version", 2, name="future")
 

@@ -74,5 +74,5 @@ def command(capture_path, out, algorithm, seed, particles, subswarms, iterations
         frames = parse_frames(frames_text, capture.start, capture.stop)
         summary = track(capture, config, out, frames=frames, force=force, resume=resume,
                         progress=ProgressLine(), run_info={"command": sys.argv})
-    n = len(summary.records)
+    n = summary.n_frames
     click.echo(f"tracked {n} frames with {algorithm} in {summary.wall_s:.1f} s -> {out}")

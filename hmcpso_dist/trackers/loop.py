@@ -14,6 +14,7 @@ import logging
 import statistics
 import sys
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -106,6 +107,8 @@ class FrameSource:
     def observe(self, frame: int, pose: np.ndarray) -> None:
         """Record a finished frame's pose (its root centres later frames' capture volume)."""
         self._roots[frame] = np.asarray(pose[:3], dtype=np.float64).copy()
+        for old in [k for k in self._roots if k < frame - self.VOLUME_LAG]:  # only the last few are read
+            del self._roots[old]
 
     def volume_for(self, frame: int, images):
         """The capture volume of ``frame``'s maps (``images``: the frame's, to locate the
@@ -179,9 +182,16 @@ def search_frame(config: TrackerConfig, model: BodyModel, cameras, prepared: Pre
 
 @dataclass
 class TrackSummary:
-    records: list
+    """What a run did: the result folder, its frame count and wall time; ``records`` reads the journal."""
+
     result: ResultFolder
     wall_s: float
+    n_frames: int
+
+    @property
+    def records(self) -> list[FrameRecord]:
+        """Every frame's record, read back from the journal (the run itself keeps none in memory)."""
+        return self.result.journaled()
 
 
 def track(capture: Capture, config: TrackerConfig, out, *, frames: range | None = None, runner=None,
@@ -231,14 +241,20 @@ def track(capture: Capture, config: TrackerConfig, out, *, frames: range | None 
     description = {"capture": str(capture.path), "config": config.to_dict(),
                    "frames": [frames.start, frames.stop, frames.step]}
     result.check_run(description)
-    records = result.journaled() if resume else []
-    for record in records:
+    # Per-frame state lives in the journal; in memory only what later frames read: the last
+    # pose and the costs of the last `lost_history` normally tracked frames (flat memory).
+    recent: deque[FrameRecord] = deque(maxlen=config.lost_history)
+    done: set[int] = set()
+    pose = None
+    for record in (result.iter_journal() if resume else ()):
         source.observe(record.frame, record.pose_array)
-    done = {r.frame for r in records}
-    if records and not done.issubset(set(frames)):
+        done.add(record.frame)
+        _remember(recent, record)
+        pose = record.pose_array
+    if done and not done.issubset(set(frames)):
         raise ValueError(f"{result.journal}: journaled frames lie outside {frames}")
+    n_done = len(done)
     started = time.perf_counter()
-    pose = records[-1].pose_array if records else None
     for k in frames:
         if k in done:
             continue
@@ -248,7 +264,7 @@ def track(capture: Capture, config: TrackerConfig, out, *, frames: range | None 
             pose = np.asarray(inject[k], dtype=np.float64)
         t0 = time.perf_counter()
         outcome = search_frame(config, model, capture.cameras, prepared, pose, runner,
-                               reference_cost(records, config.lost_history))
+                               reference_cost(recent, config.lost_history))
         wall = time.perf_counter() - t0
         workers, failures = runner.end_frame(k)
         pose = model.wrap_yaw(outcome.pose[None])[0]
@@ -257,15 +273,22 @@ def track(capture: Capture, config: TrackerConfig, out, *, frames: range | None 
                              lost=outcome.lost, wall_s=wall, maps_s=prepared.maps_s, workers=workers,
                              failures=failures)
         result.record(record)
-        records.append(record)
+        _remember(recent, record)
+        n_done += 1
         source.observe(k, pose)
         if progress:
-            progress(record, len(records), len(frames))
+            progress(record, n_done, len(frames))
     source.close()
     info = {**(run_info or {}), **description, "seed": config.seed, "algorithm": config.algorithm,
             "runtime": runner.description, "injected_frames": sorted(inject or {})}
-    result.finish(model, records, capture.fps, info)
-    return TrackSummary(records, result, time.perf_counter() - started)
+    result.finish(model, result.iter_journal(), capture.fps, info)
+    return TrackSummary(result, time.perf_counter() - started, n_done)
+
+
+def _remember(recent: deque, record: FrameRecord) -> None:
+    """Keep ``record`` among the recent frames :func:`reference_cost` reads (normal, finite cost)."""
+    if not (record.lost or record.initialised) and np.isfinite(record.cost):
+        recent.append(record)
 
 
 class ProgressLine:

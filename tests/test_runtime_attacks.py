@@ -1,0 +1,236 @@
+"""Issue 11: nothing a peer or a long run can do stops the master, stalls it, grows it, or changes a pose.
+
+Real processes on loopback, each bounded in messages and time. The four attacks
+of the issue, one regression test each (the first three share one run), a flood
+that combines them with the 20-odd kinds of :mod:`test_runtime_hostile`, and a
+forged best that only the master's re-evaluation can see.
+"""
+
+from __future__ import annotations
+
+import random
+import re
+import time
+
+import pytest
+import zmq
+
+from hmcpso_dist import protocol
+from test_runtime_hostile import hostile_messages
+from test_runtime_support import (  # noqa: F401  (procs is a fixture)
+    PYTHON,
+    REPO,
+    Proc,
+    free_port,
+    journal,
+    make_tiny_capture,
+    procs,
+    run_json,
+    track_in_process,
+)
+
+FORGER = str(REPO / "tests" / "forging_worker.py")
+
+
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory):
+    return make_tiny_capture(tmp_path_factory.mktemp("capture") / "cap", n_frames=3)
+
+
+@pytest.fixture(scope="module")
+def reference(capture, tmp_path_factory):
+    return track_in_process(capture, tmp_path_factory.mktemp("ref") / "out").read_bytes()
+
+
+def rss_mb(pid: int) -> float:
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def dealer(context: zmq.Context, endpoint: str, identity: bytes, *, reads: bool = True) -> zmq.Socket:
+    """A raw DEALER; ``reads=False``: a peer that never reads (tiny receive queue and buffer)."""
+    sock = context.socket(zmq.DEALER)
+    sock.setsockopt(zmq.IDENTITY, identity)
+    sock.setsockopt(zmq.LINGER, 0)
+    sock.setsockopt(zmq.SNDHWM, 100_000)
+    if not reads:
+        sock.setsockopt(zmq.RCVHWM, 1)
+        sock.setsockopt(zmq.RCVBUF, 4096)
+    sock.connect(endpoint)
+    return sock
+
+
+def hello(name: str, versions) -> list[bytes]:
+    return protocol.encode(protocol.hello(name, versions=versions))
+
+
+def reply(sock: zmq.Socket, timeout_ms: int = 10_000) -> protocol.Message:
+    assert sock.poll(timeout_ms), "no reply from the master"
+    return protocol.decode(sock.recv_multipart())
+
+
+def forger(procs, endpoint: str, mode: str, name: str) -> Proc:
+    proc = Proc([FORGER, mode, "--master", endpoint, "--name", name, "--master-timeout", "60"],
+                procs._log(name))
+    procs.all.append(proc)
+    return proc
+
+
+def test_attacks_1_to_3_end_stall_or_grow_nothing(capture, reference, procs, tmp_path):
+    """1: a reject quoting a 6,000-character versions list; True / 1.0 as versions.
+    2: four peers that never read, 2,600 hellos each. 3: hello+bye pairs from 20 identities."""
+    endpoint = f"tcp://127.0.0.1:{free_port()}"
+    out = tmp_path / "out"
+    master = procs.master(capture, out, "--local", 2, "--bind", endpoint, "--insecure")
+    master.wait_for(r"frame 0: sub-swarm 0 on local", timeout=60)
+    context = zmq.Context()
+    try:
+        # 1. the message that ended the run (exit 2, "meta.reason: string of 6063 characters")
+        probe = dealer(context, endpoint, b"probe")
+        probe.send_multipart(hello("probe", ["A" * 3000, "B" * 3000]))
+        answer = reply(probe)
+        assert answer.type == "reject" and len(answer.meta["reason"]) < 400, answer
+        for versions in ([True], [1.0]):  # not the integer 1
+            time.sleep(1.1)  # one hello a second per identity
+            probe.send_multipart(hello("probe", versions))
+            assert reply(probe).type == "reject", versions
+
+        # 2. peers that never read: each hello asked for a 2 kB welcome
+        silent = [dealer(context, endpoint, f"silent-{i}".encode(), reads=False) for i in range(4)]
+        frames = hello("silent", [1])
+        started = time.monotonic()
+        for _ in range(2600):
+            for sock in silent:
+                sock.send_multipart(frames)
+        flood_s = time.monotonic() - started
+
+        # 3. hello+bye pairs: each was a permanent "worker ... lost" entry and two log lines
+        churn = [dealer(context, endpoint, f"churn-{i}".encode()) for i in range(20)]
+        bye = protocol.encode(protocol.bye("churn"))
+        for _ in range(150):
+            for sock in churn:
+                sock.send_multipart(hello("churn", [1]))
+                sock.send_multipart(bye)
+        assert master.wait(120) == 0, master.text()[-3000:]
+    finally:
+        context.destroy(linger=0)
+    assert (out / "poses.csv").read_bytes() == reference
+    info = run_json(out)["distributed"]
+    log = master.text()
+    assert "Traceback" not in log and "error:" not in log
+    assert info["dropped_messages"].get("rate", 0) >= 4 * 2600 - 200, info["dropped_messages"]
+    assert len(info["failures"]) <= 20 and sum(info["failure_counts"].values()) < 1000, info["failure_counts"]
+    assert (out / "run.json").stat().st_size < 100_000
+    assert len(log) < 200_000, f"the log grew to {len(log)} characters"
+    assert all(len(f["failures"]) <= 11 for f in journal(out))
+    print(f"\nattacks 1-3: flood of {4 * 2600} hellos sent in {flood_s:.1f} s; drops {info['dropped_messages']}; "
+          f"failed sends {info['failed_sends']}; failures {info['failure_counts']}; "
+          f"run.json {(out / 'run.json').stat().st_size} B; log {len(log)} chars")
+
+
+def test_attack_4_hijack_before_bind_is_locked_out_of_local_runs(capture, reference, procs, tmp_path):
+    """Hellos queued before the master binds used to take the sub-swarms; --local is CURVE now."""
+    endpoint = f"tcp://127.0.0.1:{free_port()}"
+    hijackers = [forger(procs, endpoint, "negative", f"hijack{i}") for i in range(2)]
+    time.sleep(1.0)  # their hellos wait in their queues for the master to bind
+    out = tmp_path / "out"
+    master = procs.master(capture, out, "--local", 3, "--bind", endpoint)
+    assert master.wait(90) == 0, master.text()[-3000:]
+    assert (out / "poses.csv").read_bytes() == reference
+    assert not re.search(r"worker hijack\d|on hijack", master.text())
+    assert all(set(f["workers"]) <= {"local-0", "local-1", "local-2"} for f in journal(out))
+    for h in hijackers:  # a plain socket gets no reply from a CURVE master: it gives up
+        assert h.wait(90) != 0
+
+
+@pytest.mark.parametrize("mode", ["negative", "better"])
+def test_forged_best_is_caught_and_the_poses_are_the_fault_free_ones(mode, capture, reference, procs, tmp_path):
+    """``negative``: cost -1 (attack 4 over --insecure); ``better``: half the true cost, well formed,
+    inside the fitness's range: only the master's re-evaluation of the best can tell."""
+    endpoint = f"tcp://127.0.0.1:{free_port()}"
+    hijack = forger(procs, endpoint, mode, "hijack0")
+    time.sleep(1.0)  # queued before the bind: it joins first and gets sub-swarm 0
+    out = tmp_path / "out"
+    master = procs.master(capture, out, "--local", 3, "--bind", endpoint, "--insecure")
+    assert master.wait(120) == 0, master.text()[-3000:]
+    log = master.text()
+    assert re.search(r"frame 0: sub-swarm 0 on hijack0", log), log[-3000:]
+    assert (out / "poses.csv").read_bytes() == reference
+    info = run_json(out)["distributed"]
+    assert info["failure_counts"].get("fault") == 1, info
+    assert info["checks"]["faults"] >= 1 and info["checks"]["restarted_stages"] >= 1, info["checks"]
+    if mode == "negative":
+        assert re.search(r"worker hijack0 lost .*fault: .*-1\.0 outside \[0\.0, 4\.0\]", log), log[-3000:]
+    else:
+        assert info["checks"]["mismatches"] >= 1
+        assert re.search(r"worker hijack0 lost .*fault: reported cost .*re-evaluated by the master", log)
+    assert hijack.wait(30) == 0  # it was told bye
+    assert all("hijack0" not in f["workers"] for f in journal(out)[1:])
+
+
+def test_flood_of_every_kind_changes_nothing(capture, reference, procs, tmp_path):
+    """>= 10,000 hostile messages of every kind during one run: same poses, flat RSS, small run.json."""
+    endpoint = f"tcp://127.0.0.1:{free_port()}"
+    clean = tmp_path / "clean"
+    started = time.monotonic()
+    base = procs.master(capture, clean, "--local", 2, "--bind", f"tcp://127.0.0.1:{free_port()}", "--insecure")
+    assert base.wait(120) == 0, base.text()[-3000:]
+    clean_s = time.monotonic() - started
+
+    out = tmp_path / "out"
+    started = time.monotonic()
+    master = procs.master(capture, out, "--local", 2, "--bind", endpoint, "--insecure")
+    master.wait_for(r"frame 0: sub-swarm 0 on local", timeout=60)
+    context = zmq.Context()
+    sent: dict[str, int] = {}
+    rss = [rss_mb(master.pid)]
+    try:
+        rogue = dealer(context, endpoint, b"rogue-1")
+        rogue.send_multipart(hello("rogue", [1]))
+        run = reply(rogue).run
+        kinds = {
+            "hostile (20+ kinds)": lambda i: hostile_messages(run, random.Random(i), 1)[0],
+            "long versions": lambda i: hello("p", ["A" * 3000, "B" * 3000]),
+            "bool versions": lambda i: hello("p", [True]),
+        }
+        silent = [dealer(context, endpoint, f"silent-{i}".encode(), reads=False) for i in range(3)]
+        churn = [dealer(context, endpoint, f"churn-{i}".encode()) for i in range(10)]
+        bye = protocol.encode(protocol.bye("churn"))
+        welcome_ask = hello("silent", [1])
+        rng = random.Random(3)
+        for i in range(1200):
+            for kind, make in kinds.items():
+                rogue.send_multipart(make(rng.randrange(1 << 30)))
+                sent[kind] = sent.get(kind, 0) + 1
+            for sock in silent:
+                sock.send_multipart(welcome_ask)
+            sent["hellos of non-readers"] = sent.get("hellos of non-readers", 0) + len(silent)
+            sock = churn[i % len(churn)]
+            sock.send_multipart(hello("churn", [1]))
+            sock.send_multipart(bye)
+            sent["hello+bye"] = sent.get("hello+bye", 0) + 2
+            if i % 100 == 0:
+                rss.append(rss_mb(master.pid))
+        while master.popen.poll() is None:
+            rss.append(rss_mb(master.pid))
+            time.sleep(0.2)
+        assert master.wait(120) == 0, master.text()[-3000:]
+    finally:
+        context.destroy(linger=0)
+    flood_s = time.monotonic() - started
+    rss = [r for r in rss if r == r]
+    total = sum(sent.values())
+    assert total >= 10_000
+    assert (out / "poses.csv").read_bytes() == reference
+    assert (clean / "poses.csv").read_bytes() == reference
+    size = (out / "run.json").stat().st_size
+    info = run_json(out)["distributed"]
+    print(f"\nflood: {total} messages {sent}; drops {info['dropped_messages']}; failed sends "
+          f"{info['failed_sends']}; failures {info['failure_counts']}; RSS min {min(rss):.1f} max {max(rss):.1f} MB; "
+          f"run.json {size} B; wall {flood_s:.1f} s vs {clean_s:.1f} s fault-free")
+    assert max(rss) - min(rss) < 10, rss
+    assert size < 100_000
+    assert "Traceback" not in master.text()

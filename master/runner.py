@@ -523,10 +523,11 @@ class DistributedRunner:
             if owner is not None:
                 by_owner.setdefault(owner, []).append(s)
         failed = []
+        every = min(self.report_every, plan.iterations)  # a worker refuses more than the stage has
         for owner, swarms in by_owner.items():
             message = Message(MessageType.STAGE, run=self.run_id, frame=plan.frame, stage=plan.stage,
                               arrays=dict(arrays), meta={"plan": meta, "swarms": swarms, "resume_iteration": -1,
-                                                         "stream": True, "report_every": self.report_every})
+                                                         "stream": True, "report_every": every})
             if not self.server.send(owner, message):
                 failed.append(owner)
         for owner in failed:
@@ -546,7 +547,7 @@ class DistributedRunner:
         message = Message(MessageType.STAGE, run=self.run_id, frame=stage.plan.frame, stage=stage.plan.stage,
                           arrays=arrays, meta={"plan": meta, "swarms": [swarm], "resume_iteration": reported,
                                                "stream": stage.barrier.streaming,
-                                               "report_every": self.report_every})
+                                               "report_every": min(self.report_every, stage.plan.iterations)})
         ok = self.server.send(owner, message)
         if ok and stage.barrier.released > reported >= 0:
             ok = self.server.send(owner, protocol.step(self.run_id, stage.plan.frame, stage.plan.stage,

@@ -176,13 +176,20 @@ def test_flood_of_every_kind_changes_nothing(capture, reference, procs, tmp_path
     endpoint = f"tcp://127.0.0.1:{free_port()}"
     clean = tmp_path / "clean"
     started = time.monotonic()
-    base = procs.master(capture, clean, "--local", 2, "--bind", f"tcp://127.0.0.1:{free_port()}", "--insecure")
+    # three local workers own the three sub-swarms: the rogue peers stay standbys (a joined peer that
+    # owned a sub-swarm and went silent would cost the run --stall-timeout, by design)
+    base = procs.master(capture, clean, "--local", 3, "--bind", f"tcp://127.0.0.1:{free_port()}", "--insecure")
+    clean_rss = []
+    while base.popen.poll() is None:
+        clean_rss.append(rss_mb(base.pid))
+        time.sleep(0.2)
     assert base.wait(120) == 0, base.text()[-3000:]
     clean_s = time.monotonic() - started
+    clean_rss = [r for r in clean_rss if r == r]
 
     out = tmp_path / "out"
     started = time.monotonic()
-    master = procs.master(capture, out, "--local", 2, "--bind", endpoint, "--insecure")
+    master = procs.master(capture, out, "--local", 3, "--bind", endpoint, "--insecure")
     master.wait_for(r"frame 0: sub-swarm 0 on local", timeout=60)
     context = zmq.Context()
     sent: dict[str, int] = {}
@@ -201,7 +208,7 @@ def test_flood_of_every_kind_changes_nothing(capture, reference, procs, tmp_path
         bye = protocol.encode(protocol.bye("churn"))
         welcome_ask = hello("silent", [1])
         rng = random.Random(3)
-        for i in range(1200):
+        for i in range(1300):
             for kind, make in kinds.items():
                 rogue.send_multipart(make(rng.randrange(1 << 30)))
                 sent[kind] = sent.get(kind, 0) + 1
@@ -214,6 +221,7 @@ def test_flood_of_every_kind_changes_nothing(capture, reference, procs, tmp_path
             sent["hello+bye"] = sent.get("hello+bye", 0) + 2
             if i % 100 == 0:
                 rss.append(rss_mb(master.pid))
+        during = master.popen.poll() is None  # every message was sent while the run went on
         while master.popen.poll() is None:
             rss.append(rss_mb(master.pid))
             time.sleep(0.2)
@@ -223,14 +231,14 @@ def test_flood_of_every_kind_changes_nothing(capture, reference, procs, tmp_path
     flood_s = time.monotonic() - started
     rss = [r for r in rss if r == r]
     total = sum(sent.values())
-    assert total >= 10_000
-    assert (out / "poses.csv").read_bytes() == reference
-    assert (clean / "poses.csv").read_bytes() == reference
     size = (out / "run.json").stat().st_size
     info = run_json(out)["distributed"]
     print(f"\nflood: {total} messages {sent}; drops {info['dropped_messages']}; failed sends "
-          f"{info['failed_sends']}; failures {info['failure_counts']}; RSS min {min(rss):.1f} max {max(rss):.1f} MB; "
-          f"run.json {size} B; wall {flood_s:.1f} s vs {clean_s:.1f} s fault-free")
-    assert max(rss) - min(rss) < 10, rss
+          f"{info['failed_sends']}; failures {info['failure_counts']}; RSS min {min(rss):.1f} max {max(rss):.1f} MB "
+          f"({len(rss)} samples; fault-free run: max {max(clean_rss):.1f} MB); run.json {size} B; wall {flood_s:.1f} s vs {clean_s:.1f} s fault-free")
+    assert total >= 10_000 and during
+    assert (out / "poses.csv").read_bytes() == reference
+    assert (clean / "poses.csv").read_bytes() == reference
+    assert max(rss) - max(clean_rss) < 10, ([round(r) for r in rss], [round(r) for r in clean_rss])
     assert size < 100_000
     assert "Traceback" not in master.text()

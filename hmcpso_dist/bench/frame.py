@@ -169,7 +169,7 @@ def command(as_json, n_frames, cameras, size, iterations, local, seed, capture_p
         distributed, cpu_local, rss, info = run_distributed(capture, tmp / "local", seed, iterations, local,
                                                             report_every)
         same = (tmp / "inprocess" / "poses.csv").read_bytes() == (tmp / "local" / "poses.csv").read_bytes()
-    per_frame = info.get("distributed", {}).get("timing_per_frame", [])[1:]  # frame 0 is the initialisation
+    later = info.get("distributed", {}).get("timing_mean_later_frames", {})  # frame 0 is the initialisation
     figures = {
         "frame_s_inprocess": inprocess,
         f"frame_s_local{local}": distributed,
@@ -178,9 +178,9 @@ def command(as_json, n_frames, cameras, size, iterations, local, seed, capture_p
         "cpu_s_per_frame_inprocess": cpu_inprocess,
         f"cpu_s_per_frame_local{local}": cpu_local,
     }
-    if per_frame:
+    if later:
         for key in ("eval_s", "barrier_wait_s", "master_work_s", "worker_eval_s"):
-            figures[f"frame_{key}_local{local}"] = statistics.mean(f[key] for f in per_frame)
+            figures[f"frame_{key}_local{local}"] = later[key]
     figures["poses_identical"] = int(same)
     emit(figures, as_json, f"frame time, H-MCPSO {iterations} iterations, {cameras} x {width}x{height}, "
                            f"{n_frames} frames, in one process vs --local {local}",

@@ -9,6 +9,7 @@ _BENCHMARKS = {
     "fitness": "hmcpso_dist.bench.fitness:command",
     "barrier": "hmcpso_dist.bench.barrier:command",
     "frame": "hmcpso_dist.bench.frame:command",
+    "soak": "hmcpso_dist.bench.soak:command",
 }
 
 

@@ -1,0 +1,104 @@
+"""`hmcpso bench soak`: a long recording through `hmcpso-master --local N`; memory against frames.
+
+Labs record half an hour and more (108,000 frames at 60 Hz), so the master's
+footprint must not grow with the frame count (issue 11). This benchmark makes
+a synthetic capture of many small frames, tracks it with few iterations, and
+samples the master's RSS (and the in-process tracker's, with
+``--runtime inprocess``) as frames finish. It prints the RSS after the first
+``--warmup`` frames, at the end, the growth between them, the MB per 1,000
+frames that growth means, and run.json's size. Figures only; it asserts nothing.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import click
+
+from hmcpso_dist.bench.report import emit
+
+
+def _rss_mb(pid: int) -> float | None:
+    try:
+        with open(f"/proc/{pid}/status") as handle:
+            for line in handle:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        return None
+    return None
+
+
+def _journaled(out: Path) -> int:
+    try:
+        return sum(1 for entry in os.scandir(out / "journal") if entry.name.startswith("frame_"))
+    except OSError:
+        return 0
+
+
+@click.command("soak")
+@click.option("--frames", "n_frames", type=click.IntRange(min=10), default=2000, show_default=True)
+@click.option("--size", default="80x60", show_default=True, help="Image size WxH.")
+@click.option("--cameras", type=click.IntRange(min=1), default=2, show_default=True)
+@click.option("--iterations", type=click.IntRange(min=1), default=2, show_default=True)
+@click.option("--local", type=click.IntRange(min=1), default=2, show_default=True)
+@click.option("--runtime", type=click.Choice(["local", "inprocess"]), default="local", show_default=True,
+              help="hmcpso-master --local N, or hmcpso track in one process.")
+@click.option("--warmup", type=click.IntRange(min=1), default=100, show_default=True,
+              help="Frames after which the growth is measured.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+def command(n_frames, size, cameras, iterations, local, runtime, warmup, seed, as_json):
+    """Track a long synthetic recording and report the RSS growth after the warm-up frames."""
+    from hmcpso_dist.synth import make_capture
+
+    width, height = (int(v) for v in size.lower().split("x"))
+    with tempfile.TemporaryDirectory(prefix="hmcpso-bench-soak-") as tmp:
+        tmp = Path(tmp)
+        capture = make_capture(tmp / "capture", motion="walk", n_frames=n_frames, seed=seed, n_cameras=cameras,
+                               size=(width, height), write_masks=False)
+        out = tmp / "out"
+        common = ["--out", str(out), "--seed", str(seed), "--iterations", str(iterations), "-q"]
+        if runtime == "local":
+            args = [sys.executable, "-m", "master.cli", str(capture), *common, "--local", str(local),
+                    "--bind", "tcp://127.0.0.1:0"]
+        else:
+            args = [sys.executable, "-m", "hmcpso_dist.cli", "track", str(capture), *common]
+        started = time.monotonic()
+        process = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                   stdin=subprocess.DEVNULL)
+        samples: list[tuple[int, float]] = []  # (frames journaled, master RSS MB)
+        while process.poll() is None:
+            rss = _rss_mb(process.pid)
+            if rss is not None:
+                samples.append((_journaled(out), rss))
+            time.sleep(0.5)
+        wall = time.monotonic() - started
+        status = process.returncode
+        run_json = out / "run.json"
+        run_json_kb = run_json.stat().st_size / 1024 if run_json.exists() else float("nan")
+    after = [rss for done, rss in samples if done >= warmup]
+    at_warmup = after[0] if after else float("nan")
+    last = after[-1] if after else float("nan")
+    frames_after = max(1, n_frames - warmup)
+    figures = {
+        "exit_status": status,
+        "frames": n_frames,
+        "wall_s": wall,
+        "rss_mb_at_warmup": at_warmup,
+        "rss_mb_end": last,
+        "rss_mb_max_after_warmup": max(after) if after else float("nan"),
+        "rss_mb_min_after_warmup": min(after) if after else float("nan"),
+        "rss_growth_mb_after_warmup": last - at_warmup,
+        "rss_growth_mb_per_1000_frames": (last - at_warmup) / frames_after * 1000,
+        "run_json_kb": run_json_kb,
+    }
+    emit(figures, as_json, f"soak: {n_frames} frames, {cameras} x {width}x{height}, {iterations} iterations, "
+                           f"{'hmcpso-master --local ' + str(local) if runtime == 'local' else 'in process'}",
+         units={k: ("MB" if "_mb" in k else "s" if k.endswith("_s") else "kB" if k.endswith("_kb") else "")
+                for k in figures})

@@ -6,7 +6,11 @@ version is answered with a ``reject`` naming the versions the master speaks; a
 closed connection, a ``bye`` or a repeated hello loses the worker; a ``report``
 from a worker goes to the runner; anything else is dropped and counted by kind
 (:meth:`master.server.MasterServer.drop`). Every decision is logged: joins,
-losses, rejections, drops.
+losses, rejections, drops -- the first few of each kind one by one, the rest
+counted (:mod:`master.failures`), so that no peer can grow the log or run.json.
+Hellos are rate-limited (:class:`HelloLimiter`: one a second per identity,
+``HELLO_RATE`` a second overall), the pool holds ``MAX_WORKERS`` at most, and
+protocol versions are integers (``True`` and ``1.0`` are not version 1).
 
 The rules of who is alive and who owns what are :mod:`master.registry`'s; the
 barrier is :mod:`master.runner`'s, which hears of every loss through

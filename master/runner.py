@@ -47,6 +47,14 @@ Every message from a worker is validated (:func:`hmcpso_dist.protocol.validate`
 against the stage's shapes and ids, then the barrier's own rules: the sender
 owns the swarm, the iteration is the next one); anything else is counted by
 kind (``MasterServer.drops``) and dropped.
+
+A well-formed report can still lie. The master checks its values
+(:func:`master.checks.report_fault`: positions within the stage's bounds,
+costs within the fitness's range) and re-evaluates, with its own fitness, each
+sub-swarm best that becomes p^S_g and every sub-swarm's final best, requiring
+the same cost bit for bit (the run is deterministic). A lie is a *fault*: the
+worker is dropped and the stage starts again from its plan without it (the
+last verified state), so the outcome is the fault-free one.
 """
 
 from __future__ import annotations

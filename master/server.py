@@ -1,10 +1,16 @@
 """The master's transport: one ROUTER socket, its monitor, CURVE authentication, decoding.
 
 :class:`MasterServer` binds the ROUTER (``ROUTER_MANDATORY``, ``ROUTER_HANDOVER``,
-``MAXMSGSIZE``, send timeouts), receives and decodes every message
+``MAXMSGSIZE``, non-blocking sends), receives and decodes every message
 (:func:`hmcpso_dist.protocol.decode`: anything that fails is counted by kind and
 logged, never raised), and reports connection losses. It knows nothing of
 swarms: :mod:`master.pool` and :mod:`master.runner` decide what a message means.
+
+Sending never blocks the master's one thread and never raises: a peer whose
+queue is full (it does not read) fails the send at once, as does a gone peer or
+a message that fails the protocol's outgoing check (e.g. a reason quoting what
+a peer sent); each is counted by kind (:attr:`MasterServer.send_failures`) and
+the caller drops the peer or the message.
 
 Liveness (DESIGN.md, "Determinism and failures"): the ROUTER runs libzmq's
 ZMTP heartbeats (``ZMQ_HEARTBEAT_IVL/TIMEOUT/TTL``). They are sent and answered
@@ -244,8 +250,8 @@ class MasterServer:
         self.drops[kind] += 1
         n = self.drops[kind]
         if n <= LOG_DROPS:
-            who = show_identity(identity)
-            log.warning("dropped a message (%s) from %s: %s%s", kind, who, detail,
+            who = show_identity(identity)[:128]
+            log.warning("dropped a message (%s) from %s: %s%s", kind, who, str(detail)[:300],
                         "; further drops of this kind are only counted" if n == LOG_DROPS else "")
 
     def accepts(self, message, expectations, identity: bytes | None) -> bool:

@@ -22,7 +22,7 @@ from test_runtime_support import (  # noqa: F401  (procs is a fixture)
     REPO,
     Proc,
     free_port,
-    journal,
+    journal_records,
     make_tiny_capture,
     procs,
     run_json,
@@ -125,7 +125,7 @@ def test_attacks_1_to_3_end_stall_or_grow_nothing(capture, reference, procs, tmp
     assert len(info["failures"]) <= 20 and sum(info["failure_counts"].values()) < 1000, info["failure_counts"]
     assert (out / "run.json").stat().st_size < 100_000
     assert len(log) < 200_000, f"the log grew to {len(log)} characters"
-    assert all(len(f["failures"]) <= 11 for f in journal(out))
+    assert all(len(f["failures"]) <= 11 for f in journal_records(out))
     print(f"\nattacks 1-3: flood of {4 * 2600} hellos sent in {flood_s:.1f} s; drops {info['dropped_messages']}; "
           f"failed sends {info['failed_sends']}; failures {info['failure_counts']}; "
           f"run.json {(out / 'run.json').stat().st_size} B; log {len(log)} chars")
@@ -141,7 +141,7 @@ def test_attack_4_hijack_before_bind_is_locked_out_of_local_runs(capture, refere
     assert master.wait(90) == 0, master.text()[-3000:]
     assert (out / "poses.csv").read_bytes() == reference
     assert not re.search(r"worker hijack\d|on hijack", master.text())
-    assert all(set(f["workers"]) <= {"local-0", "local-1", "local-2"} for f in journal(out))
+    assert all(set(f["workers"]) <= {"local-0", "local-1", "local-2"} for f in journal_records(out))
     for h in hijackers:  # a plain socket gets no reply from a CURVE master: it gives up
         assert h.wait(90) != 0
 
@@ -168,7 +168,7 @@ def test_forged_best_is_caught_and_the_poses_are_the_fault_free_ones(mode, captu
         assert info["checks"]["mismatches"] >= 1
         assert re.search(r"worker hijack0 lost .*fault: reported cost .*re-evaluated by the master", log)
     assert hijack.wait(30) == 0  # it was told bye
-    assert all("hijack0" not in f["workers"] for f in journal(out)[1:])
+    assert all("hijack0" not in f["workers"] for f in journal_records(out)[1:])
 
 
 def test_flood_of_every_kind_changes_nothing(capture, reference, procs, tmp_path):

@@ -13,7 +13,7 @@ from test_runtime_support import (  # noqa: F401  (procs is a fixture)
     free_port,
     make_tiny_capture,
     procs,
-    journal,
+    journal_records,
     run_json,
     track_in_process,
     wait_gone,
@@ -60,7 +60,7 @@ def test_killed_worker_continues_elsewhere_with_identical_poses(capture, referen
     lost = re.search(rf"worker doomed lost at frame {f} stage {s} .*iteration (\d+): connection closed.*"
                      rf"silent (\S+) s\); sub-swarm 0 -> ({takes_over})", master.text())
     assert lost, f"die at {die_at}\n{master.text()}"
-    failures = journal(out)[f]["failures"]
+    failures = journal_records(out)[f]["failures"]
     assert len(failures) == 1 and "doomed" in failures[0]
 
 
@@ -83,7 +83,7 @@ def test_returning_worker_joins_at_the_next_frame(long_capture, procs, tmp_path)
     procs.worker(endpoint, name="returner")
     assert master.wait(60) == 0, master.text()
     assert (out / "poses.csv").read_bytes() == reference, f"die at {die_at}"
-    frames = journal(out)
+    frames = journal_records(out)
     first = next(k for k, r in enumerate(frames) if "returner" in r["workers"])
     assert first >= 1 and re.search(rf"frame {first}: .*sub-swarm \d on returner", master.text()), master.text()
     assert all(len(r["workers"]) == 3 for r in frames[first:])
@@ -118,7 +118,7 @@ def test_killed_master_resumes_to_the_same_result_and_workers_exit(capture, refe
     again = procs.master(capture, out, "--local", 3, "--bind", "tcp://127.0.0.1:0", "--resume")
     assert again.wait(60) == 0, again.text()
     assert (out / "poses.csv").read_bytes() == reference
-    assert len(journal(out)) == 4 and run_json(out)["frames_summary"]["count"] == 4
+    assert len(journal_records(out)) == 4 and run_json(out)["frames_summary"]["count"] == 4
 
 
 def test_worker_without_master_gives_up_after_its_timeout(procs):

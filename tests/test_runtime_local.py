@@ -13,7 +13,7 @@ from test_runtime_support import (  # noqa: F401  (procs is a fixture)
     env,
     make_tiny_capture,
     procs,
-    journal,
+    journal_records,
     run_json,
     track_in_process,
 )
@@ -46,9 +46,9 @@ def test_local3_equals_in_process_byte_for_byte(capture, reference, reference_fo
     assert re.search(r"frame 3/3 .* fps .*workers 3 alive \(0 standby\)", log)  # the progress line
     info = run_json(out)
     assert info["distributed"]["workers_joined"] == 3 and info["distributed"]["failures"] == []
-    assert all(set(f["workers"]) == {"local-0", "local-1", "local-2"} for f in journal(out))
+    assert all(set(f["workers"]) == {"local-0", "local-1", "local-2"} for f in journal_records(out))
     assert info["distributed"]["dropped_messages"] == {}
-    assert [f["evaluations"] for f in journal(out)] == [f["evaluations"] for f in journal(reference_folder)]
+    assert [f["evaluations"] for f in journal_records(out)] == [f["evaluations"] for f in journal_records(reference_folder)]
     assert info["frames_summary"]["evaluations"] == run_json(reference_folder)["frames_summary"]["evaluations"]
 
 
@@ -64,7 +64,7 @@ def test_settings_from_environment_and_a_standby(capture, reference, procs, tmp_
     assert re.search(r"standby local-\d", master.text())
     info = run_json(out)
     assert info["distributed"]["workers_joined"] == 4
-    assert all(len(f["workers"]) == 3 for f in journal(out))  # the standby never ran a sub-swarm
+    assert all(len(f["workers"]) == 3 for f in journal_records(out))  # the standby never ran a sub-swarm
 
 
 def test_hpso_plans_without_master_swarm(capture, procs, tmp_path):

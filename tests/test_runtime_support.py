@@ -153,7 +153,7 @@ def run_json(out: Path) -> dict:
     return json.loads((out / "run.json").read_text())
 
 
-def journal(out: Path) -> list[dict]:
+def journal_records(out: Path) -> list[dict]:
     """Every frame's record, from the result's journal (run.json holds only a bounded summary)."""
     return [json.loads(f.read_text()) for f in sorted((out / "journal").glob("frame_*.json"))]
 

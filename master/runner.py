@@ -322,8 +322,8 @@ class DistributedRunner:
             # a fault: the worker is gone and its sub-swarms have new owners; every sub-swarm
             # starts again from the plan (the last verified state), so the outcome is the fault-free one
             self.checks["restarted_stages"] += 1
-            log.warning("frame %d stage %d (%s): starting the stage again without the faulty worker(s)",
-                        plan.frame, plan.stage, plan.label)
+            self.pool.failures.record("restart", f"frame {plan.frame} stage {plan.stage} ({plan.label}): "
+                                                 "starting the stage again without the faulty worker(s)")
         states = [s.state() if isinstance(s, _Reported) else s for s in stage.states]
         if plan.has_master:
             states.append(stage.master_state)

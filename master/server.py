@@ -56,6 +56,10 @@ MAX_FRAME_BYTES = 1024 * 1024
 #: Messages queued for one peer before a send to it fails (``EAGAIN``): sends never block the
 #: master's loop, a peer that does not read is dropped instead (``send_failures``).
 SEND_HWM = 1000
+#: Messages queued from one peer before libzmq stops reading its connection (back-pressure on
+#: the peer): a flood waits in the flooder's queues, not in the master's memory. A worker has a
+#: few reports in flight at most.
+RECV_HWM = 64
 ZAP_DOMAIN = "hmcpso"
 #: Messages handled per poll at most, so a flood cannot starve the barrier's own bookkeeping.
 MAX_BATCH = 256
@@ -221,6 +225,7 @@ class MasterServer:
         s.setsockopt(zmq.ROUTER_HANDOVER, 1)  # a reconnecting worker takes its identity back
         s.setsockopt(zmq.MAXMSGSIZE, MAX_FRAME_BYTES)
         s.setsockopt(zmq.SNDHWM, SEND_HWM)
+        s.setsockopt(zmq.RCVHWM, RECV_HWM)
         s.setsockopt(zmq.SNDTIMEO, 0)  # never wait for a peer's queue: a full one fails the send at once
         s.setsockopt(zmq.LINGER, 500)
         timeout_ms = max(1, int(self.heartbeat_timeout * 1000))

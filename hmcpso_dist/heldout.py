@@ -34,6 +34,7 @@ import numpy as np
 
 from hmcpso_dist.bodyshape import BodySpec
 from hmcpso_dist.errors import HmcpsoError, ResultError
+from hmcpso_dist.results import JOURNAL, read_journal
 
 log = logging.getLogger(__name__)
 
@@ -153,7 +154,8 @@ def read_result(path: str | Path) -> ResultRun:
         raise ResultError(f"{path / 'poses.csv'}: not a poses file ({exc.__class__.__name__}: {exc})") from None
     frames = np.asarray(frames, dtype=np.int64)
     poses = np.atleast_2d(np.asarray(poses, dtype=np.float64))
-    by_frame = {int(r.get("frame", -1)): r.get("cost") for r in run.get("frames", []) if isinstance(r, dict)}
+    # The per-frame costs live in the journal (run.json holds a summary of fixed size).
+    by_frame = {r.frame: r.cost for r in read_journal(path / JOURNAL)}
     costs = np.array([np.nan if by_frame.get(int(k)) is None else float(by_frame[int(k)]) for k in frames])
     return ResultRun(path, run, body, frames, poses, costs)
 

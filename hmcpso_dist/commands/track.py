@@ -112,5 +112,5 @@ def command(capture_path, out, algorithm, seed, particles, subswarms, iterations
                         start_pose=start_pose, progress=progress,
                         run_info={"command": sys.argv, "calibration": calibration, "markers": marker_set,
                                   "trc_style": trc_style})
-    n = len(summary.records)
+    n = summary.n_frames
     click.echo(f"tracked {n} frames with {algorithm} in {summary.wall_s:.1f} s -> {out}")

@@ -31,7 +31,7 @@ import pytest
 
 BIN = Path(sys.executable).parent
 TAG_VARIABLE = "BROKEN_CAPTURE_TAG"  # marks the processes a case starts (workers inherit it)
-FAST = ["--iterations", "5", "--particles", "4"]  # if a case were tracked by mistake, it stays short
+FAST = ["--iterations", "5", "--particles", "4", "--no-calibrate"]  # a case tracked by mistake stays short
 RUN_TIMEOUT = 120  # s; open-time failures take 1-3 s, the one mid-run failure a few more
 
 

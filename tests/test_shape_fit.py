@@ -62,8 +62,10 @@ def test_a_given_body_is_used_as_it_is_and_round_trips(capture, calibrated, tmp_
                   "--body", calibrated / "body.toml")
     assert done.returncode == 0, done.stderr
     assert (out / "body.toml").read_bytes() == (calibrated / "body.toml").read_bytes()
-    assert (out / "poses.csv").read_bytes() == (calibrated / "poses.csv").read_bytes()
-    assert json.loads((out / "run.json").read_text())["calibration"] is None
+    info = json.loads((out / "run.json").read_text())
+    assert info["calibration"] is None and info["body"] == json.loads((calibrated / "run.json").read_text())["body"]
+    # (the poses differ from the calibrated run's: that one starts from the calibration's first pose,
+    # this one initialises frame 0 automatically)
 
 
 def test_a_bad_body_file_is_one_line(capture, tmp_path):

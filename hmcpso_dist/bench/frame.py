@@ -91,7 +91,8 @@ def run_distributed(capture: Path, out: Path, seed: int, iterations: int,
     """``(frame_s, CPU s per frame of the master and workers together, peak worker RSS MB, run.json)``
     of ``hmcpso-master --local N``."""
     args = [sys.executable, "-m", "master.cli", str(capture), "--out", str(out), "--force", "--local", str(local),
-            "--bind", "tcp://127.0.0.1:0", "--seed", str(seed), "--iterations", str(iterations)]
+            "--bind", "tcp://127.0.0.1:0", "--seed", str(seed), "--iterations", str(iterations),
+            "--no-calibrate"]  # the same body as the in-process side: the runtime is what is timed
     if report_every is not None:
         args += ["--report-every", str(report_every)]
     process = subprocess.Popen(args, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, stdin=subprocess.DEVNULL,

@@ -28,6 +28,8 @@ from hmcpso_dist.synth import make_capture
 from hmcpso_dist.trackers.config import TrackerConfig
 from hmcpso_dist.trackers.loop import track
 
+pytestmark = pytest.mark.slow  # real processes / whole tracks: outside the quick loop
+
 CONFIG = TrackerConfig(particles=20, iterations=15, init_restarts=1)
 #: Held-out IoU a good fit must reach at 160 x 120 px. The tracker's own silhouette of
 #: this capture has an IoU of 0.74-0.90 with the true one (per camera), which caps it.

@@ -22,6 +22,8 @@ from hmcpso_dist.overlay import _BANNER_PX, grid_shape, tile_size
 from hmcpso_dist.results import FrameRecord, ResultFolder
 from hmcpso_dist.synth import make_capture
 
+pytestmark = pytest.mark.slow  # real processes / whole tracks: outside the quick loop
+
 N_FRAMES, SIZE, TILE_H = 5, (160, 120), 120
 
 

@@ -29,6 +29,8 @@ from test_runtime_support import (  # noqa: F401  (procs is a fixture)
     track_in_process,
 )
 
+pytestmark = pytest.mark.slow  # real processes / whole tracks: outside the quick loop
+
 FORGER = str(REPO / "tests" / "forging_worker.py")
 
 

@@ -86,12 +86,13 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
     from hmcpso_dist.results import ResultFolder
 
     ResultFolder.check(out, force=force, resume=resume)  # a bad OUT is refused before workers start
-    with resume_hint(out), Capture.open(capture_path) as capture, run_keys(keys, local and not insecure) as keys:
+    with resume_hint(out), Capture.open(capture_path) as capture, contextlib.ExitStack() as stack:
         frames = parse_frames(frames_text, capture.start, capture.stop)
         # The master calibrates before any worker starts: the welcome carries the body.
         body, calibration, start_pose = resolve_body(
             capture, config, out, body_path=body_path, calibrate=calibrate, frames=frames, resume=resume,
             progress=say, settings=ShapeFitSettings(window=calibration_frames))
+        keys = stack.enter_context(run_keys(keys, local and not insecure))  # after every check of the input
         server = MasterServer(bind, keys=keys, insecure=insecure, heartbeat_timeout=heartbeat_timeout)
         workers = runner = source = progress = None
         info = {"command": sys.argv, "calibration": calibration, "markers": marker_set, "trc_style": trc_style}

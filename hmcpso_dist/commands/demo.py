@@ -68,6 +68,6 @@ def command(out, n_frames, workers, in_process, seed):
     table = evaluate_result(result, capture / "gt" / "joints.trc")
     click.echo(table.format())
     click.echo(f"H-MCPSO on the demo walk: mean 3D joint error {table.mean_mm:.1f} +- {table.std_mm:.1f} mm over "
-               f"{table.frame_numbers.size} frames, {elapsed / n_frames:.2f} s per frame (first frame includes "
-               f"the automatic initialisation)")
+               f"{table.frame_numbers.size} frames, {elapsed:.1f} s in all (the body calibration and the "
+               f"automatic initialisation included)")
     click.echo(f"result: {result} (joints.trc, poses.csv, run.json, eval.json, error_per_frame.png)")

@@ -160,6 +160,15 @@ def read_result(path: str | Path) -> ResultRun:
     return ResultRun(path, run, body, frames, poses, costs)
 
 
+def capture_of(run: ResultRun, capture_path) -> Path:
+    """The capture a result was tracked from: ``capture_path`` when given, else the one run.json names."""
+    if capture_path is not None:
+        return Path(capture_path)
+    if not run.capture_path:
+        raise HmcpsoError(f"{run.path / 'run.json'}: names no capture; pass --capture CAPTURE")
+    return Path(run.capture_path)
+
+
 def _stats(values: Sequence[float]) -> dict:
     v = np.asarray(values, dtype=np.float64)
     finite = v[np.isfinite(v)]

@@ -62,7 +62,8 @@ def _cpu_s(pid: int) -> float:
         return 0.0
 
 
-def _rss_mb(pid: int) -> float | None:
+def rss_mb(pid: int) -> float | None:
+    """Resident memory of process ``pid`` in MB (``/proc/PID/status``), None when it is gone."""
     try:
         with open(f"/proc/{pid}/status") as handle:
             for line in handle:
@@ -120,7 +121,7 @@ def run_distributed(capture: Path, out: Path, seed: int, iterations: int,
         if time.monotonic() - last_rss > 0.05:
             last_rss = time.monotonic()
             for pid in list(pids):
-                rss = _rss_mb(pid)
+                rss = rss_mb(pid)
                 if rss is not None:
                     peak = max(peak, rss)
         time.sleep(0.005)

@@ -22,18 +22,8 @@ from pathlib import Path
 
 import click
 
+from hmcpso_dist.bench.frame import rss_mb
 from hmcpso_dist.bench.report import emit
-
-
-def _rss_mb(pid: int) -> float | None:
-    try:
-        with open(f"/proc/{pid}/status") as handle:
-            for line in handle:
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1]) / 1024.0
-    except OSError:
-        return None
-    return None
 
 
 def _journaled(out: Path) -> int:
@@ -88,7 +78,7 @@ def command(n_frames, size, cameras, iterations, local, runtime, warmup, motion,
                                    stdin=subprocess.DEVNULL)
         samples: list[tuple[int, float]] = []  # (frames journaled, master RSS MB)
         while process.poll() is None:
-            rss = _rss_mb(process.pid)
+            rss = rss_mb(process.pid)
             if rss is not None:
                 samples.append((_journaled(out), rss))
             time.sleep(0.5)

@@ -74,16 +74,13 @@ def heldout_command(result: Path, capture_path: Path | None, frames_text: str | 
     """``hmcpso eval RESULT --heldout-camera``: see :func:`hmcpso_dist.heldout.heldout_check`."""
     from hmcpso_dist.capture import Capture
     from hmcpso_dist.commands.track import parse_frames
-    from hmcpso_dist.heldout import HELDOUT_JSON, format_report, heldout_check, read_result
+    from hmcpso_dist.heldout import HELDOUT_JSON, capture_of, format_report, heldout_check, read_result
     from hmcpso_dist.trackers.loop import ProgressLine
 
     if (result / HELDOUT_JSON).exists() and not force:
         raise HmcpsoError(f"{result / HELDOUT_JSON}: already exists (pass --force to replace it)")
     run = read_result(result)
-    if capture_path is None:
-        if not run.capture_path:
-            raise HmcpsoError(f"{result / 'run.json'}: names no capture; pass --capture CAPTURE")
-        capture_path = Path(run.capture_path)
+    capture_path = capture_of(run, capture_path)
     with Capture.open(capture_path) as capture:
         frames = None
         if frames_text:

@@ -34,16 +34,13 @@ def command(result, capture_path, out, frames_text, tile_height, silhouettes, fo
     from hmcpso_dist.capture import Capture
     from hmcpso_dist.commands.synth import LazyProgress
     from hmcpso_dist.commands.track import parse_frames
-    from hmcpso_dist.heldout import read_result
+    from hmcpso_dist.heldout import capture_of, read_result
     from hmcpso_dist.overlay import write_overlay
 
     if out.exists() and not force:
         raise HmcpsoError(f"{out}: already exists (pass --force to replace it)")
     run = read_result(result)
-    if capture_path is None:
-        if not run.capture_path:
-            raise HmcpsoError(f"{result / 'run.json'}: names no capture; pass --capture CAPTURE")
-        capture_path = Path(run.capture_path)
+    capture_path = capture_of(run, capture_path)
     frames = None
     if frames_text:
         frames = list(parse_frames(frames_text, int(run.frames.min()), int(run.frames.max()) + 1))

@@ -251,6 +251,12 @@ class Fitness:
                             *self._args[n_tables + 1:], costs, terms, valid)
         return costs, terms
 
+    def compiled_arguments(self) -> tuple | None:
+        """What ``kernel.score_batch`` takes after the poses and before its outputs, for compiled
+        callers (``likelihood.span_kernel``); None on the numpy backend. Count their
+        evaluations in :attr:`evaluations` yourself."""
+        return self._args if self._tables is not None else None
+
     def __call__(self, poses) -> np.ndarray:
         """(n,) float64 costs of poses (n, n_dof) (or (n_dof,) -> (1,)); lower is better."""
         return self.evaluate(poses)[0]

@@ -245,8 +245,29 @@ def rng_for(seed: int, frame: int, stage: int, swarm: int, iteration: int) -> np
     if all(type(v) is int and v >= 0 for v in ids):  # the common case: plain non-negative ints
         # what default_rng(SeedSequence) builds, without its type dispatch: the same stream
         return np.random.Generator(np.random.PCG64(np.random.SeedSequence(ids)))
+    return _checked_generator((("seed", seed), ("frame", frame), ("stage", stage), ("swarm", swarm),
+                               ("iteration", iteration)))
+
+
+def stage_generator(seed: int, frame: int, stage: int, swarm: int) -> np.random.Generator:
+    """The one generator of a swarm for a whole optimisation run (a hierarchy stage).
+
+    ``Generator(PCG64(SeedSequence([seed, frame, stage, swarm])))``; its draws are
+    laid out by ``trackers.stages.swarm_draws`` (the initialisation's normals,
+    then each update's uniforms in order). One SeedSequence per swarm and stage,
+    not per update: deriving one cost 50-80 us, more than a 5-particle
+    update's arithmetic (a deliberate departure from a generator per
+    iteration; docs/method.md, "Random streams"). Same id rules as :func:`rng_for`.
+    """
+    ids = [seed, frame, stage, swarm]
+    if all(type(v) is int and v >= 0 for v in ids):
+        return np.random.Generator(np.random.PCG64(np.random.SeedSequence(ids)))
+    return _checked_generator((("seed", seed), ("frame", frame), ("stage", stage), ("swarm", swarm)))
+
+
+def _checked_generator(named_ids) -> np.random.Generator:
     ids = []
-    for name, value in (("seed", seed), ("frame", frame), ("stage", stage), ("swarm", swarm), ("iteration", iteration)):
+    for name, value in named_ids:
         if isinstance(value, bool):
             raise TypeError(f"{name} must be an integer, got {value!r}")
         value = operator.index(value)
@@ -254,6 +275,39 @@ def rng_for(seed: int, frame: int, stage: int, swarm: int, iteration: int) -> np
             raise ValueError(f"{name} must be non-negative, got {value}")
         ids.append(value)
     return np.random.default_rng(np.random.SeedSequence(ids))
+
+
+class Draws:
+    """Random numbers drawn beforehand, handed to a step in the order it asks for them.
+
+    The steps call ``rng.standard_normal((n, d))`` (initialisation) or
+    ``rng.random((n, d))`` two or three times (eq 1, eq 3); a ``Draws`` over
+    the block ``trackers.stages.swarm_draws`` holds for that update answers
+    them with its slices, so a step runs the same with a ``Generator`` or
+    with draws made once per stage.
+
+    Parameters
+    ----------
+    block : numpy.ndarray, (n, d) normals or (k, n, d) uniforms
+    """
+
+    __slots__ = ("_block", "_next")
+
+    def __init__(self, block: np.ndarray):
+        self._block = block
+        self._next = 0
+
+    def standard_normal(self, shape) -> np.ndarray:
+        if self._block.shape != tuple(shape):
+            raise ValueError(f"normals of shape {tuple(shape)} asked of a block {self._block.shape}")
+        return self._block
+
+    def random(self, shape) -> np.ndarray:
+        block = self._block
+        if block.ndim != 3 or self._next >= block.shape[0] or block.shape[1:] != tuple(shape):
+            raise ValueError(f"uniform draw {self._next} of shape {tuple(shape)} asked of a block {block.shape}")
+        self._next += 1
+        return block[self._next - 1]
 
 
 def inertia(iteration, g_max: int, omega_max: float = OMEGA_MAX):

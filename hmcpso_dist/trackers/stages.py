@@ -15,6 +15,7 @@ PSO without a master (PSO, HPSO).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
@@ -208,8 +209,45 @@ def stage_fitness(plan: StagePlan, pose_fitness: PoseFitness) -> swarm.Fitness:
     return fitness
 
 
-def _rng(plan: StagePlan, seed: int, swarm_id: int, iteration: int) -> np.random.Generator:
-    return swarm.rng_for(seed, plan.frame, plan.stage, swarm_id, iteration)
+#: Uniform draws per particle component in one update: r1, r2 (eq 1); r1, r2, r3 (eq 3).
+SUBSWARM_DRAWS, MASTER_DRAWS = 2, 3
+
+
+@functools.lru_cache(maxsize=256)
+def _draws(seed: int, frame: int, stage: int, swarm_id: int, n: int, d: int, iterations: int,
+           per_update: int) -> tuple[np.ndarray, np.ndarray]:
+    generator = swarm.stage_generator(seed, frame, stage, swarm_id)
+    normal = generator.standard_normal((n, d))
+    uniform = generator.random((max(iterations - 1, 0), per_update, n, d))
+    normal.setflags(write=False)
+    uniform.setflags(write=False)
+    return normal, uniform
+
+
+def swarm_draws(plan: StagePlan, swarm_id: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Every random number swarm ``swarm_id`` draws in the stage, from one generator.
+
+    ``swarm.stage_generator(seed, frame, stage, swarm_id)`` draws, in this
+    order, the initialisation's ``standard_normal((n, d))`` and then
+    ``random((iterations - 1, k, n, d))``: ``r1 .. rk`` of update ``t`` at
+    ``[t - 1]`` (k = 2 for a sub-swarm, eq 1; 3 for the master, eq 3). A pure
+    function of the ids and sizes, memoised: a stage asks for each update's
+    draws, and a SeedSequence per update cost more than the update's own
+    arithmetic (docs/method.md, "Random streams").
+
+    Returns
+    -------
+    normal : numpy.ndarray, (n, d), read-only
+    uniform : numpy.ndarray, (iterations - 1, k, n, d), read-only
+    """
+    per_update = MASTER_DRAWS if plan.has_master and swarm_id == plan.master_id else SUBSWARM_DRAWS
+    return _draws(int(seed), int(plan.frame), int(plan.stage), int(swarm_id), plan.swarm_size(swarm_id),
+                  plan.dimensions, int(plan.iterations), per_update)
+
+
+def _rng(plan: StagePlan, seed: int, swarm_id: int, iteration: int) -> swarm.Draws:
+    normal, uniform = swarm_draws(plan, swarm_id, seed)
+    return swarm.Draws(normal if iteration == 0 else uniform[iteration - 1])
 
 
 def init_state(plan: StagePlan, swarm_id: int, seed: int, fitness: swarm.Fitness) -> tuple[SwarmState, int]:
@@ -263,15 +301,199 @@ def outcome_of(plan: StagePlan, states: Sequence[SwarmState], evaluations: int) 
     return StageOutcome(float(cost), position, plan.embed(position[None, :])[0], evaluations)
 
 
+@dataclass(frozen=True, eq=False)
+class Span:
+    """Consecutive updates of one swarm: where it ended and its best after each update.
+
+    Attributes
+    ----------
+    state : SwarmState
+        After the span's last update.
+    best_costs : numpy.ndarray, (m,)
+        The swarm's best cost after each of the ``m`` updates (the *trail*
+        a worker reports: all that the master's eq 3-5 read of a sub-swarm).
+    best_positions : numpy.ndarray, (m, d)
+    evaluations : int
+    """
+
+    state: SwarmState
+    best_costs: np.ndarray
+    best_positions: np.ndarray
+    evaluations: int
+
+
+def _compiled(pose_fitness) -> tuple | None:
+    """The compiled fitness's arguments when ``pose_fitness`` offers them, else None (a Python fitness)."""
+    arguments = getattr(pose_fitness, "compiled_arguments", None)
+    return arguments() if arguments is not None else None
+
+
+def _omegas(plan: StagePlan) -> np.ndarray:
+    omegas = np.zeros(plan.iterations)
+    for t in range(1, plan.iterations):
+        omegas[t] = swarm.omega_for_iteration(t, plan.g_max)
+    return omegas
+
+
+def _span_arrays(state: SwarmState):
+    return (np.array(state.positions), np.array(state.velocities), np.array(state.pbest_positions),
+            np.array(state.pbest_costs))
+
+
+def _finish_span(pose_fitness, ok: bool, x, v, p, pc, costs, positions) -> Span:
+    if not ok:
+        raise ValueError("positions or velocities hold a non-finite value")
+    pose_fitness.evaluations += x.shape[0] * costs.shape[0]
+    return Span(SwarmState._trusted(x, v, p, pc), costs, positions, x.shape[0] * costs.shape[0])
+
+
+def advance_subswarm_span(plan: StagePlan, swarm_id: int, state: SwarmState, first: int, last: int, seed: int,
+                          pose_fitness: PoseFitness) -> Span:
+    """Updates ``first .. last`` (``1 <= first <= last < iterations``) of sub-swarm ``swarm_id``.
+
+    The same numbers as calling :func:`advance_subswarm` for each update in
+    turn (tests/test_spans.py), in one compiled loop when ``pose_fitness`` is
+    the compiled :class:`~hmcpso_dist.fitness.Fitness` (its per-update Python
+    would otherwise cost about as much as the kernel), else by those calls.
+
+    Parameters
+    ----------
+    plan : StagePlan
+    swarm_id : int
+    state : SwarmState
+        After update ``first - 1`` (or the initialisation).
+    first, last : int
+    seed : int
+    pose_fitness : callable
+        Full poses (n, n_dof) -> costs (n,), as given to :func:`stage_fitness`.
+
+    Returns
+    -------
+    Span
+    """
+    if not 1 <= first <= last < plan.iterations:
+        raise ValueError(f"updates {first}..{last} outside 1..{plan.iterations - 1}")
+    arguments = _compiled(pose_fitness)
+    m = last - first + 1
+    if arguments is None:
+        fitness = stage_fitness(plan, pose_fitness)
+        costs, positions, evaluations = np.empty(m), np.empty((m, plan.dimensions)), 0
+        for k, t in enumerate(range(first, last + 1)):
+            state, n = advance_subswarm(plan, swarm_id, t, state, seed, fitness)
+            costs[k], positions[k] = state.best_cost, state.best_position
+            evaluations += n
+        return Span(state, costs, positions, evaluations)
+    from hmcpso_dist.likelihood.span_kernel import subswarm_span
+
+    x, v, p, pc = _span_arrays(state)
+    costs, positions = np.empty(m), np.empty((m, plan.dimensions))
+    bounds = plan.bounds
+    ok = subswarm_span(x, v, p, pc, swarm_draws(plan, swarm_id, seed)[1], _omegas(plan), first, last,
+                       swarm.PHI1, swarm.PHI2, bounds.lower, bounds.upper, bounds.vmax, plan.base_pose, plan.dims,
+                       arguments, costs, positions)
+    return _finish_span(pose_fitness, ok, x, v, p, pc, costs, positions)
+
+
+def advance_master_span(plan: StagePlan, state: SwarmState, first: int, slave_costs: np.ndarray,
+                        slave_positions: np.ndarray, seed: int, pose_fitness: PoseFitness) -> Span:
+    """Updates ``first .. first + m - 1`` of the master swarm, given p^S_g after each of them.
+
+    Parameters
+    ----------
+    slave_costs : numpy.ndarray, (m,)
+        Gbest_S after each update (:func:`slave_bests`).
+    slave_positions : numpy.ndarray, (m, d)
+        p^S_g after each update.
+
+    Everything else as :func:`advance_subswarm_span`, of whose loop this is the
+    master's (eq 3-5) counterpart.
+    """
+    slave_costs = np.asarray(slave_costs, dtype=np.float64)
+    slave_positions = np.asarray(slave_positions, dtype=np.float64)
+    m = slave_costs.shape[0]
+    if not plan.has_master or not 1 <= first <= first + m - 1 < plan.iterations:
+        raise ValueError(f"master updates {first}..{first + m - 1} outside 1..{plan.iterations - 1}")
+    if slave_positions.shape != (m, plan.dimensions) or not np.isfinite(slave_positions).all():
+        raise ValueError(f"slave_positions must be finite with shape ({m}, {plan.dimensions})")
+    arguments = _compiled(pose_fitness)
+    if arguments is None:
+        fitness = stage_fitness(plan, pose_fitness)
+        costs, positions, evaluations = np.empty(m), np.empty((m, plan.dimensions)), 0
+        for k in range(m):
+            state, n = advance_master(plan, first + k, state, float(slave_costs[k]), slave_positions[k], seed,
+                                      fitness)
+            costs[k], positions[k] = state.best_cost, state.best_position
+            evaluations += n
+        return Span(state, costs, positions, evaluations)
+    from hmcpso_dist.likelihood.span_kernel import master_span
+
+    x, v, p, pc = _span_arrays(state)
+    costs, positions = np.empty(m), np.empty((m, plan.dimensions))
+    bounds = plan.bounds
+    ok = master_span(x, v, p, pc, swarm_draws(plan, plan.master_id, seed)[1], _omegas(plan), first,
+                     np.ascontiguousarray(slave_costs), np.ascontiguousarray(slave_positions), swarm.PHI1,
+                     swarm.PHI2, swarm.PHI3, bounds.lower, bounds.upper, bounds.vmax, plan.base_pose, plan.dims,
+                     arguments, costs, positions)
+    return _finish_span(pose_fitness, ok, x, v, p, pc, costs, positions)
+
+
+def slave_bests(trails: Sequence[Span]) -> tuple[np.ndarray, np.ndarray]:
+    """p^S_g after each update from the sub-swarms' trails over the same updates (§7).
+
+    Parameters
+    ----------
+    trails : sequence of Span
+        One per sub-swarm, in swarm-id order, covering the same updates.
+
+    Returns
+    -------
+    costs : numpy.ndarray, (m,)
+    positions : numpy.ndarray, (m, d)
+        Per update, the best of the sub-swarms' bests; ties go to the lowest
+        swarm id (``swarm.best_of_reports``).
+    """
+    costs = swarm.sanitize_costs(np.stack([t.best_costs for t in trails]))  # (k, m)
+    winners = costs.argmin(axis=0)  # the first minimum: the lowest id
+    columns = np.arange(costs.shape[1])
+    positions = np.stack([t.best_positions for t in trails])  # (k, m, d)
+    return costs[winners, columns], positions[winners, columns]
+
+
 def run_stage(plan: StagePlan, seed: int, pose_fitness: PoseFitness) -> StageOutcome:
     """Run one stage in this process (Algorithm 1 of [P]).
 
-    The order of work is the distributed runtime's: every sub-swarm's update t,
-    then the master's update t from the sub-swarms' bests after t. Since a
-    sub-swarm never reads the master within a stage, doing all sub-swarm work
-    first would give the same result; this order keeps the two runtimes easy
-    to compare step by step.
+    A sub-swarm never reads the master within a stage (eq 1-2), so each
+    sub-swarm runs all its updates as one span, and then the master runs its
+    own from the sub-swarms' trails (p^S_g after each update). The numbers are
+    those of the update-by-update order of [P] (every sub-swarm's update t,
+    then the master's update t), which tests/test_spans.py keeps as the
+    reference; the distributed runtime computes the same spans on workers.
     """
+    fitness = stage_fitness(plan, pose_fitness)
+    n_swarms = plan.n_subswarms + (1 if plan.has_master else 0)
+    states: list[SwarmState] = []
+    evaluations = 0
+    for swarm_id in range(n_swarms):
+        state, n = init_state(plan, swarm_id, seed, fitness)
+        states.append(state)
+        evaluations += n
+    last = plan.iterations - 1
+    if last >= 1:
+        trails = [advance_subswarm_span(plan, s, states[s], 1, last, seed, pose_fitness)
+                  for s in range(plan.n_subswarms)]
+        states[: plan.n_subswarms] = [t.state for t in trails]
+        evaluations += sum(t.evaluations for t in trails)
+        if plan.has_master:
+            costs, positions = slave_bests(trails)
+            master = advance_master_span(plan, states[-1], 1, costs, positions, seed, pose_fitness)
+            states[-1] = master.state
+            evaluations += master.evaluations
+    return outcome_of(plan, states, evaluations)
+
+
+def run_stage_by_update(plan: StagePlan, seed: int, pose_fitness: PoseFitness) -> StageOutcome:
+    """:func:`run_stage` in [P]'s order, one update of every swarm at a time (the reference the
+    spans are tested against)."""
     fitness = stage_fitness(plan, pose_fitness)
     swarm_ids = range(plan.n_subswarms + (1 if plan.has_master else 0))
     states: list[SwarmState] = []

@@ -4,6 +4,6 @@ Modules: :mod:`.cli` (the command), :mod:`.server` (ROUTER socket, monitor, CURV
 decoding), :mod:`.pool` (joins, losses, rejections, message dispatch),
 :mod:`.registry` (pure liveness and ownership rules), :mod:`.barrier` (pure
 barrier bookkeeping), :mod:`.runner` (the DistributedRunner that ``track()``
-drives), :mod:`.prefetch` (next frame's maps in the background), :mod:`.local`
+drives), :mod:`.prefetch` (next frame's maps in a child process), :mod:`.local`
 (``--local N`` worker processes). It imports :mod:`hmcpso_dist`, never :mod:`workers`.
 """

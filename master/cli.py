@@ -55,7 +55,7 @@ PSO_FAMILY = ("hmcpso", "mcpso", "pso", "hpso")
 @click.option("--join-timeout", type=click.FloatRange(min=0.1), default=60.0, show_default=True,
               help="How long (s) to wait for the expected workers.")
 @click.option("--prefetch/--no-prefetch", default=True, show_default=True,
-              help="Build the next frame's maps while the current frame is searched.")
+              help="Build the next frame's maps in a child process while the current frame is searched.")
 @click.option("--report-every", type=click.IntRange(min=1), default=None, metavar="N",
               help="Iterations a worker runs between two reports [5]. The poses do not depend on it.")
 @common_options
@@ -80,7 +80,7 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
     from hmcpso_dist.trackers.loop import FrameSource, ProgressLine, track
     from hmcpso_dist.trackers.shape_fit import ShapeFitSettings, resolve_body
     from master.local import LocalWorkers
-    from master.prefetch import PrefetchSource
+    from master.prefetch import ProcessFrameSource
     from master.runner import DEFAULT_REPORT_EVERY, DistributedRunner
     from master.server import MasterServer
     from hmcpso_dist.results import ResultFolder
@@ -104,9 +104,11 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
             if local:
                 workers = LocalWorkers(local, server.endpoint, keys=keys, heartbeat_timeout=heartbeat_timeout,
                                        master_timeout=max(3.0, 2 * heartbeat_timeout), quiet=verbose == 0)
-            source = FrameSource(capture, body.model(layout_by_name(capture.model_name)), config.fitness)
-            if prefetch:
-                source = PrefetchSource(source, frames)
+            model = body.model(layout_by_name(capture.model_name))
+            if prefetch:  # the maps of frame k+1 are built in a child process while frame k is searched
+                source = ProcessFrameSource(capture, model, config.fitness, frames)
+            else:
+                source = FrameSource(capture, model, config.fitness)
             progress = ProgressLine(extra=runner.status)
             summary = track(capture, config, out, frames=frames, runner=runner, source=source, force=force,
                             resume=resume, progress=progress, run_info=info, body=body, start_pose=start_pose)

@@ -1,79 +1,207 @@
-"""A frame source that builds frame k+1's maps in a background thread while frame k is searched.
+"""A frame source whose maps are built in a child process, frame k+1 while frame k is searched.
 
-The master computes each frame's maps once (background subtraction, shadows,
-edges: OpenCV work that releases the GIL) and sends them to the workers. With
-:class:`PrefetchSource` that work overlaps the swarms' search of the previous
-frame instead of stalling every worker between frames. Frames are still
-prepared one at a time and in order, on one thread, so a map builder that keeps
-state from frame to frame sees the same sequence as in ``hmcpso track``.
+The master builds each frame's maps once (video decoding, background
+subtraction, shadows, edges) and sends them to the workers. Much of that work
+is Python and numpy between OpenCV calls, so a thread would hold the GIL the
+master's own loop needs (the runtime issue measured a thread behind the GIL
+as no overlap at all on two cores). :class:`ProcessFrameSource` runs the very
+``trackers.loop.FrameSource`` of ``hmcpso track`` in a child process
+(``multiprocessing``, *spawn*: the master holds ZeroMQ sockets and threads,
+which a fork would copy half-made):
+
+* the child opens the capture itself and builds the frames in the order they
+  are asked for, and is told every finished frame's pose (``observe``) before
+  the frame whose capture volume follows it (``FrameSource.VOLUME_LAG``), so
+  it builds the same maps as ``hmcpso track``, byte for byte;
+* :meth:`ProcessFrameSource.prepare` returns frame ``k`` and asks for the next
+  one at once; the master builds the pose fitness over the received maps (it
+  needs its own to evaluate its swarm and to check the workers).
+
+A failure in the child (a truncated video, say) reaches the caller as the
+same exception, one line for the user; a child that dies is an error that
+names the frame. Ctrl-C stops the child quietly: the master reports it.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import logging
+import multiprocessing
+import pickle
 import time
 from collections.abc import Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
-from concurrent.futures import TimeoutError as FutureTimeout
 
 from hmcpso_dist.errors import HmcpsoError
 
 log = logging.getLogger("hmcpso.master")
 
+_POLL_S = 0.5  # how often a wait for maps checks that the child is still alive
 
-class PrefetchSource:
-    """Wraps a ``trackers.loop.FrameSource``: ``prepare(k)`` returns frame k and starts the next one.
+
+def _serve(connection, capture_path: str, body: dict, fitness_kind: str) -> None:
+    """The child: a ``FrameSource`` over the capture, answering ``observe``/``build`` in order."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the master's to report; it stops us
+    from hmcpso_dist.body import layout_by_name
+    from hmcpso_dist.bodyshape import BodySpec
+    from hmcpso_dist.capture import Capture
+    from hmcpso_dist.trackers.loop import FrameSource
+
+    try:
+        capture = Capture.open(capture_path)
+        model = BodySpec.from_mapping(body, "master body").model(layout_by_name(capture.model_name))
+        source = FrameSource(capture, model, fitness_kind)
+    except Exception as exc:  # noqa: BLE001 (sent to the master, which raises it)
+        _send_error(connection, exc)
+        return
+    while True:
+        try:
+            command = connection.recv()
+        except (EOFError, OSError):
+            return  # the master is gone
+        if command[0] == "stop":
+            capture.close()
+            return
+        if command[0] == "observe":
+            source.observe(command[1], command[2])
+            continue
+        frame = command[1]
+        started = time.perf_counter()
+        try:
+            maps = source.build(frame)
+        except Exception as exc:  # noqa: BLE001
+            _send_error(connection, exc)
+            continue
+        try:
+            connection.send(("maps", frame, maps, time.perf_counter() - started))
+        except (EOFError, OSError):
+            return
+
+
+def _send_error(connection, exc: BaseException) -> None:
+    try:
+        pickle.dumps(exc)
+    except Exception:  # noqa: BLE001 (an exception that does not pickle travels as its text)
+        exc = HmcpsoError(f"{type(exc).__name__}: {exc}")
+    try:
+        connection.send(("error", exc))
+    except (EOFError, OSError):
+        pass
+
+
+class ProcessFrameSource:
+    """``trackers.loop.FrameSource``'s interface, with the maps built ahead in a child process.
 
     Parameters
     ----------
-    source : FrameSource
-        Anything with ``prepare(k) -> PreparedFrame`` and ``close()``.
+    capture : Capture
+        The open capture (its path is reopened by the child; its cameras score the poses here).
+    model : BodyModel
+        The subject's model, for the pose fitness here; the child builds the same one from its
+        :class:`~hmcpso_dist.bodyshape.BodySpec`, every dimension written out.
+    fitness_kind : str
     frames : sequence of int
-        The frames the run will ask for, in order (the one after ``k`` is prefetched).
+        The frames the run asks for, in order (the one after each is built ahead).
     timeout : float
         Longest wait for one frame's maps, seconds.
 
     Notes
     -----
-    The ``maps_s`` of a returned frame is the time the caller waited for it
-    (0 when it was ready), as ``FrameRecord.maps_s`` documents.
+    ``maps_s`` of a returned frame is the time the caller waited for its maps
+    plus the time to build its fitness here: what the frame's search waited for.
     """
 
-    def __init__(self, source, frames: Sequence[int], timeout: float = 600.0):
-        self.source = source
-        self.frames = list(frames)
-        self._next = {k: self.frames[i + 1] for i, k in enumerate(self.frames[:-1])}
-        self.timeout = timeout
-        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="hmcpso-prefetch")
-        self._pending: dict[int, Future] = {}
-        self.prefetched = 0
+    def __init__(self, capture, model, fitness_kind: str, frames: Sequence[int], timeout: float = 600.0):
+        from hmcpso_dist.bodyshape import BodySpec
 
-    def prepare(self, frame: int):
-        future = self._pending.pop(frame, None)
-        if future is None:
-            future = self._executor.submit(self.source.prepare, frame)
-        else:
-            self.prefetched += 1
-        started = time.perf_counter()
-        try:
-            prepared = future.result(timeout=self.timeout)
-        except FutureTimeout:
-            raise HmcpsoError(f"frame {frame}: its maps took longer than {self.timeout:.0f} s to build") from None
-        waited = time.perf_counter() - started
-        following = self._next.get(frame)
-        if following is not None and following not in self._pending:
-            self._pending[following] = self._executor.submit(self.source.prepare, following)
-        return dataclasses.replace(prepared, maps_s=waited)
+        self.capture = capture
+        self.model = model
+        self.fitness_kind = fitness_kind
+        self.frames = list(frames)
+        self._following = {k: self.frames[i + 1] for i, k in enumerate(self.frames[:-1])}
+        self.timeout = timeout
+        self.built_s = 0.0  # the child's build seconds of the frames returned
+        self.prefetched = 0
+        self._asked: list[int] = []  # frames asked of the child, in order, not yet received
+        context = multiprocessing.get_context("spawn")
+        self._connection, child = context.Pipe()
+        self._process = context.Process(
+            target=_serve, name="hmcpso-maps", daemon=True,
+            args=(child, str(capture.path), BodySpec.from_model(model).to_dict(), fitness_kind))
+        self._process.start()
+        child.close()
+        log.info("building maps in process %d", self._process.pid)
+
+    @property
+    def pid(self) -> int:
+        return self._process.pid
 
     def observe(self, frame: int, pose) -> None:
-        """Forward a finished frame's pose to the wrapped source (it moves the capture volume)."""
-        self.source.observe(frame, pose)
+        """A finished frame's pose (its root centres a later frame's capture volume)."""
+        import numpy as np
+
+        self._send(("observe", int(frame), np.asarray(pose, dtype=np.float64).copy()), frame)
+
+    def prepare(self, frame: int):
+        """Frame ``frame``'s maps and fitness (``trackers.loop.PreparedFrame``); asks for the next."""
+        from hmcpso_dist.trackers.loop import prepared_frame
+
+        started = time.perf_counter()
+        if frame in self._asked:
+            self.prefetched += 1
+        else:
+            self._ask(frame)
+        maps, built = self._receive(frame)
+        self.built_s += built
+        following = self._following.get(frame)
+        if following is not None and following not in self._asked:
+            self._ask(following)
+        return prepared_frame(maps, self.model, self.capture.cameras, self.fitness_kind, started)
+
+    def _ask(self, frame: int) -> None:
+        self._send(("build", int(frame)), frame)
+        self._asked.append(frame)
+
+    def _send(self, command: tuple, frame: int) -> None:
+        try:
+            self._connection.send(command)
+        except OSError:  # the child's end is closed: it has exited
+            self._process.join(timeout=1.0)
+            raise HmcpsoError(f"frame {frame}: the process building the maps exited "
+                              f"(status {self._process.exitcode})") from None
+
+    def _receive(self, frame: int):
+        deadline = time.monotonic() + self.timeout
+        while True:
+            expected = self._asked[0]
+            while not self._connection.poll(_POLL_S):
+                if not self._process.is_alive():
+                    raise HmcpsoError(f"frame {expected}: the process building the maps exited "
+                                      f"(status {self._process.exitcode})")
+                if time.monotonic() > deadline:
+                    raise HmcpsoError(f"frame {expected}: its maps took longer than {self.timeout:.0f} s to build")
+            try:
+                reply = self._connection.recv()
+            except (EOFError, OSError):  # it died, perhaps in the middle of a reply
+                self._process.join(timeout=1.0)
+                raise HmcpsoError(f"frame {expected}: the process building the maps exited "
+                                  f"(status {self._process.exitcode})") from None
+            self._asked.pop(0)
+            if reply[0] == "error":
+                raise reply[1]
+            _, built_frame, maps, seconds = reply
+            if built_frame == frame:
+                return maps, seconds
+            # a frame asked ahead that the run no longer wants (it asks in order, so this is rare): dropped
 
     def close(self) -> None:
-        """Stop prefetching (a frame being built is finished, then dropped) and close the source."""
-        for future in self._pending.values():
-            future.cancel()
-        self._pending.clear()
-        self._executor.shutdown(wait=True, cancel_futures=True)
-        self.source.close()
+        """Stop the child (a frame being built is finished, then dropped)."""
+        try:
+            self._connection.send(("stop",))
+        except (EOFError, OSError):
+            pass
+        self._process.join(timeout=5.0)
+        if self._process.is_alive():
+            self._process.terminate()
+            self._process.join(timeout=2.0)
+        self._connection.close()

@@ -1,17 +1,13 @@
 """The runtime's pure rules, without sockets: liveness, ownership, barrier bookkeeping,
-endpoints, key files, the prefetching frame source."""
+endpoints, key files."""
 
 from __future__ import annotations
-
-import threading
-import time
 
 import pytest
 
 from hmcpso_dist.commands.keys import generate_keys, master_keys, worker_keys
 from hmcpso_dist.errors import HmcpsoError
 from master.barrier import StageBarrier
-from master.prefetch import PrefetchSource
 from master.registry import Registry, assign_frame, takeover_owner
 from master.server import is_loopback, parse_endpoint
 
@@ -171,37 +167,3 @@ def test_keys_generate_layout_and_loading(tmp_path):
         worker_keys(tmp_path, "w3")
 
 
-# ---------------------------------------------------------------- prefetch
-
-
-class _Source:
-    """Stands in for the capture-backed FrameSource: records which thread built which frame."""
-
-    def __init__(self):
-        self.built = []
-        self.closed = False
-
-    def prepare(self, k):
-        from hmcpso_dist.trackers.loop import PreparedFrame
-
-        self.built.append((k, threading.current_thread().name))
-        time.sleep(0.05)
-        return PreparedFrame(k, maps=f"maps{k}", fitness=None, silhouettes=[], maps_s=0.05)
-
-    def close(self):
-        self.closed = True
-
-
-def test_prefetch_builds_the_next_frame_in_the_background_in_order():
-    source = _Source()
-    pre = PrefetchSource(source, [3, 4, 5])
-    first = pre.prepare(3)
-    assert first.maps == "maps3" and first.maps_s >= 0.04  # nothing was ready yet
-    time.sleep(0.15)  # "searching" frame 3 while 4 is built
-    second = pre.prepare(4)
-    assert second.maps == "maps4" and second.maps_s < 0.03
-    assert pre.prepare(5).maps == "maps5"
-    pre.close()
-    assert [k for k, _ in source.built] == [3, 4, 5]
-    assert all(name.startswith("hmcpso-prefetch") for _, name in source.built)
-    assert source.closed and pre.prefetched == 2

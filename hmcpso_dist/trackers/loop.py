@@ -65,6 +65,15 @@ class PreparedFrame:
     maps_s: float
 
 
+def prepared_frame(maps, model: BodyModel, cameras, fitness_kind: str, started: float) -> PreparedFrame:
+    """A frame's maps with the pose fitness over them; ``maps_s`` counts from ``started``
+    (``time.perf_counter()``)."""
+    from hmcpso_dist.fitness import Fitness
+
+    fitness = Fitness(model, cameras, maps, kind=fitness_kind)
+    return PreparedFrame(maps.frame, maps, fitness, maps.silhouettes, time.perf_counter() - started)
+
+
 class FrameSource:
     """Builds each frame's maps and fitness from a capture (in order, on demand).
 
@@ -125,15 +134,15 @@ class FrameSource:
         located = truncated_pose(self.model, self.capture.cameras, maps.silhouettes)
         return CaptureVolume.around(located[:3], half)
 
-    def prepare(self, frame: int) -> PreparedFrame:
-        from hmcpso_dist.fitness import Fitness
-
-        started = time.perf_counter()
+    def build(self, frame: int):
+        """``frame``'s FrameMaps: decode its images, place the capture volume, build the maps."""
         images = self.capture.frame(frame)
         self.builder.set_volume(self.volume_for(frame, images))
-        maps = self.builder.build(frame, images)
-        fitness = Fitness(self.model, self.capture.cameras, maps, kind=self.fitness_kind)
-        return PreparedFrame(frame, maps, fitness, maps.silhouettes, time.perf_counter() - started)
+        return self.builder.build(frame, images)
+
+    def prepare(self, frame: int) -> PreparedFrame:
+        started = time.perf_counter()
+        return prepared_frame(self.build(frame), self.model, self.capture.cameras, self.fitness_kind, started)
 
     def close(self) -> None:
         pass

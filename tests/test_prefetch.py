@@ -1,0 +1,82 @@
+"""The master's frame source: maps built in a child process equal ``hmcpso track``'s, byte for byte."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+from hmcpso_dist.body import BodyModel
+from hmcpso_dist.capture import Capture
+from hmcpso_dist.errors import HmcpsoError
+from hmcpso_dist.export import read_poses_csv
+from hmcpso_dist.synth import make_capture
+from hmcpso_dist.trackers.loop import FrameSource
+from master.prefetch import ProcessFrameSource
+
+
+@pytest.fixture(scope="module")
+def walk(tmp_path_factory):
+    path = make_capture(tmp_path_factory.mktemp("prefetch") / "walk", motion="walk", n_frames=4, seed=1,
+                        n_cameras=2, size=(328, 245), write_masks=False)
+    _, _, _, poses = read_poses_csv(path / "gt" / "poses.csv")
+    return path, poses
+
+
+def buffers(maps):
+    description, arrays = maps.to_buffers()
+    description = {k: v for k, v in description.items() if k != "build_ms"}  # a timing, not the maps
+    return description, {k: np.asarray(v).tobytes() for k, v in arrays.items()}
+
+
+def test_child_process_builds_the_same_maps_in_order_ahead_of_the_search(walk):
+    path, poses = walk
+    with Capture.open(path) as capture:
+        model = BodyModel(height=capture.subject_height)
+        here = FrameSource(capture, model, "bis_e")
+        ahead = ProcessFrameSource(capture, model, "bis_e", range(4))
+        try:
+            assert ahead.pid != os.getpid()
+            for k in range(4):
+                mine, theirs = here.prepare(k), ahead.prepare(k)
+                assert buffers(mine.maps) == buffers(theirs.maps), f"frame {k}"
+                pose = poses[k] + 0.01  # a tracked pose moves the next frames' capture volume
+                assert np.array_equal(mine.fitness(pose[None]), theirs.fitness(pose[None]))
+                here.observe(k, pose)
+                ahead.observe(k, pose)
+            assert ahead.prefetched == 3  # frames 1..3 were asked for before the run wanted them
+        finally:
+            ahead.close()
+        assert not ahead._process.is_alive()
+
+
+def test_a_failure_in_the_child_is_the_same_error(walk):
+    path, _ = walk
+    with Capture.open(path) as capture:
+        model = BodyModel(height=capture.subject_height)
+        with pytest.raises(Exception) as here:
+            FrameSource(capture, model, "bis_e").prepare(99)
+        ahead = ProcessFrameSource(capture, model, "bis_e", [99])
+        try:
+            with pytest.raises(type(here.value)) as theirs:
+                ahead.prepare(99)
+            assert str(theirs.value) == str(here.value) and "frame 99" in str(here.value)
+        finally:
+            ahead.close()
+
+
+def test_a_child_that_dies_is_an_error_naming_the_frame(walk):
+    path, _ = walk
+    with Capture.open(path) as capture:
+        ahead = ProcessFrameSource(capture, BodyModel(height=capture.subject_height), "bis_e", range(4))
+        try:
+            ahead.prepare(0)
+            ahead._process.kill()
+            ahead._process.join()
+            with pytest.raises(HmcpsoError, match=r"frame \d: the process building the maps exited"):
+                for k in range(1, 4):  # frame 1 may have been built before the kill
+                    ahead.prepare(k)
+                    ahead.observe(k, np.zeros(34))
+        finally:
+            ahead.close()

@@ -19,6 +19,11 @@ from a whitelist of plain little-endian numbers, and the header parser is bounde
 reason. :func:`validate` then checks a decoded message against what the run expects
 (arrays, dtypes, shapes, current ids), from a plain dict of per-type specs.
 
+Small constructors of the generic messages follow (:func:`hello`, :func:`welcome`,
+:func:`reject`, :func:`report`, :func:`heartbeat`, :func:`bye`); the run's own messages
+(frame, stage, report with its trail, the cameras of a welcome) are built and checked in
+:mod:`hmcpso_dist.run_messages`.
+
 This module knows encoding only: no sockets, no clocks, no files.
 """
 
@@ -45,9 +50,9 @@ class MessageType(StrEnum):
     HELLO = "hello"  # worker -> master: name, protocol versions it speaks
     WELCOME = "welcome"  # master -> worker: run id, swarm index, run configuration
     REJECT = "reject"  # master -> worker: reason, versions the master speaks
-    FRAME = "frame"  # master -> worker: the frame's maps and start pose
-    STAGE = "stage"  # master -> worker: stage index, its dimensions, start pose
-    STEP = "step"  # master -> worker: go, iteration t
+    FRAME = "frame"  # master -> worker: the frame's maps (hmcpso_dist.run_messages)
+    STAGE = "stage"  # master -> worker: a stage plan and the sub-swarms to run (hmcpso_dist.run_messages)
+    STEP = "step"  # master -> worker: go, iteration t (only ``hmcpso bench barrier`` sends it)
     REPORT = "report"  # worker -> master: full sub-swarm state after iteration t
     HEARTBEAT = "heartbeat"  # both ways
     BYE = "bye"  # both ways: leaving, with a reason
@@ -749,34 +754,15 @@ def reject(reason: str, versions: Sequence[int] = SUPPORTED_VERSIONS) -> Message
     return Message(MessageType.REJECT, meta={"reason": reason, "versions": list(versions)})
 
 
-def frame_msg(run: str, frame: int, maps: Mapping[str, np.ndarray], start_pose: np.ndarray,
-              meta: Mapping[str, Any] | None = None) -> Message:
-    """Master -> worker: one frame's maps (any names, e.g. per camera) and the start pose ``(n_dof,)``."""
-    return Message(MessageType.FRAME, run=run, frame=frame,
-                   arrays=_join(maps, start_pose=start_pose), meta=dict(meta or {}))
-
-
-def stage_msg(run: str, frame: int, stage: int, dims: np.ndarray, start_pose: np.ndarray,
-              arrays: Mapping[str, np.ndarray] | None = None,
-              meta: Mapping[str, Any] | None = None) -> Message:
-    """Master -> worker: a hierarchy stage (ALGORITHM.md §9): its DOF indices ``dims`` (int64),
-    the start pose ``(n_dof,)`` and any further arrays."""
-    return Message(MessageType.STAGE, run=run, frame=frame, stage=stage,
-                   arrays=_join(arrays or {}, dims=np.asarray(dims, dtype=np.int64), start_pose=start_pose),
-                   meta=dict(meta or {}))
-
-
 def step(run: str, frame: int, stage: int, iteration: int, swarm: int | None = None,
          meta: Mapping[str, Any] | None = None) -> Message:
-    """Master -> worker: run iteration ``iteration`` of the stage."""
+    """Master -> worker: run iteration ``iteration`` of the stage.
+
+    The runtime streams its stages and no longer sends it; ``hmcpso bench barrier`` still
+    measures a step/report round trip with it.
+    """
     return Message(MessageType.STEP, run=run, frame=frame, stage=stage, iteration=iteration,
                    swarm=swarm, meta=dict(meta or {}))
-
-
-#: Arrays of a ``report`` besides the sub-swarm state: the sub-swarm's best cost ``(m,)`` and
-#: position ``(m, d)`` after each of the ``m`` iterations ``iteration - m + 1 .. iteration`` the
-#: report covers (a worker may report every few iterations; the master's step reads only these).
-TRAIL_COSTS, TRAIL_POSITIONS = "trail_costs", "trail_positions"
 
 
 def report(run: str, frame: int, stage: int, iteration: int, swarm: int, state: Mapping[str, np.ndarray],
@@ -796,10 +782,3 @@ def heartbeat(meta: Mapping[str, Any] | None = None) -> Message:
 def bye(reason: str = "") -> Message:
     """Either way: leaving, and why."""
     return Message(MessageType.BYE, meta={"reason": reason})
-
-
-def _join(arrays: Mapping[str, Any], **named: Any) -> dict[str, Any]:
-    clash = [n for n in named if n in arrays]
-    if clash:
-        raise ValueError(f"array names {clash} are reserved in this message")
-    return {**arrays, **named}

@@ -1,26 +1,20 @@
-"""The barrier of one stage as pure bookkeeping: which reports are in, what may run next.
+"""The barrier of one stage as pure bookkeeping: which reports are in, what the master may compute.
 
 Within a stage a sub-swarm's iteration ``t + 1`` reads only its own state
 (eq 1-2), and the master's iteration ``t`` reads the sub-swarms' states after
-``t`` (eq 3-5, p^S_g). So as soon as every sub-swarm has reported ``t`` the
-master *releases* ``t + 1`` (sends ``step t+1``) and only then computes its own
-iteration ``t``, while the workers compute ``t + 1`` (DESIGN.md, "Data flow").
-:class:`StageBarrier` keeps the counters that say when each of those may
-happen; :mod:`master.runner` does the sending and the computing.
+``t`` (eq 3-5, p^S_g). So every iteration of the sub-swarms is released with
+the ``stage`` message itself: a worker runs its sub-swarms' iterations back to
+back and reports every few of them (:mod:`master.runner`), with no message
+from the master in between. The master takes each sub-swarm's reports in
+order, computes its own iteration ``t`` once every sub-swarm has reported
+``t``, and keeps the latest reported state of each for a take-over.
+:class:`StageBarrier` keeps the counters that say what has arrived and when
+the master's next iteration may run; :mod:`master.runner` does the sending
+and the computing.
 
-Iteration 0 is the initialisation: it is released by the ``stage`` message
-itself and the master's own iteration 0 needs nothing from the sub-swarms.
-
-Streaming (``streaming=True``, what :mod:`master.runner` uses): since a
-sub-swarm's iterations within a stage need nothing from the master, every
-iteration is released with the ``stage`` message itself; a worker runs its
-iterations back to back and streams one ``report`` per iteration, and no
-``step`` message is needed. The master still takes every report in order, per
-sub-swarm, computes its own iteration ``t`` once all reports of ``t`` are in,
-and keeps the latest reported state of each sub-swarm for a take-over. This
-departs from the DESIGN's step/report lock-step on the wire (fewer messages
-and no idle round trip per iteration), not from its results: the poses are
-the same bit for bit.
+Iteration 0 is the initialisation: the master's own iteration 0 needs
+nothing from the sub-swarms. The poses are those of the step-by-step
+exchange of the DESIGN, bit for bit; only the messages are fewer.
 """
 
 from __future__ import annotations
@@ -37,28 +31,26 @@ class StageBarrier:
         Iterations of the stage, the initialisation (0) included.
     has_master : bool
         Whether the master swarm runs too (False for PSO/HPSO plans).
-    streaming : bool
-        Release every iteration at once (see the module docstring).
 
     Attributes
     ----------
     reported : list of int
         Per sub-swarm, the last iteration whose state the master holds (-1: none yet).
     released : int
-        The highest iteration the sub-swarms were told to run.
+        The highest iteration the sub-swarms were told to run: the stage's last
+        (the ``stage`` message releases them all).
     master_done : int
         The master swarm's last computed iteration (-1: none yet).
     """
 
-    def __init__(self, n_subswarms: int, iterations: int, has_master: bool, streaming: bool = False):
+    def __init__(self, n_subswarms: int, iterations: int, has_master: bool):
         if n_subswarms < 1 or iterations < 1:
             raise ValueError("a barrier needs at least one sub-swarm and one iteration")
         self.n_subswarms = n_subswarms
         self.iterations = iterations
         self.has_master = has_master
         self.reported = [-1] * n_subswarms
-        self.released = iterations - 1 if streaming else 0
-        self.streaming = streaming
+        self.released = iterations - 1
         self.master_done = -1 if has_master else iterations - 1
 
     def expects(self, swarm: int, iteration: int, last: int | None = None) -> bool:
@@ -80,17 +72,6 @@ class StageBarrier:
     def complete(self, iteration: int) -> bool:
         """Every sub-swarm has reported ``iteration``."""
         return min(self.reported) >= iteration
-
-    def can_release(self) -> bool:
-        """The sub-swarms may be sent ``step released + 1``."""
-        return self.released < self.iterations - 1 and self.complete(self.released)
-
-    def release(self) -> int:
-        """Mark the next iteration released; returns it."""
-        if not self.can_release():
-            raise ValueError(f"iteration {self.released + 1} cannot be released yet")
-        self.released += 1
-        return self.released
 
     def master_due(self) -> int | None:
         """The master's next iteration when it can be computed now, else None.

@@ -1,8 +1,20 @@
 """What the master checks of a well-formed report before it believes it: pure decisions, no socket.
 
 The protocol's validation (:func:`hmcpso_dist.protocol.validate`) checks a
-report's shape: dtypes, shapes, finite positions, the ids. A report can pass all
-of that and still lie. The rules here catch the lies that are cheap to catch:
+report's shape: dtypes, shapes, finite positions, the ids.
+:func:`report_rejection` then checks it against the stage, and says why it is
+refused, by kind:
+
+* ``sender``: the sender does not own the sub-swarm it reports;
+* ``schema``: a trail whose costs and positions differ in length, an
+  evaluation count that is not the trail's iterations times the particles,
+  NaN or -inf costs, a trail that does not end at the state's best;
+* ``stale``: not the next iterations of that sub-swarm (a repeat, a gap,
+  past the stage);
+* ``fault``: a well-formed report that lies (:func:`report_fault`).
+
+The runner drops the first three (counted by kind) and acts on a fault. The
+rules that catch the lies that are cheap to catch:
 
 * every position (the particles', the personal bests', the trail's) lies
   within the stage's bounds, and every velocity within ``+-vmax``: an honest
@@ -21,16 +33,70 @@ worker loses its sub-swarms and the stage starts again without it).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
 from hmcpso_dist.fitness import WORST_COST
-from hmcpso_dist.protocol import TRAIL_COSTS, TRAIL_POSITIONS
+from hmcpso_dist.protocol import Message
+from hmcpso_dist.run_messages import TRAIL_COSTS, TRAIL_POSITIONS
 from hmcpso_dist.swarm import Bounds
 
 #: The costs a fitness can give (lower is better): [0, 2] for a scored pose, WORST_COST for the rest.
 COST_RANGE = (0.0, float(WORST_COST))
+
+
+#: Kinds of :func:`report_rejection`: the runner drops a report of the first three, and declares
+#: its sender faulty for the last.
+REJECTION_KINDS = ("sender", "schema", "stale", "fault")
+
+
+def report_rejection(plan, message: Message, sender: bytes, owners: Mapping[int, bytes | None],
+                     reported: Sequence[int]) -> tuple[str, str] | None:
+    """Why a validated ``report`` is refused in the running stage, or None when it is taken.
+
+    Parameters
+    ----------
+    plan : StagePlan
+        The running stage: ``n_subswarms``, ``iterations``, ``subswarm_particles``, ``bounds``.
+    message : Message
+        The report, validated against :func:`hmcpso_dist.run_messages.report_spec` (state
+        ``(n, d)`` / ``(n,)``, trail costs ``(m,)`` and positions ``(m', d)``).
+    sender : bytes
+        The identity of the worker that sent it.
+    owners : mapping of int -> bytes or None
+        Sub-swarm -> its owner this frame (None: the master).
+    reported : sequence of int
+        Per sub-swarm, the last iteration the master holds (-1: none; ``StageBarrier.reported``).
+
+    Returns
+    -------
+    (str, str) or None
+        ``(kind, detail)``: a kind of :data:`REJECTION_KINDS` and a one-line reason.
+    """
+    s, t = message.swarm, message.iteration
+    if s is None or not 0 <= s < plan.n_subswarms or owners.get(s) != sender:
+        return "sender", f"report of sub-swarm {s}, which it does not own"
+    trail_costs, trail_positions = message.arrays[TRAIL_COSTS], message.arrays[TRAIL_POSITIONS]
+    covered = trail_costs.shape[0]
+    if covered < 1 or trail_positions.shape[0] != covered:
+        return "schema", f"report with a trail of {covered} costs and {trail_positions.shape[0]} positions"
+    first, last = t - covered + 1, plan.iterations - 1
+    if first != reported[s] + 1 or t > last:
+        return "stale", f"report of sub-swarm {s} iterations {first}..{t}, expected {reported[s] + 1}..{last}"
+    if message.meta["n_evals"] != covered * plan.subswarm_particles:
+        return "schema", (f"report with n_evals {message.meta['n_evals']}, "
+                          f"expected {covered * plan.subswarm_particles}")
+    costs = message.arrays["pbest_costs"]
+    # one reduction each: a NaN (min is NaN) or a -inf fails it
+    if not costs.min() > -np.inf or not trail_costs.min() > -np.inf:
+        return "schema", "report with NaN or -inf costs"
+    if trail_costs[-1] != costs[int(costs.argmin())]:
+        return "schema", "report whose trail does not end at its state's best"
+    fault = report_fault(plan.bounds, message.arrays)
+    if fault is not None:
+        return "fault", f"report of sub-swarm {s} iteration {t}: {fault}"
+    return None
 
 
 def report_fault(bounds: Bounds, arrays: Mapping[str, np.ndarray], cost_range: tuple[float, float] = COST_RANGE

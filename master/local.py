@@ -18,9 +18,8 @@ import time
 
 log = logging.getLogger("hmcpso.master")
 
-#: Variables a local worker must not inherit from the master's environment (test hooks, other roles).
-_NOT_INHERITED = ("HMCPSO_TEST_DIE_AT", "HMCPSO_NAME", "HMCPSO_MASTER", "HMCPSO_PROTOCOL_VERSION",
-                  "HMCPSO_KEY_NAME")
+#: Variables a local worker must not inherit from the master's environment (another role's settings).
+_NOT_INHERITED = ("HMCPSO_NAME", "HMCPSO_MASTER", "HMCPSO_KEY_NAME")
 
 
 class LocalWorkers:

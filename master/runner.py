@@ -68,8 +68,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hmcpso_dist import protocol
-from hmcpso_dist.protocol import TRAIL_COSTS, TRAIL_POSITIONS, ArraySpec, Expectations, Message, MessageType
+from hmcpso_dist import protocol, run_messages
+from hmcpso_dist.protocol import Expectations, Message
+from hmcpso_dist.run_messages import TRAIL_COSTS, TRAIL_POSITIONS
 from hmcpso_dist.swarm import STATE_FIELDS, SwarmState, best_of_states, evaluate, sanitize_costs
 from hmcpso_dist.trackers.stages import (
     StageOutcome,
@@ -81,7 +82,7 @@ from hmcpso_dist.trackers.stages import (
     stage_fitness,
 )
 from master.barrier import StageBarrier
-from master.checks import report_fault, same_cost
+from master.checks import report_rejection, same_cost
 from master.failures import BoundedList
 from master.pool import BASE_SPECS, POLL_MS, WorkerPool
 from master.registry import WorkerInfo, assign_frame, takeover_owner
@@ -92,7 +93,6 @@ DEFAULT_REPORT_EVERY = 5
 
 log = logging.getLogger("hmcpso.master")
 
-RESUME_PREFIX = "resume_"
 FRAME_FAILURES_KEPT = 10  # failures kept in one frame's record (the rest are counted)
 #: A worker sent frames it has not answered (nothing from it since) this many times is lost:
 #: a peer that never reads would otherwise hold every frame's maps in its send queue.
@@ -102,13 +102,6 @@ UNANSWERED_FRAMES = 3
 def subswarm_count(config) -> int:
     """Sub-swarms of a run: ``config.subswarms`` for H-MCPSO and MCPSO, one for PSO and HPSO."""
     return config.subswarms if config.algorithm in ("hmcpso", "mcpso") else 1
-
-
-def cameras_meta(cameras) -> list[dict]:
-    """Cameras as plain values for the ``welcome`` (float64 values travel exactly in msgpack)."""
-    return [{"name": c.name, "size": [int(c.size[0]), int(c.size[1])], "K": np.asarray(c.K).ravel().tolist(),
-             "dist": np.asarray(c.dist).ravel().tolist(), "R": np.asarray(c.R).ravel().tolist(),
-             "t": np.asarray(c.t).ravel().tolist()} for c in cameras]
 
 
 class _Reported:
@@ -243,7 +236,7 @@ class DistributedRunner:
             "tracker": config.to_dict(),
             "model": model_name,
             "body": type(body).from_model(body.model(model_name)).to_dict(),
-            "cameras": cameras_meta(cameras),
+            "cameras": run_messages.encode_cameras(cameras),
             "heartbeat_timeout": server.heartbeat_timeout,
         }
         self.pool = WorkerPool(server, self.run_id, welcome_config, self._report, self._on_lost)
@@ -293,8 +286,7 @@ class DistributedRunner:
             else:
                 info.unanswered_frames = 0
             info.frame_sent_at = now
-            frames = protocol.encode(Message(MessageType.FRAME, run=self.run_id, frame=frame, arrays=dict(arrays),
-                                             meta={"maps": description}))
+            frames = protocol.encode(run_messages.frame_message(self.run_id, frame, description, arrays))
             if self.server.send(info.identity, frames, copy=False):  # zero-copy: the maps' own buffers
                 info.ready_frame = frame
             else:
@@ -340,9 +332,6 @@ class DistributedRunner:
         stall_check = time.monotonic()
         while not barrier.done and not stage.restart:
             worked = False
-            if barrier.can_release():
-                self._release(stage, barrier.release())
-                worked = True
             due = barrier.master_due()
             if due is not None:
                 self._master_iteration(stage, due)
@@ -508,69 +497,41 @@ class DistributedRunner:
     # ------------------------------------------------------------------ the stage
 
     def _start(self, plan: StagePlan) -> _Stage:
-        n, d = plan.subswarm_particles, plan.dimensions
-        shapes = SwarmState.shapes(n, d)
-        specs = dict(BASE_SPECS)
-        arrays_spec = {name: ArraySpec("<f8", shapes[name], finite=name != "pbest_costs") for name in STATE_FIELDS}
-        arrays_spec[TRAIL_COSTS] = ArraySpec("<f8", (None,))
-        arrays_spec[TRAIL_POSITIONS] = ArraySpec("<f8", (None, d), finite=True)
-        specs["report"] = {
-            "arrays": arrays_spec,
-            "match": ("run", "frame", "stage"),
-            "meta": {"best_cost": float, "n_evals": int},
-        }
+        specs = {**BASE_SPECS, "report": run_messages.report_spec(plan.subswarm_particles, plan.dimensions)}
         expectations = Expectations(specs, ids={"run": self.run_id, "frame": plan.frame, "stage": plan.stage})
-        barrier = StageBarrier(plan.n_subswarms, plan.iterations, plan.has_master, streaming=True)
+        barrier = StageBarrier(plan.n_subswarms, plan.iterations, plan.has_master)
         fitness = stage_fitness(plan, self._timed_fitness)
         stage = _Stage(plan, barrier, expectations, fitness, [None] * plan.n_subswarms)
         self.stage = stage
-        meta, arrays = plan.pack()
         by_owner: dict[bytes, list[int]] = {}
         for s in range(plan.n_subswarms):
             owner = self.owners.get(s)
             if owner is not None:
                 by_owner.setdefault(owner, []).append(s)
         failed = []
-        every = min(self.report_every, plan.iterations)  # a worker refuses more than the stage has
         for owner, swarms in by_owner.items():
-            message = Message(MessageType.STAGE, run=self.run_id, frame=plan.frame, stage=plan.stage,
-                              arrays=dict(arrays), meta={"plan": meta, "swarms": swarms, "resume_iteration": -1,
-                                                         "stream": True, "report_every": every})
+            message = run_messages.stage_message(self.run_id, plan, swarms, self._report_every(plan))
             if not self.server.send(owner, message):
                 failed.append(owner)
         for owner in failed:
             self._lose(owner, "could not be sent the stage")
         return stage
 
+    def _report_every(self, plan: StagePlan) -> int:
+        return min(self.report_every, plan.iterations)  # a worker refuses more than the stage has
+
     def _resume_on(self, swarm: int, owner: bytes | None) -> None:
-        """Continue ``swarm`` of the running stage on ``owner`` from its last reported state."""
+        """Continue ``swarm`` of the running stage on ``owner`` from its last reported state: one
+        ``stage`` message, after which the new owner streams on (from 0 when none was reported)."""
         stage = self.stage
         if owner is None:
             return  # _run_local catches it up
         reported = stage.barrier.reported[swarm]
-        meta, arrays = stage.plan.pack()
-        arrays = dict(arrays)
-        if reported >= 0:
-            arrays.update({RESUME_PREFIX + k: stage.states[swarm].arrays[k] for k in STATE_FIELDS})
-        message = Message(MessageType.STAGE, run=self.run_id, frame=stage.plan.frame, stage=stage.plan.stage,
-                          arrays=arrays, meta={"plan": meta, "swarms": [swarm], "resume_iteration": reported,
-                                               "stream": stage.barrier.streaming,
-                                               "report_every": min(self.report_every, stage.plan.iterations)})
-        ok = self.server.send(owner, message)
-        if ok and stage.barrier.released > reported >= 0:
-            ok = self.server.send(owner, protocol.step(self.run_id, stage.plan.frame, stage.plan.stage,
-                                                       stage.barrier.released, swarm=swarm))
-        if not ok:
+        state = stage.states[swarm].arrays if reported >= 0 else None
+        message = run_messages.stage_message(self.run_id, stage.plan, [swarm], self._report_every(stage.plan),
+                                             resume=(reported, state))
+        if not self.server.send(owner, message):
             self._lose(owner, "could not be sent a sub-swarm to continue")
-
-    def _release(self, stage: _Stage, t: int) -> None:
-        """Send ``step t`` to every worker that owns a sub-swarm (encoded once)."""
-        plan = stage.plan
-        frames = protocol.encode(protocol.step(self.run_id, plan.frame, plan.stage, t))
-        owners = {self.owners[s] for s in range(plan.n_subswarms) if self.owners.get(s) is not None}
-        failed = [o for o in owners if not self.server.send(o, frames)]
-        for owner in failed:
-            self._lose(owner, "could not be sent a step")
 
     def _report(self, info: WorkerInfo, message: Message, now: float) -> None:
         stage = self.stage
@@ -581,38 +542,19 @@ class DistributedRunner:
             return
         if not self.server.accepts(message, stage.expectations, identity):
             return
-        s, t = message.swarm, message.iteration
         plan = stage.plan
-        if s is None or not 0 <= s < plan.n_subswarms or self.owners.get(s) != identity:
-            self.server.drop("sender", identity, f"report of sub-swarm {s}, which it does not own")
+        rejection = report_rejection(plan, message, identity, self.owners, stage.barrier.reported)
+        if rejection is not None:
+            kind, detail = rejection
+            if kind == "fault":
+                self._fault(identity, detail)
+            else:
+                self.server.drop(kind, identity, detail)
             return
+        s, t = message.swarm, message.iteration
         trail_costs, trail_positions = message.arrays[TRAIL_COSTS], message.arrays[TRAIL_POSITIONS]
         covered = trail_costs.shape[0]
-        if covered < 1 or trail_positions.shape[0] != covered:
-            self.server.drop("schema", identity, f"report with a trail of {covered} costs and "
-                                                 f"{trail_positions.shape[0]} positions")
-            return
         first = t - covered + 1
-        if not stage.barrier.expects(s, first, t):
-            self.server.drop("stale", identity, f"report of sub-swarm {s} iterations {first}..{t}, expected "
-                                                f"{stage.barrier.reported[s] + 1}..{stage.barrier.released}")
-            return
-        if message.meta["n_evals"] != covered * plan.subswarm_particles:
-            self.server.drop("schema", identity, f"report with n_evals {message.meta['n_evals']}, "
-                                                 f"expected {covered * plan.subswarm_particles}")
-            return
-        costs = message.arrays["pbest_costs"]
-        # one reduction each: a NaN (min is NaN) or a -inf fails it
-        if not costs.min() > -np.inf or not trail_costs.min() > -np.inf:
-            self.server.drop("schema", identity, "report with NaN or -inf costs")
-            return
-        if trail_costs[-1] != costs[int(costs.argmin())]:
-            self.server.drop("schema", identity, "report whose trail does not end at its state's best")
-            return
-        fault = report_fault(plan.bounds, message.arrays)
-        if fault is not None:
-            self._fault(identity, f"report of sub-swarm {s} iteration {t}: {fault}")
-            return
         self.pool.registry.seen(identity, now)
         eval_s = message.meta.get("eval_s")
         if isinstance(eval_s, float) and 0 <= eval_s < 1e6:

@@ -2,7 +2,7 @@
 
 ``python tests/forging_worker.py MODE --master ENDPOINT --name NAME [hmcpso-worker options]``
 
-It computes its sub-swarms honestly (the real ``Worker``) but reports a forged
+It computes its sub-swarms honestly (the real ``Worker`` and ``SubswarmHost``) but reports a forged
 best: each report's best personal-best cost, and the trail's last cost with it,
 is replaced by
 
@@ -21,11 +21,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import workers.worker as worker_module  # noqa: E402
 from hmcpso_dist.swarm import SwarmState  # noqa: E402
 from workers.cli import main  # noqa: E402
+from workers.host import SubswarmHost  # noqa: E402
 
 MODES = ("negative", "better")
 
 
-class ForgingWorker(worker_module.Worker):
+class ForgingHost(SubswarmHost):
     mode = "better"
 
     def _report(self, swarm, t, state, n, trail=None):
@@ -37,12 +38,16 @@ class ForgingWorker(worker_module.Worker):
         costs[best] = forged
         arrays["pbest_costs"] = costs
         trail[-1] = (forged, trail[-1][1])
-        super()._report(swarm, t, SwarmState.unpack(arrays), n, trail)
+        return super()._report(swarm, t, SwarmState.unpack(arrays), n, trail)
+
+
+class ForgingWorker(worker_module.Worker):
+    host_class = ForgingHost
 
 
 if __name__ == "__main__":
     if len(sys.argv) < 2 or sys.argv[1] not in MODES:
         sys.exit(f"usage: forging_worker.py {{{'|'.join(MODES)}}} --master ENDPOINT ...")
-    ForgingWorker.mode = sys.argv[1]
+    ForgingHost.mode = sys.argv[1]
     worker_module.Worker = ForgingWorker  # what workers.cli builds
     main(sys.argv[2:])

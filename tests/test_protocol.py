@@ -121,7 +121,7 @@ def test_zero_copy_through_a_real_socket_pair():
         a.bind("inproc://protocol-test")
         b.connect("inproc://protocol-test")
         maps = sample("|u1", (4, 65, 49))
-        b.send_multipart(P.encode(P.frame_msg("r1", 7, {"sil": maps}, np.zeros(34))), copy=False)
+        b.send_multipart(P.encode(P.Message("frame", run="r1", frame=7, arrays={"sil": maps})), copy=False)
         assert a.poll(2000)
         frames = a.recv_multipart(copy=False)
         message = P.decode(frames)
@@ -134,16 +134,12 @@ def test_zero_copy_through_a_real_socket_pair():
 
 
 def test_constructors_round_trip():
-    pose = np.linspace(0, 1, 34)
     cases = [
         (P.hello("w1", meta={"software": "0.1.0"}), {}, {"name": "w1", "versions": [1], "software": "0.1.0"}),
         (P.welcome("r1", 2, {"seed": 7, "particles": [20, 10]}), {"run": "r1", "swarm": 2},
          {"config": {"seed": 7, "particles": [20, 10]}}),
         (P.welcome("r1", None, {}), {"run": "r1"}, {"config": {}}),
         (P.reject("version 2 not spoken", (1,)), {}, {"reason": "version 2 not spoken", "versions": [1]}),
-        (P.frame_msg("r1", 4, {"sil_0": np.zeros((5, 6), np.uint8)}, pose), {"run": "r1", "frame": 4}, {}),
-        (P.stage_msg("r1", 4, 3, [0, 1, 2], pose, arrays={"sigma": np.ones(3)}),
-         {"run": "r1", "frame": 4, "stage": 3}, {}),
         (P.step("r1", 4, 3, 29), {"run": "r1", "frame": 4, "stage": 3, "iteration": 29}, {}),
         (a_report(), {"run": "r1", "frame": 3, "stage": 2, "iteration": 17, "swarm": 1},
          {"best_cost": 0.25, "n_evals": 600}),
@@ -156,10 +152,6 @@ def test_constructors_round_trip():
         assert list(back.arrays) == list(message.arrays)
         for name, array in message.arrays.items():
             np.testing.assert_array_equal(back.arrays[name], array)
-    stage = P.decode(P.encode(cases[5][0]))
-    assert stage.arrays["dims"].dtype.str == "<i8" and list(stage.arrays) == ["sigma", "dims", "start_pose"]
-    with pytest.raises(ValueError, match="reserved"):
-        P.frame_msg("r1", 0, {"start_pose": pose}, pose)
 
 
 def test_meta_numpy_scalars_and_tuples_become_plain():
@@ -332,9 +324,8 @@ def test_hostile_messages_are_refused_by_kind(name, frames, kind):
 
 def mutations(rng: np.random.Generator):
     """Endless hostile multiparts derived from valid ones, each as (label, frames)."""
-    valid = [P.encode(a_report(3, 5)), P.encode(P.frame_msg("r1", 2, {"s0": np.ones((4, 6), np.uint8),
-                                                                     "m0": np.zeros((4, 6), bool)},
-                                                               np.zeros(34))),
+    valid = [P.encode(a_report(3, 5)), P.encode(P.Message("frame", run="r1", frame=2, arrays={
+                 "s0": np.ones((4, 6), np.uint8), "m0": np.zeros((4, 6), bool), "start_pose": np.zeros(34)})),
              P.encode(P.hello("w", meta={"cfg": {"a": [1, 2.5, None]}})), P.encode(P.heartbeat())]
     valid = [[bytes(f) for f in frames] for frames in valid]
     bad_values = [None, True, -1, 0, 2, 2**40, 2**64 - 1, -(2**63), 1.5, "", "x" * 300, "|O", ">f8", "<f8",

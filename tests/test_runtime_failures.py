@@ -31,12 +31,13 @@ def reference(capture, tmp_path_factory):
 
 
 def _start(procs, capture, out, n_workers, die_at, *master_args, heartbeat=None):
-    """A master expecting ``n_workers``; the first to join (and so owner of sub-swarm 0) dies at ``die_at``."""
+    """A master expecting ``n_workers``; the first to join (and so owner of sub-swarm 0) dies at ``die_at``
+    (``FRAME:STAGE:ITERATION[:KILL|STOP]``, tests/dying_worker.py)."""
     port = free_port()
     endpoint = f"tcp://127.0.0.1:{port}"
     master = procs.master(capture, out, "--expect-workers", n_workers, "--bind", endpoint, *master_args)
     extra = ("--heartbeat-timeout", heartbeat) if heartbeat else ()
-    doomed = procs.worker(endpoint, "--test-die-at", die_at, *extra, name="doomed")
+    doomed = procs.test_worker("dying_worker.py", die_at, endpoint, *extra, name="doomed")
     master.wait_for(r"worker doomed .* joined")
     others = [procs.worker(endpoint, *extra, name=f"w{i}") for i in range(1, n_workers)]
     return master, endpoint, doomed, others

@@ -1,5 +1,5 @@
-"""The runtime's pure rules, without sockets: liveness, ownership, barrier bookkeeping,
-endpoints, key files, the prefetching frame source."""
+"""The runtime's pure rules, without sockets: liveness, ownership, endpoints, key files, the
+prefetching frame source (the barrier and the report checks: tests/master/)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,6 @@ import pytest
 
 from hmcpso_dist.commands.keys import generate_keys, master_keys, worker_keys
 from hmcpso_dist.errors import HmcpsoError
-from master.barrier import StageBarrier
 from master.prefetch import PrefetchSource
 from master.registry import Registry, assign_frame, takeover_owner
 from master.server import is_loopback, parse_endpoint
@@ -73,68 +72,6 @@ def test_takeover_prefers_a_ready_standby_then_the_least_loaded_ready_worker():
     reg.get(b"a").ready_frame = 3  # joined after frame 4's maps went out
     assert takeover_owner(reg.workers, 4) == b"c"
     assert takeover_owner([], 4) is None
-
-
-# ---------------------------------------------------------------- barrier
-
-
-def test_barrier_releases_next_iteration_before_the_master_computes_this_one():
-    b = StageBarrier(n_subswarms=2, iterations=3, has_master=True)
-    assert b.master_due() == 0 and not b.can_release()  # master init needs nothing
-    b.master_computed(0)
-    assert b.expects(0, 0) and not b.expects(0, 1) and not b.expects(2, 0)
-    b.record(0, 0)
-    assert not b.can_release() and b.master_due() is None
-    b.record(1, 0)
-    assert b.can_release() and b.release() == 1
-    assert b.master_due() is None  # iteration 1 of the master needs the sub-swarms' 1
-    assert b.owes(0) and b.owes(1)
-    b.record(1, 1)
-    with pytest.raises(ValueError):
-        b.record(1, 1)  # a repeated report
-    b.record(0, 1)
-    assert b.can_release() and b.release() == 2 and not b.can_release()
-    assert b.master_due() == 1  # computed while the workers run 2
-    b.master_computed(1)
-    b.record(0, 2)
-    b.record(1, 2)
-    assert not b.done and b.master_due() == 2
-    b.master_computed(2)
-    assert b.done and not b.can_release()
-
-
-def test_streaming_barrier_takes_reports_covering_several_iterations():
-    b = StageBarrier(n_subswarms=2, iterations=8, has_master=True, streaming=True)
-    assert b.released == 7
-    b.master_computed(0)
-    b.record(0, 0)
-    b.record(1, 0)
-    assert b.expects(0, 1, 5) and not b.expects(0, 2, 5) and not b.expects(0, 1, 8) and not b.expects(0, 3, 2)
-    b.record(0, 1, 5)
-    assert b.reported == [5, 0] and b.master_due() is None  # sub-swarm 1 has not reported 1 yet
-    b.record(1, 1, 2)
-    assert b.master_due() == 1
-    b.master_computed(1)
-    assert b.master_due() == 2
-    b.master_computed(2)
-    assert b.master_due() is None
-    with pytest.raises(ValueError):
-        b.record(1, 4, 7)  # 3 skipped
-    b.record(1, 3, 7)
-    b.record(0, 6, 7)
-    for t in range(3, 8):
-        assert b.master_due() == t
-        b.master_computed(t)
-    assert b.done
-
-
-def test_barrier_without_master_is_done_when_the_subswarms_are():
-    b = StageBarrier(1, 2, has_master=False)
-    assert b.master_due() is None
-    b.record(0, 0)
-    b.release()
-    b.record(0, 1)
-    assert b.done
 
 
 # ---------------------------------------------------------------- endpoints and keys

@@ -139,6 +139,14 @@ class Procs:
         self.all.append(proc)
         return proc
 
+    def test_worker(self, program: str, argument, endpoint: str, *args, name: str = "w", environ=None) -> Proc:
+        """``python tests/PROGRAM ARGUMENT --master ENDPOINT --name NAME ARGS``: a worker program of the
+        tests (e.g. ``dying_worker.py``), which runs the real worker with a fault of its own."""
+        proc = Proc([str(REPO / "tests" / program), str(argument), "--master", endpoint, "--name", name,
+                     *map(str, args)], self._log(name), environ)
+        self.all.append(proc)
+        return proc
+
     def close(self) -> None:
         for proc in self.all:
             proc.close()

@@ -35,21 +35,14 @@ from hmcpso_dist.cli_support import common_options, configure_logging, run_main
               help="Seconds without a connection to the master before exiting.")
 @click.option("--heartbeat-timeout", type=click.FloatRange(min=0.05), default=2.0, show_default=True,
               help="Seconds after which a silent connection counts as dropped.")
-@click.option("--test-die-at", default=None, hidden=True, metavar="FRAME:STAGE:ITERATION",
-              help="Test hook: kill this worker (SIGKILL) when that iteration is due.")
-@click.option("--protocol-version", type=int, default=None, hidden=True,
-              help="Test hook: speak only this protocol version.")
 @common_options
-def command(master, name, keys, key_name, master_timeout, heartbeat_timeout, test_die_at, protocol_version,
-            verbose, quiet):
+def command(master, name, keys, key_name, master_timeout, heartbeat_timeout, verbose, quiet):
     """Serve sub-swarms of an hmcpso-master run until it ends."""
     configure_logging(verbose, quiet)
-    from hmcpso_dist import protocol
-    from workers.worker import Worker, parse_die_at
+    from workers.worker import Worker  # looked up when called: a test program may stand a subclass in
 
     worker = Worker(master, name, keys=keys, key_name=key_name, master_timeout=master_timeout,
-                    heartbeat_timeout=heartbeat_timeout, die_at=parse_die_at(test_die_at),
-                    protocol_version=protocol_version or protocol.PROTOCOL_VERSION)
+                    heartbeat_timeout=heartbeat_timeout)
 
     def _stop(signum, _frame):
         worker.leave("interrupted" if signum == signal.SIGINT else "terminated")

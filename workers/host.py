@@ -1,0 +1,195 @@
+"""The sub-swarms a worker hosts: the run's settings, the frame's fitness, the stage's states.
+
+:class:`SubswarmHost` is the worker without its socket. It takes decoded,
+validated messages of the master (:mod:`hmcpso_dist.run_messages`) and returns
+the messages to send back:
+
+* ``welcome``: the run id and configuration (tracker settings, cameras, body),
+  held as :class:`RunSettings`;
+* ``frame``: the frame's maps (views of the received buffers), from which it
+  builds the frame's ``Fitness`` exactly as ``hmcpso track`` does; answered
+  with a heartbeat carrying the set-up time;
+* ``stage``: a ``StagePlan``, the sub-swarms this worker owns and
+  ``report_every``. It runs ``init_state`` (iteration 0) for each and reports,
+  then every iteration of the stage back to back, iteration by iteration over
+  its sub-swarms (a sub-swarm's update reads only its own state within a
+  stage, so nothing is awaited from the master). It reports every
+  ``report_every`` iterations and at the stage's last: the full state after
+  the last iteration covered plus the *trail*, the sub-swarm's best cost
+  ``(m,)`` and position ``(m, d)`` after each of the ``m`` iterations covered,
+  which is all the master's step (eq 3-5) reads of it;
+* a take-over ``stage`` (another worker was lost) names one sub-swarm and the
+  state to continue from at ``resume_iteration``; the host streams on from
+  the next iteration (from 0 when the master held no state of it yet).
+
+:meth:`SubswarmHost.stage` is a generator: each report is yielded as soon as
+it is computed, so the caller sends it while the next iterations run.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Iterator
+
+from hmcpso_dist import protocol, run_messages
+from hmcpso_dist.protocol import Expectations, Message
+from hmcpso_dist.swarm import SwarmState
+from hmcpso_dist.trackers.stages import StagePlan, advance_subswarm, init_state, stage_fitness
+
+log = logging.getLogger("hmcpso.worker")
+
+
+class RunSettings:
+    """What the ``welcome`` said: the run id, tracker settings, body model, cameras.
+
+    Parameters
+    ----------
+    run_id : str
+    config : mapping
+        The welcome's ``config``: ``tracker`` (``TrackerConfig.to_dict``), ``model``
+        (``"34dof"`` / ``"31dof"``), ``body`` (``BodySpec.to_dict``), ``cameras``
+        (:func:`hmcpso_dist.run_messages.encode_cameras`).
+    """
+
+    def __init__(self, run_id: str, config):
+        from hmcpso_dist.body import layout_by_name
+        from hmcpso_dist.bodyshape import BodySpec
+        from hmcpso_dist.trackers.config import TrackerConfig
+
+        self.id = run_id
+        self.tracker = TrackerConfig.from_dict(dict(config["tracker"]))
+        self.seed = self.tracker.seed
+        self.model = BodySpec.from_mapping(config["body"], "welcome body").model(layout_by_name(config["model"]))
+        self.cameras = run_messages.decode_cameras(config["cameras"])
+
+
+class SubswarmHost:
+    """The sub-swarms of one worker, without a socket (see the module docstring).
+
+    Attributes
+    ----------
+    run : RunSettings or None
+        The welcome's settings (None before a welcome).
+    expectations : Expectations
+        What to accept from the master now (run and frame ids follow the messages).
+    frame : int or None
+        The frame whose maps are held.
+    plan : StagePlan or None
+        The current stage.
+    states : dict of int -> (int, SwarmState)
+        Per owned sub-swarm, the last iteration computed and the state after it.
+    eval_s : float
+        Fitness seconds since the last report.
+    """
+
+    def __init__(self):
+        self.run: RunSettings | None = None
+        self.expectations: Expectations = run_messages.worker_expectations(None)
+        self._new_run()
+
+    def _new_run(self) -> None:
+        self.frame: int | None = None
+        self.fitness = None
+        self._new_frame()
+
+    def _new_frame(self) -> None:
+        self.plan: StagePlan | None = None
+        self.stage_key: tuple[int, int] | None = None
+        self.states: dict[int, tuple[int, SwarmState]] = {}
+        self.stage_fitness = None
+        self.eval_s = 0.0
+
+    # ------------------------------------------------------------------ messages
+
+    def welcome(self, message: Message) -> None:
+        """Join the run of a validated ``welcome`` (forgetting any earlier one)."""
+        self.run = RunSettings(message.run, message.meta["config"])
+        self._new_run()
+        self.expectations = run_messages.worker_expectations(message.run)
+        log.info("welcomed into run %s (%d cameras, seed %d)", message.run, len(self.run.cameras), self.run.seed)
+
+    def frame_maps(self, message: Message) -> list[Message]:
+        """Load a validated ``frame``'s maps; returns the heartbeat that says it is ready."""
+        from hmcpso_dist.fitness import Fitness
+
+        started = time.perf_counter()
+        self.fitness = None  # hold one frame's maps at a time
+        self._new_frame()
+        maps = run_messages.frame_maps(message)
+        run = self.run
+        self.fitness = Fitness(run.model, run.cameras, maps, kind=run.tracker.fitness)
+        self.frame = message.frame
+        self.expectations = self.expectations.at(frame=message.frame)
+        return [protocol.heartbeat({"frame": message.frame, "setup_s": time.perf_counter() - started})]
+
+    def stage(self, message: Message) -> Iterator[Message]:
+        """Run a validated ``stage`` to its end, yielding each report as it is due.
+
+        Raises
+        ------
+        ValueError
+            Content inconsistent with the frame held (a stage before the maps, plan ids,
+            sub-swarms, take-over state): nothing has been computed then.
+        """
+        if self.fitness is None:
+            raise ValueError("stage before the frame's maps")
+        key = (message.frame, message.stage)
+        if key != self.stage_key:
+            plan = run_messages.stage_plan(message)
+            self.plan, self.stage_key, self.states = plan, key, {}
+            self.stage_fitness = stage_fitness(plan, self._timed_fitness)
+        plan = self.plan
+        swarms, resume, every = run_messages.stage_swarms(message, plan)
+        if resume != run_messages.NO_RESUME:
+            self.states[swarms[0]] = (resume, run_messages.resume_state(message, plan))
+            log.info("continuing sub-swarm %d of frame %d stage %d from iteration %d", swarms[0], *key, resume)
+        else:
+            for s in swarms:
+                self.eval_s = 0.0
+                state, n = self._initialise(s)
+                self.states[s] = (0, state)
+                yield self._report(s, 0, state, n)
+        yield from self._stream(swarms, every)
+
+    # ------------------------------------------------------------------ the stage's work
+
+    def _stream(self, swarms: list[int], every: int) -> Iterator[Message]:
+        """Run ``swarms`` to the end of the stage, reporting every ``every`` iterations and at the last."""
+        plan = self.plan
+        last = plan.iterations - 1
+        trails: dict[int, list] = {s: [] for s in swarms}
+        self.eval_s = 0.0
+        for t in range(1, plan.iterations):
+            for s in swarms:
+                done, state = self.states[s]
+                if done != t - 1:
+                    continue  # a resumed sub-swarm further along
+                state, n = self._advance(s, t, state)
+                self.states[s] = (t, state)
+                trail = trails[s]
+                trail.append((state.best_cost, state.best_position))
+                if len(trail) == every or t == last:
+                    yield self._report(s, t, state, n * len(trail), trail)
+                    trails[s] = []
+                    self.eval_s = 0.0
+
+    def _initialise(self, swarm: int) -> tuple[SwarmState, int]:
+        """Iteration 0 of ``swarm``: ``(state, evaluations)``."""
+        return init_state(self.plan, swarm, self.run.seed, self.stage_fitness)
+
+    def _advance(self, swarm: int, t: int, state: SwarmState) -> tuple[SwarmState, int]:
+        """Iteration ``t`` (>= 1) of ``swarm`` from its state after ``t - 1``: ``(state, evaluations)``."""
+        return advance_subswarm(self.plan, swarm, t, state, self.run.seed, self.stage_fitness)
+
+    def _report(self, swarm: int, t: int, state: SwarmState, n: int, trail: list | None = None) -> Message:
+        """The report of ``swarm``'s state after ``t`` and the trail of the iterations it covers
+        (default: ``t`` alone); ``n`` evaluations, ``eval_s`` seconds of fitness."""
+        trail = trail or [(state.best_cost, state.best_position)]
+        return run_messages.report_message(self.run.id, self.plan, swarm, t, state, trail, n, self.eval_s)
+
+    def _timed_fitness(self, poses):
+        started = time.perf_counter()
+        costs = self.fitness(poses)
+        self.eval_s += time.perf_counter() - started
+        return costs

@@ -5,56 +5,59 @@
 * ``begin_frame(frame, maps, fitness)`` decides who owns which sub-swarm this
   frame (:func:`master.registry.assign_frame`) and sends every live worker the
   frame's maps once, zero-copy (``FrameMaps.to_buffers()``);
-* ``run(plan)`` runs one stage: a ``stage`` message (``StagePlan.pack()``) to the
-  owners, their iteration-0 reports, then for ``t = 1 ..`` a ``step t`` /
-  ``report t`` barrier. As soon as every sub-swarm has reported ``t`` the master
-  sends ``step t+1`` and only then computes its own iteration ``t``
-  (``advance_master`` with p^S_g of the sub-swarms after ``t``) while the
-  workers compute ``t + 1`` (:mod:`master.barrier`). The outcome is
+* ``run(plan)`` runs one stage: one ``stage`` message (``StagePlan.pack()``) to
+  each owner, naming its sub-swarms, then the owners' reports as they stream
+  in. The master computes its own iteration ``t`` (``advance_master`` with
+  p^S_g of the sub-swarms after ``t``) as soon as every sub-swarm has reported
+  ``t`` (:mod:`master.barrier`), while the workers go on. The outcome is
   ``outcome_of(plan, [sub-swarm states..., master state])``: the numbers are
   those of ``run_stage`` in one process, bit for bit;
 * ``end_frame(frame)`` returns the workers used and the failures seen.
 
+The messages themselves are built and specified in
+:mod:`hmcpso_dist.run_messages`.
+
 Streaming (a departure from the DESIGN's step-by-step barrier on the wire, not
-from its results): the ``stage`` message says ``stream: true`` and releases
-every iteration of the stage at once (:class:`master.barrier.StageBarrier`
-with ``streaming=True``). Within a stage a sub-swarm's update ``t + 1`` uses
-only its own state (eq 1-2), so each worker runs its iterations back to back
-and reports without waiting for a ``step``. A report covers the iterations
-since the worker's last one (``report_every`` of them, default
-:data:`DEFAULT_REPORT_EVERY`; the stage's last iteration always ends one): the
-full state after the last, plus the *trail* of the sub-swarm's best cost and
-position after each iteration covered, which is all the master's eq 3-5 read
-of a sub-swarm. The master takes the reports in order, computes its own
-iteration ``t`` as soon as every sub-swarm's trail reaches ``t``, and keeps
-the latest full state of each for a take-over (which then recomputes at most
-``report_every`` iterations: the same numbers, since an iteration is a pure
-function of its state and ids). Fewer, larger messages: one report every five
-iterations instead of every one cut a frame's reports from 540 to 126 at the
-paper's sizes. No ``step`` message is sent in a stage (only after a
-take-over, for a worker that may not stream).
+from its results): the ``stage`` message releases every iteration of the stage
+at once. Within a stage a sub-swarm's update ``t + 1`` uses only its own state
+(eq 1-2), so each worker runs its iterations back to back and reports without
+waiting for the master. A report covers the iterations since the worker's
+last one (``report_every`` of them, default :data:`DEFAULT_REPORT_EVERY`; the
+stage's last iteration always ends one): the full state after the last, plus
+the *trail* of the sub-swarm's best cost and position after each iteration
+covered, which is all the master's eq 3-5 read of a sub-swarm. The master
+takes the reports in order, computes its own iteration ``t`` as soon as every
+sub-swarm's trail reaches ``t``, and keeps the latest full state of each for a
+take-over (which then recomputes at most ``report_every`` iterations: the same
+numbers, since an iteration is a pure function of its state and ids). Fewer,
+larger messages: one report every five iterations instead of every one cut a
+frame's reports from 540 to 126 at the paper's sizes.
 
 Failures (DESIGN.md): every report carries the full sub-swarm state, and the
 master keeps the latest one. When a worker is lost (its connection closed or
 timed out, or it owes a report and has been silent for ``stall_timeout``), each
 of its sub-swarms continues from its last reported state on a standby, else on
 the least loaded survivor, else in the master itself
-(:func:`master.registry.takeover_owner`); the new owner gets a ``stage``
-message carrying that state and the step it owes. A sub-swarm's iteration is a
-pure function of its state and its ids, so the poses do not change.
+(:func:`master.registry.takeover_owner`); the new owner gets one ``stage``
+message carrying that state and its iteration, and streams on from the next
+one (from 0 when nothing was reported yet). A sub-swarm's iteration is a pure
+function of its state and its ids, so the poses do not change.
 
 Every message from a worker is validated (:func:`hmcpso_dist.protocol.validate`
-against the stage's shapes and ids, then the barrier's own rules: the sender
-owns the swarm, the iteration is the next one); anything else is counted by
-kind (``MasterServer.drops``) and dropped.
+against the stage's shapes and ids), then checked by
+:func:`master.checks.report_rejection`: the sender owns the swarm, the
+iterations are the next ones, the trail and the evaluation count agree with
+the state. Anything else is counted by kind (``MasterServer.drops``) and
+dropped.
 
 A well-formed report can still lie. The master checks its values
-(:func:`master.checks.report_fault`: positions within the stage's bounds,
-costs within the fitness's range) and re-evaluates, with its own fitness, each
-sub-swarm best that becomes p^S_g and every sub-swarm's final best, requiring
-the same cost bit for bit (the run is deterministic). A lie is a *fault*: the
-worker is dropped and the stage starts again from its plan without it (the
-last verified state), so the outcome is the fault-free one.
+(:func:`master.checks.report_fault`, through ``report_rejection``: positions
+within the stage's bounds, costs within the fitness's range) and
+re-evaluates, with its own fitness, each sub-swarm best that becomes p^S_g and
+every sub-swarm's final best, requiring the same cost bit for bit (the run is
+deterministic). A lie is a *fault*: the worker is dropped and the stage
+starts again from its plan without it (the last verified state), so the
+outcome is the fault-free one.
 """
 
 from __future__ import annotations
@@ -152,7 +155,7 @@ class _Stage:
     states: list
     master_state: SwarmState | None = None
     evaluations: int = 0
-    # streaming: the sub-swarms' reports of each iteration the master has yet to compute
+    # the sub-swarms' reports of each iteration the master has yet to compute
     # (``states`` holds only the latest, which may be further along): t -> [per sub-swarm]
     pending: dict = field(default_factory=dict)
     # a worker's report was found false: the stage starts again from its plan without it
@@ -208,7 +211,7 @@ class DistributedRunner:
     stall_timeout : float
         A worker that owes a report and has sent nothing for this long is lost.
     report_every : int
-        Iterations a streaming worker runs between two reports (the last one of
+        Iterations a worker runs between two reports (the last one of
         a stage is always reported). Fewer messages cost the master and the
         workers less; a take-over recomputes at most this many iterations. The
         poses do not depend on it.

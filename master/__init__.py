@@ -3,7 +3,7 @@
 Modules: :mod:`.cli` (the command), :mod:`.server` (ROUTER socket, monitor, CURVE,
 decoding), :mod:`.pool` (joins, losses, rejections, message dispatch),
 :mod:`.registry` (pure liveness and ownership rules), :mod:`.barrier` (pure
-barrier bookkeeping), :mod:`.runner` (the DistributedRunner that ``track()``
+barrier bookkeeping), :mod:`.checks` (pure checks of a report), :mod:`.runner` (the DistributedRunner that ``track()``
 drives), :mod:`.prefetch` (next frame's maps in the background), :mod:`.local`
 (``--local N`` worker processes). It imports :mod:`hmcpso_dist`, never :mod:`workers`.
 """

@@ -83,10 +83,20 @@ class StageBarrier:
             return None
         return t if t == 0 or self.complete(t) else None
 
-    def master_computed(self, iteration: int) -> None:
-        if iteration != self.master_done + 1:
-            raise ValueError(f"master iteration {iteration} out of order (done {self.master_done})")
-        self.master_done = iteration
+    def master_due_through(self) -> int | None:
+        """The last of the master's iterations that can be computed now, from :meth:`master_due`
+        on (0 for the initialisation alone; else every sub-swarm has reported it), or None."""
+        t = self.master_due()
+        if t is None or t == 0:
+            return t
+        return min(min(self.reported), self.iterations - 1)
+
+    def master_computed(self, iteration: int, last: int | None = None) -> None:
+        """The master has computed ``iteration .. last`` (default: ``iteration`` alone)."""
+        last = iteration if last is None else last
+        if iteration != self.master_done + 1 or not iteration <= last < self.iterations:
+            raise ValueError(f"master iterations {iteration}..{last} out of order (done {self.master_done})")
+        self.master_done = last
 
     def owes(self, swarm: int) -> bool:
         """``swarm`` has been released an iteration it has not reported yet."""

@@ -7,9 +7,10 @@
   frame's maps once, zero-copy (``FrameMaps.to_buffers()``);
 * ``run(plan)`` runs one stage: one ``stage`` message (``StagePlan.pack()``) to
   each owner, naming its sub-swarms, then the owners' reports as they stream
-  in. The master computes its own iteration ``t`` (``advance_master`` with
-  p^S_g of the sub-swarms after ``t``) as soon as every sub-swarm has reported
-  ``t`` (:mod:`master.barrier`), while the workers go on. The outcome is
+  in. The master computes its own iterations up to ``t`` (one span,
+  ``advance_master_span``, with p^S_g of the sub-swarms after each) as soon as
+  every sub-swarm has reported ``t`` (:mod:`master.barrier`), while the
+  workers go on. The outcome is
   ``outcome_of(plan, [sub-swarm states..., master state])``: the numbers are
   those of ``run_stage`` in one process, bit for bit;
 * ``end_frame(frame)`` returns the workers used and the failures seen.
@@ -78,8 +79,8 @@ from hmcpso_dist.swarm import STATE_FIELDS, SwarmState, best_of_states, evaluate
 from hmcpso_dist.trackers.stages import (
     StageOutcome,
     StagePlan,
-    advance_master,
-    advance_subswarm,
+    advance_master_span,
+    advance_subswarm_span,
     init_state,
     outcome_of,
     stage_fitness,
@@ -337,7 +338,7 @@ class DistributedRunner:
             worked = False
             due = barrier.master_due()
             if due is not None:
-                self._master_iteration(stage, due)
+                self._master_span(stage, due, barrier.master_due_through())
                 worked = True
             if self._run_local(stage):
                 worked = True
@@ -356,20 +357,33 @@ class DistributedRunner:
 
     def _verify(self, stage: _Stage, swarm: int, cost: float, position: np.ndarray, by: bytes | None) -> bool:
         """Re-evaluate a reported best with the master's fitness; a mismatch is ``by``'s fault."""
-        if by is None:
-            return True  # the master computed it
-        key = (float(cost), position.tobytes())
-        if stage.verified.get(swarm) == key:
+        return self._verify_all(stage, [(swarm, cost, position, by)])
+
+    def _verify_all(self, stage: _Stage, bests) -> bool:
+        """Re-evaluate reported bests ``[(swarm, cost, position, by)]`` in one batch (those not
+        verified already); the first mismatch is its sender's fault, and the answer False."""
+        todo, seen = [], set()
+        for swarm, cost, position, by in bests:
+            if by is None:
+                continue  # the master computed it
+            key = (float(cost), position.tobytes())
+            if stage.verified.get(swarm) == key or (swarm, key) in seen:
+                continue
+            seen.add((swarm, key))
+            todo.append((swarm, key, position, by))
+        if not todo:
             return True
-        self.checks["reevaluated"] += 1
-        recomputed = float(evaluate(stage.fitness, position[None, :])[0])  # as the swarms score (sanitised)
-        if same_cost(cost, recomputed):
-            stage.verified[swarm] = key
-            return True
-        self.checks["mismatches"] += 1
-        self._fault(by, f"reported cost {float(cost)!r} for the best of sub-swarm {swarm}, which costs "
-                        f"{recomputed!r} (re-evaluated by the master)")
-        return False
+        self.checks["reevaluated"] += len(todo)
+        recomputed = evaluate(stage.fitness, np.stack([position for _, _, position, _ in todo]))  # sanitised
+        for (swarm, key, _, by), again in zip(todo, recomputed):
+            if same_cost(key[0], float(again)):
+                stage.verified[swarm] = key
+                continue
+            self.checks["mismatches"] += 1
+            self._fault(by, f"reported cost {key[0]!r} for the best of sub-swarm {swarm}, which costs "
+                            f"{float(again)!r} (re-evaluated by the master)")
+            return False
+        return True
 
     def _verify_final(self, stage: _Stage) -> bool:
         """Re-evaluate every sub-swarm's final best (what the stage's outcome reads); False after a fault."""
@@ -567,44 +581,60 @@ class DistributedRunner:
         stage.barrier.record(s, first, t)
         stage.evaluations += covered * plan.subswarm_particles
 
-    def _master_iteration(self, stage: _Stage, t: int) -> None:
+    def _master_span(self, stage: _Stage, first: int, last: int) -> None:
+        """The master's iterations ``first .. last``: its initialisation, or one span (eq 3-5) from
+        p^S_g after each of them, once the bests that make p^S_g are verified."""
         started = time.perf_counter()
         plan = stage.plan
-        reports = stage.pending.pop(t, None)
-        if t == 0:
+        if first == 0:
             stage.master_state, n = init_state(plan, plan.master_id, self.seed, stage.fitness)
-        else:
-            cost, position = best_of_states(reports)  # the sub-swarms' states after t, not later
-            winner = int(np.argmin(sanitize_costs([r.best_cost for r in reports])))  # = best_of_states's pick
-            if not self._verify(stage, winner, cost, position, reports[winner].by):
-                stage.pending[t] = reports  # not consumed: the stage starts again
-                self.stats.master_s += time.perf_counter() - started
-                return
-            stage.master_state, n = advance_master(plan, t, stage.master_state, cost, position, self.seed,
-                                                   stage.fitness)
-        stage.evaluations += n
-        stage.barrier.master_computed(t)
+            stage.evaluations += n
+            stage.barrier.master_computed(0)
+            self.stats.master_s += time.perf_counter() - started
+            return
+        reports = [stage.pending.pop(t) for t in range(first, last + 1)]  # the sub-swarms' bests after t
+        costs = np.empty(len(reports))
+        positions = np.empty((len(reports), plan.dimensions))
+        winners = []
+        for k, bests in enumerate(reports):
+            costs[k], positions[k] = best_of_states(bests)
+            winner = int(np.argmin(sanitize_costs([b.best_cost for b in bests])))  # = best_of_states's pick
+            winners.append((winner, costs[k], positions[k], bests[winner].by))
+        if not self._verify_all(stage, winners):
+            for t, bests in zip(range(first, last + 1), reports):
+                stage.pending[t] = bests  # not consumed: the stage starts again
+            self.stats.master_s += time.perf_counter() - started
+            return
+        evaluating = time.perf_counter()
+        span = advance_master_span(plan, stage.master_state, first, costs, positions, self.seed, self.fitness)
+        self.stats.eval_s += time.perf_counter() - evaluating  # a span is the fitness, nearly all of it
+        stage.master_state = span.state
+        stage.evaluations += span.evaluations
+        stage.barrier.master_computed(first, last)
         self.stats.master_s += time.perf_counter() - started
 
     def _run_local(self, stage: _Stage) -> bool:
-        """Catch up the sub-swarms the master runs itself (no worker left for them)."""
+        """Catch up the sub-swarms the master runs itself (no worker left for them), one span each."""
         barrier, plan = stage.barrier, stage.plan
         worked = False
         for s in range(plan.n_subswarms):
-            if self.owners.get(s) is not None:
+            if self.owners.get(s) is not None or not barrier.owes(s):
                 continue
-            while barrier.owes(s):
-                started = time.perf_counter()
-                t = barrier.reported[s] + 1
-                if t == 0:
-                    state, n = init_state(plan, s, self.seed, stage.fitness)
-                else:
-                    state, n = advance_subswarm(plan, s, t, stage.states[s].state(), self.seed, stage.fitness)
-                stage.keep(s, _as_reported(state, t))
-                barrier.record(s, t)
+            started = time.perf_counter()
+            if barrier.reported[s] < 0:
+                state, n = init_state(plan, s, self.seed, stage.fitness)
+                stage.keep(s, _as_reported(state, 0))
+                barrier.record(s, 0)
                 stage.evaluations += n
-                self.stats.master_s += time.perf_counter() - started
-                worked = True
+            first, last = barrier.reported[s] + 1, barrier.released
+            if first <= last:
+                span = advance_subswarm_span(plan, s, stage.states[s].state(), first, last, self.seed, self.fitness)
+                stage.keep(s, _as_reported(span.state, last),
+                           [_Best(float(c), p) for c, p in zip(span.best_costs, span.best_positions)])
+                barrier.record(s, first, last)
+                stage.evaluations += span.evaluations
+            self.stats.master_s += time.perf_counter() - started
+            worked = True
         return worked
 
     def _timed_fitness(self, poses: np.ndarray) -> np.ndarray:

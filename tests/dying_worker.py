@@ -3,9 +3,10 @@
 ``python tests/dying_worker.py FRAME:STAGE:ITERATION[:KILL|STOP] --master ENDPOINT [hmcpso-worker options]``
 
 It runs the real ``Worker`` with a host that sends its own process SIGKILL
-(default) or SIGSTOP when that iteration of one of its sub-swarms is due (the
-reports before it have been sent): how the failure tests lose a worker at a
-chosen point of a stage.
+(default) or SIGSTOP when that iteration of one of its sub-swarms is due, that
+is, before the report interval that holds it is computed (the reports before
+it have been sent): how the failure tests lose a worker at a chosen point of a
+stage.
 """
 
 from __future__ import annotations
@@ -39,13 +40,15 @@ class DyingHost(SubswarmHost):
         self._maybe_die(0)
         return super()._initialise(swarm)
 
-    def _advance(self, swarm, t, state):
-        self._maybe_die(t)
-        return super()._advance(swarm, t, state)
+    def _advance_span(self, swarm, first, last, state):
+        self._maybe_die(first, last)  # before the report interval that holds the iteration
+        return super()._advance_span(swarm, first, last, state)
 
-    def _maybe_die(self, iteration: int) -> None:
+    def _maybe_die(self, iteration: int, last: int | None = None) -> None:
         when = type(self).when
-        if when is not None and when[0] == (self.plan.frame, self.plan.stage, iteration):
+        last = iteration if last is None else last
+        if when is not None and when[0][:2] == (self.plan.frame, self.plan.stage) \
+                and iteration <= when[0][2] <= last:
             type(self).when = None  # once (a stopped worker that is continued goes on)
             print(f"dying worker: {signal.Signals(when[1]).name} at frame {self.plan.frame} stage "
                   f"{self.plan.stage} iteration {iteration}", file=sys.stderr, flush=True)

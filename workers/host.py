@@ -11,9 +11,9 @@ the messages to send back:
   with a heartbeat carrying the set-up time;
 * ``stage``: a ``StagePlan``, the sub-swarms this worker owns and
   ``report_every``. It runs ``init_state`` (iteration 0) for each and reports,
-  then every iteration of the stage back to back, iteration by iteration over
-  its sub-swarms (a sub-swarm's update reads only its own state within a
-  stage, so nothing is awaited from the master). It reports every
+  then every iteration of the stage back to back, one report interval of one
+  sub-swarm at a time (a *span*: one compiled loop; a sub-swarm's update reads
+  only its own state within a stage, so nothing is awaited from the master). It reports every
   ``report_every`` iterations and at the stage's last: the full state after
   the last iteration covered plus the *trail*, the sub-swarm's best cost
   ``(m,)`` and position ``(m, d)`` after each of the ``m`` iterations covered,
@@ -35,7 +35,7 @@ from collections.abc import Iterator
 from hmcpso_dist import protocol, run_messages
 from hmcpso_dist.protocol import Expectations, Message
 from hmcpso_dist.swarm import SwarmState
-from hmcpso_dist.trackers.stages import StagePlan, advance_subswarm, init_state, stage_fitness
+from hmcpso_dist.trackers.stages import Span, StagePlan, advance_subswarm_span, init_state, stage_fitness
 
 log = logging.getLogger("hmcpso.worker")
 
@@ -155,32 +155,37 @@ class SubswarmHost:
     # ------------------------------------------------------------------ the stage's work
 
     def _stream(self, swarms: list[int], every: int) -> Iterator[Message]:
-        """Run ``swarms`` to the end of the stage, reporting every ``every`` iterations and at the last."""
-        plan = self.plan
-        last = plan.iterations - 1
-        trails: dict[int, list] = {s: [] for s in swarms}
-        self.eval_s = 0.0
-        for t in range(1, plan.iterations):
+        """Run ``swarms`` to the end of the stage, reporting every ``every`` iterations and at the last.
+
+        Each report interval of a sub-swarm is one span (``advance_subswarm_span``:
+        one compiled loop over the compiled fitness); the sub-swarms take turns
+        by interval, so the master hears of each of them at the same pace.
+        """
+        last = self.plan.iterations - 1
+        while True:
+            moved = False
             for s in swarms:
                 done, state = self.states[s]
-                if done != t - 1:
-                    continue  # a resumed sub-swarm further along
-                state, n = self._advance(s, t, state)
-                self.states[s] = (t, state)
-                trail = trails[s]
-                trail.append((state.best_cost, state.best_position))
-                if len(trail) == every or t == last:
-                    yield self._report(s, t, state, n * len(trail), trail)
-                    trails[s] = []
-                    self.eval_s = 0.0
+                if done >= last:
+                    continue
+                end = min(done + every, last)
+                started = time.perf_counter()
+                span = self._advance_span(s, done + 1, end, state)
+                self.eval_s = time.perf_counter() - started  # the span is the fitness, nearly all of it
+                self.states[s] = (end, span.state)
+                yield self._report(s, end, span.state, span.evaluations,
+                                   list(zip(span.best_costs, span.best_positions)))
+                moved = True
+            if not moved:
+                return
 
     def _initialise(self, swarm: int) -> tuple[SwarmState, int]:
         """Iteration 0 of ``swarm``: ``(state, evaluations)``."""
         return init_state(self.plan, swarm, self.run.seed, self.stage_fitness)
 
-    def _advance(self, swarm: int, t: int, state: SwarmState) -> tuple[SwarmState, int]:
-        """Iteration ``t`` (>= 1) of ``swarm`` from its state after ``t - 1``: ``(state, evaluations)``."""
-        return advance_subswarm(self.plan, swarm, t, state, self.run.seed, self.stage_fitness)
+    def _advance_span(self, swarm: int, first: int, last: int, state: SwarmState) -> Span:
+        """Iterations ``first .. last`` of ``swarm`` from its state after ``first - 1``."""
+        return advance_subswarm_span(self.plan, swarm, state, first, last, self.run.seed, self.fitness)
 
     def _report(self, swarm: int, t: int, state: SwarmState, n: int, trail: list | None = None) -> Message:
         """The report of ``swarm``'s state after ``t`` and the trail of the iterations it covers

@@ -68,3 +68,25 @@ def test_a_barrier_needs_a_swarm_and_an_iteration():
         StageBarrier(0, 3, has_master=True)
     with pytest.raises(ValueError):
         StageBarrier(2, 0, has_master=True)
+
+
+def test_the_master_computes_what_every_subswarm_has_reported_as_one_span():
+    b = StageBarrier(n_subswarms=3, iterations=10, has_master=True)
+    assert (b.master_due(), b.master_due_through()) == (0, 0)  # the initialisation alone
+    b.master_computed(0)
+    assert b.master_due_through() is None
+    for s, last in enumerate((6, 3, 9)):
+        b.record(s, 0, last)
+    assert (b.master_due(), b.master_due_through()) == (1, 3)  # sub-swarm 1 has reached 3 only
+    b.master_computed(1, 3)
+    assert b.master_due() is None
+    with pytest.raises(ValueError):
+        b.master_computed(4, 10)  # past the stage
+    with pytest.raises(ValueError):
+        b.master_computed(5, 6)  # 4 skipped
+    b.record(1, 4, 9)
+    assert (b.master_due(), b.master_due_through()) == (4, 6)
+    b.record(0, 7, 9)
+    assert b.master_due_through() == 9
+    b.master_computed(4, 9)
+    assert b.done

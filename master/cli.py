@@ -31,11 +31,29 @@ DEFAULT_BIND = "tcp://127.0.0.1:5750"  # = master.server.DEFAULT_BIND (not impor
 PSO_FAMILY = ("hmcpso", "mcpso", "pso", "hpso")
 
 
+class LocalWorkersType(click.ParamType):
+    """``--local``: a worker count >= 1, or ``auto``."""
+
+    name = "N|auto"
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, int) or str(value).strip().lower() == "auto":
+            return value if isinstance(value, int) else "auto"
+        try:
+            count = int(value)
+        except ValueError:
+            self.fail(f"{value!r} is neither a worker count nor 'auto'", param, ctx)
+        if count < 1:
+            self.fail(f"{count} workers: at least 1", param, ctx)
+        return count
+
+
 @click.command("hmcpso-master", context_settings={"help_option_names": ["-h", "--help"]})
 @click.argument("capture_path", metavar="CAPTURE", type=click.Path(file_okay=False), envvar="HMCPSO_CAPTURE")
 @click.option("--out", required=True, type=click.Path(file_okay=False), help="Result folder to write.")
-@click.option("--local", "local", type=click.IntRange(min=1), default=None, metavar="N",
-              help="Start N workers on this machine (and stop them at the end).")
+@click.option("--local", "local", type=LocalWorkersType(), default=None, is_flag=False, flag_value="auto",
+              metavar="N|auto", help="Start N workers on this machine (and stop them at the end); auto, or "
+                                     "--local alone: as many as suit this machine's cores (master.local).")
 @click.option("--expect-workers", type=click.IntRange(min=1), default=None, metavar="N",
               help="Wait for N workers to join before the first frame.")
 @click.option("--bind", default=DEFAULT_BIND, show_default=True, metavar="tcp://ADDR:PORT",
@@ -79,9 +97,9 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
     from hmcpso_dist.commands.track import say
     from hmcpso_dist.trackers.loop import FrameSource, ProgressLine, track
     from hmcpso_dist.trackers.shape_fit import ShapeFitSettings, resolve_body
-    from master.local import LocalWorkers
+    from master.local import LocalWorkers, auto_workers, available_cores
     from master.prefetch import ProcessFrameSource
-    from master.runner import DEFAULT_REPORT_EVERY, DistributedRunner
+    from master.runner import DEFAULT_REPORT_EVERY, DistributedRunner, subswarm_count
     from master.server import MasterServer
     from hmcpso_dist.results import ResultFolder
 
@@ -92,7 +110,13 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
         body, calibration, start_pose = resolve_body(
             capture, config, out, body_path=body_path, calibrate=calibrate, frames=frames, resume=resume,
             progress=say, settings=ShapeFitSettings(window=calibration_frames))
-        keys = stack.enter_context(run_keys(keys, local and not insecure))  # after every check of the input
+        # With the run's own keys only the workers started here can join: their reports are checked,
+        # but not re-evaluated (master.runner, "A well-formed report can still lie").
+        own_workers_only = keys is None and local is not None and not insecure
+        if local == "auto":
+            local = auto_workers(subswarm_count(config), available_cores())
+            log.info("--local auto: %d workers for %d cores", local, available_cores())
+        keys = stack.enter_context(run_keys(keys, own_workers_only))  # after every check of the input
         server = MasterServer(bind, keys=keys, insecure=insecure, heartbeat_timeout=heartbeat_timeout)
         workers = runner = source = progress = None
         info = {"command": sys.argv, "calibration": calibration, "markers": marker_set, "trc_style": trc_style}
@@ -100,7 +124,8 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
             runner = DistributedRunner(server, config, capture.cameras, capture.model_name, body,
                                        expect_workers=local or expect_workers, join_timeout=join_timeout,
                                        stall_timeout=stall_timeout, info=info,
-                                       report_every=report_every or DEFAULT_REPORT_EVERY)
+                                       report_every=report_every or DEFAULT_REPORT_EVERY,
+                                       reevaluate=not own_workers_only)
             if local:
                 workers = LocalWorkers(local, server.endpoint, keys=keys, heartbeat_timeout=heartbeat_timeout,
                                        master_timeout=max(3.0, 2 * heartbeat_timeout), quiet=verbose == 0)

@@ -22,6 +22,28 @@ log = logging.getLogger("hmcpso.master")
 _NOT_INHERITED = ("HMCPSO_NAME", "HMCPSO_MASTER", "HMCPSO_KEY_NAME")
 
 
+def available_cores() -> int:
+    """The cores this process may run on (its affinity mask, else the machine's count)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def auto_workers(n_subswarms: int, cores: int) -> int:
+    """``--local auto``: how many workers suit ``cores`` cores for ``n_subswarms`` sub-swarms.
+
+    One sub-swarm a worker, as long as there are two cores or more: the
+    sub-swarms of a stage are equal work, so equal processes finish together
+    under the kernel's fair share, while a worker holding two sub-swarms would
+    be the slowest at half a core (docs/benchmarks.md measures 2 and 3 workers on
+    2 cores). On one core, one worker: more would only take turns.
+    """
+    if n_subswarms < 1 or cores < 1:
+        raise ValueError("auto_workers needs at least one sub-swarm and one core")
+    return 1 if cores == 1 else n_subswarms
+
+
 class LocalWorkers:
     """Start ``n`` local workers connected to ``endpoint``.
 

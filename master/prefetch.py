@@ -35,6 +35,9 @@ from hmcpso_dist.errors import HmcpsoError
 log = logging.getLogger("hmcpso.master")
 
 _POLL_S = 0.5  # how often a wait for maps checks that the child is still alive
+#: The child's niceness: its frame is needed only when the search of this one ends, so it takes
+#: the cores the swarms leave idle (stage ends, frame ends) before it slows the slowest sub-swarm.
+MAPS_NICENESS = 10
 
 
 def _serve(connection, capture_path: str, body: dict, fitness_kind: str) -> None:
@@ -42,6 +45,9 @@ def _serve(connection, capture_path: str, body: dict, fitness_kind: str) -> None
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the master's to report; it stops us
+    import os
+
+    os.nice(MAPS_NICENESS)
     from hmcpso_dist.body import layout_by_name
     from hmcpso_dist.bodyshape import BodySpec
     from hmcpso_dist.capture import Capture

@@ -58,7 +58,12 @@ re-evaluates, with its own fitness, each sub-swarm best that becomes p^S_g and
 every sub-swarm's final best, requiring the same cost bit for bit (the run is
 deterministic). A lie is a *fault*: the worker is dropped and the stage
 starts again from its plan without it (the last verified state), so the
-outcome is the fault-free one.
+outcome is the fault-free one. The re-evaluation costs the master about one
+evaluation in ten of the frame's (the bests change most iterations), so it is
+left out where no stranger can join: ``hmcpso-master --local`` with the run's
+own CURVE keys, whose allow-list holds only the key of the workers it started
+(``reevaluate=False``; run.json says ``reevaluated_reports``). Every other
+check of a report still runs there.
 """
 
 from __future__ import annotations
@@ -219,14 +224,18 @@ class DistributedRunner:
     info : dict, optional
         Updated in place with :meth:`run_info` after every frame (pass the
         ``run_info`` given to ``track()``, which writes it into run.json at the end).
+    reevaluate : bool
+        Re-evaluate the reported bests the master's swarm and the outcome read
+        (False only when every worker that can join is one this master started).
     """
 
     def __init__(self, server: MasterServer, config, cameras, model_name: str, body, *,
                  expect_workers: int = 0, join_timeout: float = 60.0, stall_timeout: float = 60.0,
-                 report_every: int = DEFAULT_REPORT_EVERY, info: dict | None = None):
+                 report_every: int = DEFAULT_REPORT_EVERY, info: dict | None = None, reevaluate: bool = True):
         if report_every < 1:
             raise ValueError("report_every must be >= 1")
         self.report_every = int(report_every)
+        self.reevaluate = reevaluate
         self.server = server
         self.info = info
         self.config = config
@@ -362,6 +371,8 @@ class DistributedRunner:
     def _verify_all(self, stage: _Stage, bests) -> bool:
         """Re-evaluate reported bests ``[(swarm, cost, position, by)]`` in one batch (those not
         verified already); the first mismatch is its sender's fault, and the answer False."""
+        if not self.reevaluate:
+            return True  # every worker is this master's own (see the module docstring)
         todo, seen = [], set()
         for swarm, cost, position, by in bests:
             if by is None:
@@ -451,6 +462,7 @@ class DistributedRunner:
             "dropped_messages": self.server.drop_summary(),
             "failed_sends": self.server.send_failure_summary(),
             "checks": dict(sorted(self.checks.items())),
+            "reevaluated_reports": self.reevaluate,
             "timing_s": {"barrier_wait": self.stats.wait_s, "master_work": self.stats.master_s,
                          "master_eval": self.stats.eval_s, "worker_eval": self.stats.worker_eval_s},
             # frame 0 (the initialisation, numba compilation) apart; the others as a mean

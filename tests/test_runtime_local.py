@@ -18,6 +18,8 @@ from test_runtime_support import (  # noqa: F401  (procs is a fixture)
     track_in_process,
 )
 
+from master.local import auto_workers, available_cores
+
 
 @pytest.fixture(scope="module")
 def capture(tmp_path_factory):
@@ -36,17 +38,20 @@ def reference(reference_folder):
     return (reference_folder / "poses.csv").read_bytes()
 
 
-def test_local3_equals_in_process_byte_for_byte(capture, reference, reference_folder, procs, tmp_path):
+def test_local_auto_equals_in_process_byte_for_byte(capture, reference, reference_folder, procs, tmp_path):
+    """``--local`` alone: as many workers as suit the cores (three sub-swarms: three from 2 cores on)."""
     out = tmp_path / "out"
-    master = procs.master(capture, out, "--local", 3, "--bind", "tcp://127.0.0.1:0")
+    n = auto_workers(3, available_cores())
+    master = procs.master(capture, out, "--bind", "tcp://127.0.0.1:0", "--local")
     assert master.wait(60) == 0, master.text()
     assert (out / "poses.csv").read_bytes() == reference
     log = master.text()
-    assert len(re.findall(r"worker local-\d \(\S+\) joined", log)) == 3
-    assert re.search(r"frame 3/3 .* fps .*workers 3 alive \(0 standby\)", log)  # the progress line
+    assert len(re.findall(r"worker local-\d \(\S+\) joined", log)) == n
+    assert re.search(rf"frame 3/3 .* fps .*workers {n} alive \(0 standby\)", log)  # the progress line
     info = run_json(out)
-    assert info["distributed"]["workers_joined"] == 3 and info["distributed"]["failures"] == []
-    assert all(set(f["workers"]) == {"local-0", "local-1", "local-2"} for f in journal_records(out))
+    assert info["distributed"]["workers_joined"] == n and info["distributed"]["failures"] == []
+    assert all(set(f["workers"]) == {f"local-{i}" for i in range(n)} for f in journal_records(out))
+    assert info["distributed"]["reevaluated_reports"] is False  # only its own workers could join
     assert info["distributed"]["dropped_messages"] == {}
     assert [f["evaluations"] for f in journal_records(out)] == [f["evaluations"] for f in journal_records(reference_folder)]
     assert info["frames_summary"]["evaluations"] == run_json(reference_folder)["frames_summary"]["evaluations"]

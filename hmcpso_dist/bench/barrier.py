@@ -1,184 +1,251 @@
-"""`hmcpso bench barrier`: the round trip of one barrier, 1 to 4 real worker processes on loopback.
+"""`hmcpso bench barrier`: what a streamed stage costs beyond its slowest worker's compute.
 
-One round is what the master does every iteration of a stage: encode one
-``step`` and send it to each of k workers over a ROUTER, then receive, decode and
-validate k ``report`` messages of a sub-swarm's full state (5 particles by the
-largest H-MCPSO stage's dimensions, the size of a real report). The workers are
-separate processes (this module run as ``python -m hmcpso_dist.bench.barrier
---serve ENDPOINT``) that decode each step and answer with an encoded report,
-exactly the codec work of a real worker, without the fitness evaluation.
+What is timed is the synchronisation path production uses (master/runner.py):
+``DistributedRunner.run(plan)`` sends one ``stage`` message that releases every
+iteration, each worker runs its sub-swarms' iterations back to back and reports
+every ``report_every`` of them, and the master computes its own swarm as the
+trails come in. A stage's wall time runs from that message to the last report
+(and the master's last iteration and check of the final bests).
 
-The wire and the codec are :mod:`hmcpso_dist.protocol`'s; the sockets are set up
-as the runtime's are (ROUTER_MANDATORY, ZMTP heartbeats, poll-then-drain).
+Setup: a small synthetic capture (``synth.make_capture``, 2 frames), frame 0's
+maps and fitness built as ``trackers.loop.FrameSource`` builds them, and the
+six H-MCPSO stage plans of that frame (the schedule driven once in this
+process from the truncated pose: real dimensions and bounds of the 34-DOF
+model). For each worker count ``k`` (1 .. ``--max-workers``) a
+``MasterServer`` on ``tcp://127.0.0.1:0`` and ``k`` real worker processes
+(``master.local.LocalWorkers``) are started, sent the frame, and then each
+round runs every plan, interleaved:
+
+1. distributed: ``runner.run(plan)``, its wall time;
+2. in process: ``run_stage(plan)`` (every swarm, one after the other);
+3. each sub-swarm alone in this process: its ``init_state`` and
+   ``advance_subswarm`` sequence, timed per sub-swarm.
+
+How to read the figures (``_wK``: with ``k`` workers; microseconds per stage):
+
+* ``stage_us_median_wK`` / ``stage_us_p99_wK``: distributed stage wall time;
+* ``stage_inprocess_us_median_wK``: the same plans in one process, measured in
+  the same rounds (so machine load drifts on both sides alike);
+* ``stage_slowest_us_median_wK``: the compute of the slowest process of the
+  stage, the least the stage could take on enough idle cores: the busiest
+  worker (the sum of the sub-swarms it owns; sub-swarm ``s`` goes to worker
+  ``s mod k``, what ``assign_frame`` gives a fresh pool), or the master's own
+  swarm if that is longer. Each sub-swarm's sequence is timed alone in this
+  process (step 3); the master swarm's compute is the in-process stage minus
+  the sub-swarms (same round). Timing the sequences here rather than reading
+  what workers report was chosen because a worker's ``eval_s`` covers the
+  fitness only, not the swarm update, and the runner sums it over workers:
+  the sequence timed alone is exactly a worker's compute, with no message in
+  it and no other process on its core;
+* ``stage_sync_us_median_wK`` / ``..._p99_wK``: the *synchronisation
+  overhead*, per stage ``distributed wall - slowest compute`` of the same
+  round, then the median (p99) of those differences. It holds the messages,
+  the codec, the master's checks (re-evaluated bests), the master's
+  iterations after the last report (up to ``report_every``), and what the
+  processes lose to each other on shared cores;
+* ``stage_cpu_floor_us_median_wK``: the slowest compute, or the whole stage's
+  compute (in process) divided by the usable cores if larger: with more busy
+  processes than cores (the master and three workers on two cores) no split
+  can beat it; ``stage_beyond_floor_us_median_wK`` is the wall beyond it, the
+  synchronisation cost that core contention does not explain;
+* ``stage_master_wait_us_median_wK``, ``stage_master_work_us_median_wK``,
+  ``stage_worker_eval_us_median_wK``: the runner's own split of a stage
+  (``run_info()["timing_s"]`` before and after): the master blocked waiting
+  for reports, the master's own swarm and checks, the workers' fitness
+  seconds summed over workers.
+
+Medians, not means: on a shared machine single stages now and then take
+several times as long.
 """
 
 from __future__ import annotations
 
+import os
 import statistics
-import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import click
 import numpy as np
 
 from hmcpso_dist.bench.report import emit
 
-PARTICLES = 5
-POLL_MS = 50
 
-
-def report_dimensions() -> int:
-    """The largest stage of H-MCPSO's hierarchy: own DOFs plus soft-partition parents (ALGORITHM.md §9)."""
-    from hmcpso_dist.body import LAYOUT_34, hierarchy_stages, soft_parent_dims
-
-    return max(len(own) + len(parents) for own, parents in zip(hierarchy_stages(LAYOUT_34),
-                                                               soft_parent_dims(LAYOUT_34)))
-
-
-def _state_arrays(n: int, d: int) -> dict[str, np.ndarray]:
-    rng = np.random.default_rng(0)
-    return {"positions": rng.random((n, d)), "velocities": rng.random((n, d)),
-            "pbest_positions": rng.random((n, d)), "pbest_costs": rng.random(n)}
-
-
-def serve(endpoint: str, n: int, d: int, raw: bool = False) -> None:
-    """An echo worker: answer every ``step`` with a report-sized ``report``; stop at ``bye``.
-
-    ``raw``: answer with the same report bytes every time, decoding nothing (transport only).
-    """
-    import zmq
-
-    from hmcpso_dist import protocol
-
-    context = zmq.Context()
-    sock = context.socket(zmq.DEALER)
-    sock.setsockopt(zmq.LINGER, 0)
-    sock.setsockopt(zmq.HEARTBEAT_IVL, 500)
-    sock.setsockopt(zmq.HEARTBEAT_TIMEOUT, 1500)
-    sock.connect(endpoint)
-    sock.send_multipart(protocol.encode(protocol.hello("bench")))
-    state = _state_arrays(n, d)
-    expect = protocol.Expectations({"step": {"match": ("run",)}, "bye": {}}, ids={"run": "bench"})
-    canned = [bytes(f) for f in protocol.encode(protocol.report("bench", 0, 0, 1, 0, state, 0.5, n))]
-    while sock.poll(30_000):
-        frames = sock.recv_multipart(copy=False)
-        if raw:
-            if frames[0].bytes == b"bye":
-                break
-            sock.send_multipart(canned)
-            continue
-        message = protocol.validate(protocol.decode(frames), expect)
-        if message.type == "bye":
-            break
-        sock.send_multipart(protocol.encode(protocol.report(
-            "bench", message.frame, message.stage, message.iteration, 0, state, 0.5, n)))
-    sock.close()
-    context.term()
-
-
-def measure(k: int, rounds: int, warmup: int, n: int, d: int, raw: bool = False) -> list[float]:
-    """Round-trip times (s) of ``rounds`` barriers with ``k`` echo workers (``raw``: bytes only, no codec)."""
-    import zmq
-
-    from hmcpso_dist import protocol
-    from hmcpso_dist.protocol import ArraySpec
-
-    context = zmq.Context()
-    router = context.socket(zmq.ROUTER)
-    router.setsockopt(zmq.ROUTER_MANDATORY, 1)
-    router.setsockopt(zmq.LINGER, 0)
-    router.setsockopt(zmq.HEARTBEAT_IVL, 500)
-    router.setsockopt(zmq.HEARTBEAT_TIMEOUT, 1500)
-    router.bind("tcp://127.0.0.1:*")
-    endpoint = router.getsockopt_string(zmq.LAST_ENDPOINT)
-    workers = [subprocess.Popen([sys.executable, "-m", "hmcpso_dist.bench.barrier", "--serve", endpoint,
-                                 str(n), str(d), "raw" if raw else "codec"], stdin=subprocess.DEVNULL) for _ in range(k)]
-    shapes = {"positions": (n, d), "velocities": (n, d), "pbest_positions": (n, d), "pbest_costs": (n,)}
-    expect = protocol.Expectations({
-        "hello": {"meta": {"name": str}},
-        "report": {"arrays": {k_: ArraySpec("<f8", s, finite=k_ != "pbest_costs") for k_, s in shapes.items()},
-                   "match": ("run", "frame", "stage", "iteration"), "meta": {"best_cost": float, "n_evals": int}},
-    }, ids={"run": "bench", "frame": 0, "stage": 0, "iteration": 0})
-    poller = zmq.Poller()
-    poller.register(router, zmq.POLLIN)
+def usable_cores() -> int:
+    """Cores this process may run on (the affinity mask, not the machine's count)."""
     try:
-        identities = []
-        deadline = time.monotonic() + 60
-        while len(identities) < k:
-            if time.monotonic() > deadline:
-                raise click.ClickException(f"only {len(identities)} of {k} bench workers connected in 60 s")
-            if router.poll(100):
-                identity, *frames = router.recv_multipart()
-                protocol.validate(protocol.decode(frames), expect)
-                identities.append(identity)
-        times = []
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def frame_plans(capture, config, seed: int):
+    """``(body, prepared frame 0, its H-MCPSO stage plans)``: the regular pass from the truncated pose.
+
+    The schedule is driven once with ``run_stage`` in this process, so each
+    plan starts from the pose the previous stage found, as in a real frame.
+    """
+    from hmcpso_dist.body import layout_by_name
+    from hmcpso_dist.bodyshape import BodySpec
+    from hmcpso_dist.trackers import schedules
+    from hmcpso_dist.trackers.initial import truncated_pose
+    from hmcpso_dist.trackers.loop import FrameSource
+    from hmcpso_dist.trackers.stages import run_stage
+
+    body = BodySpec(capture.subject_height, source="subject_height")
+    layout = layout_by_name(capture.model_name)
+    model = body.model(layout)
+    source = FrameSource(capture, model, config.fitness)
+    prepared = source.prepare(capture.start)
+    start = truncated_pose(model, capture.cameras, prepared.silhouettes)
+    plans = []
+
+    def record(plan):
+        plans.append(plan)
+        return run_stage(plan, seed, prepared.fitness)
+
+    schedules.drive(schedules.hmcpso_schedule(config, layout, prepared.frame, start), record)
+    return body, prepared, plans
+
+
+def subswarm_compute_s(plan, seed: int, pose_fitness) -> list[float]:
+    """Seconds each sub-swarm's whole sequence (iteration 0, then 1 .. iterations-1) takes alone here."""
+    from hmcpso_dist.trackers.stages import advance_subswarm, init_state, stage_fitness
+
+    fitness = stage_fitness(plan, pose_fitness)
+    times = []
+    for s in range(plan.n_subswarms):
+        started = time.perf_counter()
+        state, _ = init_state(plan, s, seed, fitness)
+        for t in range(1, plan.iterations):
+            state, _ = advance_subswarm(plan, s, t, state, seed, fitness)
+        times.append(time.perf_counter() - started)
+    return times
+
+
+def busiest_worker_s(per_swarm: list[float], k: int) -> float:
+    """The compute of the most loaded of ``k`` workers when sub-swarm ``s`` runs on worker ``s mod k``."""
+    loads = [0.0] * min(k, len(per_swarm))
+    for s, seconds in enumerate(per_swarm):
+        loads[s % len(loads)] += seconds
+    return max(loads)
+
+
+def measure(k: int, capture, config, body, prepared, plans, rounds: int, warmup: int) -> dict[str, list[float]]:
+    """Per-stage seconds with ``k`` workers, paired by index: ``wall``, ``inprocess``, ``slowest``,
+    ``floor`` and the master's ``wait``, ``master`` (its work) and ``worker_eval`` (module docstring)."""
+    from master.local import LocalWorkers
+    from master.runner import DistributedRunner
+    from master.server import MasterServer
+    from hmcpso_dist.trackers.stages import run_stage
+
+    cores = usable_cores()
+    server = MasterServer("tcp://127.0.0.1:0")
+    workers = runner = None
+    out: dict[str, list[float]] = {"wall": [], "inprocess": [], "slowest": [], "floor": [],
+                                   "wait": [], "master": [], "worker_eval": []}
+    try:
+        runner = DistributedRunner(server, config, capture.cameras, capture.model_name, body, expect_workers=k,
+                                   join_timeout=120.0)
+        workers = LocalWorkers(k, server.endpoint, quiet=True)
+        runner.begin_frame(prepared.frame, prepared.maps, prepared.fitness)
         for r in range(warmup + rounds):
-            t = r + 1
-            started = time.perf_counter()
-            step = [b"step"] if raw else protocol.encode(protocol.step("bench", 0, 0, t))
-            for i, identity in enumerate(identities):
-                router.send(identity, zmq.SNDMORE)
-                router.send_multipart(step)
-            at_t = expect.at(iteration=t)
-            got = 0
-            while got < k:
-                if not poller.poll(POLL_MS * 100):
-                    raise click.ClickException(f"a bench worker stopped answering at round {r}")
-                while got < k:
-                    try:
-                        identity, *frames = router.recv_multipart(zmq.NOBLOCK)
-                    except zmq.Again:
-                        break
-                    if not raw:
-                        protocol.validate(protocol.decode(frames), at_t)
-                    got += 1
-            if r >= warmup:
-                times.append(time.perf_counter() - started)
-        bye = [b"bye"] if raw else protocol.encode(protocol.bye("bench over"))
-        for identity in identities:
-            router.send(identity, zmq.SNDMORE)
-            router.send_multipart(bye)
-        return times
+            for plan in plans:
+                # the distributed side first in even rounds, second in odd ones: neither always
+                # follows the other (caches, a core just freed by the other side)
+                if r % 2:
+                    inprocess = _timed(run_stage, plan, config.seed, prepared.fitness)
+                    before = runner.run_info()["timing_s"]
+                    wall = _timed(runner.run, plan)
+                else:
+                    before = runner.run_info()["timing_s"]
+                    wall = _timed(runner.run, plan)
+                    inprocess = _timed(run_stage, plan, config.seed, prepared.fitness)
+                after = runner.run_info()["timing_s"]
+                per_swarm = subswarm_compute_s(plan, config.seed, prepared.fitness)
+                # the master's own swarm is the rest of the in-process stage (same round)
+                master_swarm = max(0.0, inprocess - sum(per_swarm))
+                slowest = max(busiest_worker_s(per_swarm, k), master_swarm)
+                if r >= warmup:  # the warm-up rounds compile numba and fill caches on both sides
+                    out["wall"].append(wall)
+                    out["inprocess"].append(inprocess)
+                    out["slowest"].append(slowest)
+                    out["floor"].append(max(slowest, inprocess / cores))
+                    for key, name in (("wait", "barrier_wait"), ("master", "master_work"),
+                                      ("worker_eval", "worker_eval")):
+                        out[key].append(after[name] - before[name])
+        runner.end_frame(prepared.frame)
     finally:
-        for worker in workers:
-            try:
-                worker.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                worker.kill()
-        router.close()
-        context.term()
+        if runner is not None:
+            runner.close()
+        if workers is not None:
+            workers.stop()
+        server.close()
+    return out
+
+
+def _timed(function, *args) -> float:
+    """Seconds ``function(*args)`` takes."""
+    started = time.perf_counter()
+    function(*args)
+    return time.perf_counter() - started
+
+
+def figures_of(k: int, times: dict[str, list[float]]) -> dict[str, float]:
+    """The keys of worker count ``k`` (microseconds) from :func:`measure`'s lists."""
+    sync = [w - c for w, c in zip(times["wall"], times["slowest"])]
+    beyond_floor = [w - f for w, f in zip(times["wall"], times["floor"])]
+    us = 1e6
+    return {
+        f"stage_us_median_w{k}": statistics.median(times["wall"]) * us,
+        f"stage_us_p99_w{k}": float(np.percentile(times["wall"], 99)) * us,
+        f"stage_inprocess_us_median_w{k}": statistics.median(times["inprocess"]) * us,
+        f"stage_slowest_us_median_w{k}": statistics.median(times["slowest"]) * us,
+        f"stage_cpu_floor_us_median_w{k}": statistics.median(times["floor"]) * us,
+        f"stage_sync_us_median_w{k}": statistics.median(sync) * us,
+        f"stage_sync_us_p99_w{k}": float(np.percentile(sync, 99)) * us,
+        f"stage_beyond_floor_us_median_w{k}": statistics.median(beyond_floor) * us,
+        f"stage_master_wait_us_median_w{k}": statistics.median(times["wait"]) * us,
+        f"stage_master_work_us_median_w{k}": statistics.median(times["master"]) * us,
+        f"stage_worker_eval_us_median_w{k}": statistics.median(times["worker_eval"]) * us,
+    }
 
 
 @click.command("barrier")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object of the figures.")
-@click.option("--rounds", type=click.IntRange(min=10), default=3000, show_default=True,
-              help="Timed barriers per worker count.")
-@click.option("--warmup", type=click.IntRange(min=0), default=300, show_default=True)
+@click.option("--rounds", type=click.IntRange(min=1), default=5, show_default=True,
+              help="Timed rounds per worker count (each runs the frame's 6 stages).")
+@click.option("--warmup", type=click.IntRange(min=0), default=1, show_default=True,
+              help="Untimed rounds first (numba compilation, caches).")
 @click.option("--max-workers", type=click.IntRange(1, 8), default=4, show_default=True)
-@click.option("--transport/--no-transport", default=True, show_default=True,
-              help="Also time the bare transport (the same bytes, no encoding, decoding or validation): "
-                   "keys barrier_raw_*.")
-def command(as_json: bool, rounds: int, warmup: int, max_workers: int, transport: bool) -> None:
-    """Median and p99 round trip of one barrier (step out, reports back), 1 to 4 workers, microseconds.
+@click.option("--iterations", type=click.IntRange(min=2), default=30, show_default=True,
+              help="Iterations per stage (30 in the paper).")
+@click.option("--cameras", type=click.IntRange(min=1), default=4, show_default=True)
+@click.option("--size", default="160x120", show_default=True, metavar="WxH", help="Image size of the capture, px.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+def command(as_json, rounds, warmup, max_workers, iterations, cameras, size, seed):
+    """Stage wall time over 1 to 4 worker processes against one process, and its synchronisation overhead (us)."""
+    from hmcpso_dist.bench.frame import parse_size
+    from hmcpso_dist.capture import Capture
+    from hmcpso_dist.synth import make_capture
+    from hmcpso_dist.trackers.config import TrackerConfig
 
-    ``barrier_*`` keys time the runtime's path: encode the step, decode and validate every
-    report; ``barrier_raw_*`` the same exchange of bytes without the codec.
-    """
-    d = report_dimensions()
+    width, height = parse_size(size)
+    config = TrackerConfig(seed=seed, iterations=iterations)
     figures: dict[str, float] = {}
-    for raw in (False, True) if transport else (False,):
-        tag = "_raw" if raw else ""
-        for k in range(1, max_workers + 1):
-            times = measure(k, rounds, warmup, PARTICLES, d, raw)
-            figures[f"barrier{tag}_median_us_{k}_workers"] = statistics.median(times) * 1e6
-            figures[f"barrier{tag}_p99_us_{k}_workers"] = float(np.percentile(times, 99)) * 1e6
-    emit(figures, as_json, f"barrier round trip, loopback TCP, report of {PARTICLES} x {d}, {rounds} rounds",
+    with tempfile.TemporaryDirectory(prefix="hmcpso-bench-barrier-") as tmp:
+        path = make_capture(Path(tmp) / "capture", motion="walk", n_frames=2, seed=seed, n_cameras=cameras,
+                            size=(width, height), write_masks=False)
+        with Capture.open(path) as capture:
+            body, prepared, plans = frame_plans(capture, config, seed)
+            for k in range(1, max_workers + 1):
+                figures.update(figures_of(k, measure(k, capture, config, body, prepared, plans, rounds, warmup)))
+    emit(figures, as_json, f"stage wall time, H-MCPSO {iterations} iterations, {len(plans)} stages x {rounds} rounds, "
+                           f"{cameras} x {width}x{height}, {usable_cores()} usable cores",
          units={key: "us" for key in figures})
 
 
 if __name__ == "__main__":
-    if len(sys.argv) == 6 and sys.argv[1] == "--serve":
-        serve(sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), sys.argv[5] == "raw")
-    else:
-        command()
+    command(sys.argv[1:])

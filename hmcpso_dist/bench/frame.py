@@ -38,6 +38,17 @@ import click
 from hmcpso_dist.bench.report import emit
 
 
+def parse_size(size: str) -> tuple[int, int]:
+    """``(width, height)`` of a ``WxH`` option value; a click error otherwise."""
+    try:
+        width, height = (int(v) for v in size.lower().split("x"))
+    except ValueError:
+        raise click.BadParameter(f"{size!r}: expected WxH, e.g. 656x490", param_hint="--size") from None
+    if width < 1 or height < 1:
+        raise click.BadParameter(f"{size!r}: width and height must be positive", param_hint="--size")
+    return width, height
+
+
 def _frame_interval(out: Path) -> float:
     """Median seconds between consecutive journal records after the first (frame 0's initialisation).
 

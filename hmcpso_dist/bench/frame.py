@@ -1,23 +1,54 @@
-"""`hmcpso bench frame`: the paper configuration's time per frame, one process against `--local 3`.
+"""`hmcpso bench frame`: time and CPU per frame, one process against `--local N`, interleaved.
 
-Both runs track the same synthetic capture (``synth.make_capture``, 4 cameras of
-656 x 490 by default) with the paper's H-MCPSO settings (3 x 5 + 5 particles, 6
-stages of 30 iterations: 3600 evaluations a frame), side by side in one
-invocation on this machine:
+Both sides track the same capture (``synth.make_capture``, 4 cameras of
+656 x 490 by default; ``--size 1088x1920`` for the real recordings' size, or
+``--capture PATH``) with the paper's H-MCPSO settings (3 x 5 + 5 particles, 6
+stages of 30 iterations: 3600 evaluations a frame) on this machine:
 
-* in one process: ``trackers.loop.track`` with the default ``LocalRunner``;
-* distributed: ``hmcpso-master --local 3`` (run as ``python -m master.cli``, a
-  separate program: this package never imports the runtime).
+* in one process: ``trackers.loop.track`` with a ``LocalRunner`` whose fitness
+  is timed (the evaluation seconds of the split);
+* distributed: ``hmcpso-master --local N`` (run as ``python -m master.cli``, a
+  separate program with its own workers, as a user runs it), once for each N
+  of ``--local 2,3``.
 
-The time per frame is taken from the journal, whose records are written as
-frames finish: the median interval between consecutive records after the
-first frame's, so it covers everything a frame costs (maps, search, journal) and
-leaves out the first frame's automatic initialisation. The distributed run's
-split of a frame's time (evaluation, barrier wait, master work) comes from its
-run.json; the workers' resident memory is sampled from ``/proc/PID/status``
-(VmRSS) while they hold a frame's maps, and the CPU seconds a frame costs (all
-processes together, ``/proc/PID/stat``) show what a speed-up is bounded by on a
-machine whose cores are shared with other work.
+``--rounds R`` repeats the whole comparison R times in one invocation, the
+sides interleaved (in-process, local N..., in-process, local N...), so a
+change in the machine's load (its cores are shared with other work) falls on
+both sides alike. Every figure of a round is a median over the frames after
+frame 0 (which runs the automatic initialisation and, in fresh processes, the
+numba compilation); the printed figure is the median over rounds of those, and
+a ratio is the median of the per-round ratios (each distributed run against
+the in-process run of its own round).
+
+How to read the figures (``_inprocess`` / ``_localN``):
+
+* ``frame_s_*``: seconds per frame: the median interval between consecutive
+  journal records (written as frames finish), so it covers everything a frame
+  costs (maps, search, journal);
+* ``frame0_s_*``: frame 0's maps and search (its journal record's ``maps_s +
+  wall_s``; the workers' start and join are not in it). It holds numba's
+  compilation wherever the process compiles (every distributed run's master
+  and workers, unless numba's on-disk cache has the functions; the in-process
+  side only in the first round, since the rounds share this process);
+* ``speedup_localN``: ``frame_s_inprocess / frame_s_localN``, round by round;
+* ``cpu_s_per_frame_*``: CPU seconds (user + system) a frame costs, every
+  process of the side together (``/proc/PID/stat``: master and workers);
+  ``cpu_ratio_localN``: distributed over in-process, round by round: the
+  runtime's CPU overhead, what bounds a speed-up on cores shared with other work;
+* the split of a frame: ``frame_maps_s_*`` (the journal's ``maps_s``: the maps
+  built on the frame's path; with the master's prefetch, only the time it
+  waited for them), ``frame_search_s_*`` (the journal's ``wall_s``),
+  ``frame_eval_s_*`` (fitness seconds: in process timed around the fitness;
+  distributed, the master's and the workers' summed, from run.json's
+  ``timing_mean_later_frames``, a mean over the frames after frame 0),
+  ``frame_worker_eval_s_localN``, ``frame_barrier_wait_s_localN`` (the master
+  blocked waiting for reports) and ``frame_master_work_s_*`` (in process: the
+  search less the evaluations, i.e. the swarm updates; distributed: the
+  master's own swarm and checks);
+* ``worker_rss_mb_localN``: peak resident memory of one worker
+  (``/proc/PID/status`` VmRSS, sampled while it holds a frame's maps);
+* ``poses_identical_localN``: 1 when every round's poses.csv is byte for byte
+  the in-process one of its round (``poses_identical``: all of them).
 """
 
 from __future__ import annotations
@@ -49,6 +80,17 @@ def parse_size(size: str) -> tuple[int, int]:
     return width, height
 
 
+def parse_locals(text: str) -> list[int]:
+    """Worker counts of ``--local 2,3`` (distinct, in the order given); a click error otherwise."""
+    try:
+        counts = [int(v) for v in text.split(",")]
+    except ValueError:
+        raise click.BadParameter(f"{text!r}: expected N or N,M,... e.g. 2,3", param_hint="--local") from None
+    if not counts or min(counts) < 1:
+        raise click.BadParameter(f"{text!r}: worker counts must be at least 1", param_hint="--local")
+    return list(dict.fromkeys(counts))
+
+
 def _frame_interval(out: Path) -> float:
     """Median seconds between consecutive journal records after the first (frame 0's initialisation).
 
@@ -61,6 +103,22 @@ def _frame_interval(out: Path) -> float:
     if len(stamps) < 2:
         raise click.ClickException(f"{out}: fewer than two frames journaled")
     return statistics.median(b - a for a, b in zip(stamps, stamps[1:])) / 1e9
+
+
+def _journal(out: Path) -> list[dict]:
+    """The journal's records in frame order."""
+    records = [json.loads(p.read_text()) for p in (out / "journal").glob("frame_*.json")]
+    return sorted(records, key=lambda record: record["frame"])
+
+
+def journal_figures(out: Path) -> dict[str, float]:
+    """``frame_s``, ``frame0_s`` and the medians after frame 0 of ``maps_s`` and ``wall_s`` (``search_s``)."""
+    records = _journal(out)
+    later = records[1:]
+    return {"frame_s": _frame_interval(out),
+            "frame0_s": records[0]["maps_s"] + records[0]["wall_s"],
+            "maps_s": statistics.median(r["maps_s"] for r in later),
+            "search_s": statistics.median(r["wall_s"] for r in later)}
 
 
 def _cpu_s(pid: int) -> float:
@@ -85,28 +143,63 @@ def rss_mb(pid: int) -> float | None:
     return None
 
 
-def run_in_process(capture: Path, out: Path, seed: int, iterations: int) -> tuple[float, float]:
-    """``(frame_s, CPU s per frame)`` of ``track`` in this process."""
+def _median_step(marks: list[float]) -> float:
+    """Median difference of consecutive ``marks`` after the first (frame 0's), NaN when there are none."""
+    steps = [b - a for a, b in zip(marks, marks[1:])]
+    return statistics.median(steps) if steps else float("nan")
+
+
+def run_in_process(capture: Path, out: Path, seed: int, iterations: int, frames: range | None) -> dict[str, float]:
+    """Figures of ``track`` in this process: :func:`journal_figures`, ``cpu_s``, ``eval_s``, ``master_work_s``."""
     from hmcpso_dist.capture import Capture
     from hmcpso_dist.trackers.config import TrackerConfig
-    from hmcpso_dist.trackers.loop import track
+    from hmcpso_dist.trackers.loop import LocalRunner, track
+    from hmcpso_dist.trackers.stages import run_stage
+
+    class TimedRunner(LocalRunner):
+        """``LocalRunner`` with its fitness timed: the evaluation seconds of each frame."""
+
+        def __init__(self, seed: int):
+            super().__init__(seed)
+            self.frame_eval_s: list[float] = []
+
+        def begin_frame(self, frame, maps, pose_fitness) -> None:
+            self.frame_eval_s.append(0.0)
+
+            def timed(poses):
+                started = time.perf_counter()
+                costs = pose_fitness(poses)
+                self.frame_eval_s[-1] += time.perf_counter() - started
+                return costs
+
+            self.timed_fitness = timed
+
+        def run(self, plan):
+            return run_stage(plan, self.seed, self.timed_fitness)
 
     cpu = []
+    runner = TimedRunner(seed)
     with Capture.open(capture) as cap:
-        track(cap, TrackerConfig(seed=seed, iterations=iterations), out, force=True,
+        track(cap, TrackerConfig(seed=seed, iterations=iterations), out, frames=frames, runner=runner, force=True,
               progress=lambda record, done, total: cpu.append(time.process_time()))
-    return _frame_interval(out), (cpu[-1] - cpu[0]) / (len(cpu) - 1)
+    figures = journal_figures(out)
+    figures["cpu_s"] = _median_step(cpu)
+    figures["eval_s"] = statistics.median(runner.frame_eval_s[1:])
+    figures["master_work_s"] = figures["search_s"] - figures["eval_s"]  # the swarm updates, bookkeeping
+    return figures
 
 
-def run_distributed(capture: Path, out: Path, seed: int, iterations: int,
-                    local: int, report_every: int | None = None) -> tuple[float, float, float, dict]:
-    """``(frame_s, CPU s per frame of the master and workers together, peak worker RSS MB, run.json)``
-    of ``hmcpso-master --local N``."""
+def run_distributed(capture: Path, out: Path, seed: int, iterations: int, local: int,
+                    report_every: int | None = None, frames: range | None = None) -> dict[str, float]:
+    """Figures of ``hmcpso-master --local N``: :func:`journal_figures`, ``cpu_s`` (master and workers
+    together), ``rss_mb`` (peak of one worker), the split of run.json's ``timing_mean_later_frames``."""
     args = [sys.executable, "-m", "master.cli", str(capture), "--out", str(out), "--force", "--local", str(local),
             "--bind", "tcp://127.0.0.1:0", "--seed", str(seed), "--iterations", str(iterations),
             "--no-calibrate"]  # the same body as the in-process side: the runtime is what is timed
     if report_every is not None:
         args += ["--report-every", str(report_every)]
+    if frames is not None:
+        args += ["--frames", f"{frames.start}:{frames.stop}"]
     process = subprocess.Popen(args, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, stdin=subprocess.DEVNULL,
                                text=True, errors="replace")
     pids: list[int] = []
@@ -123,7 +216,7 @@ def run_distributed(capture: Path, out: Path, seed: int, iterations: int,
     reader.start()
     peak = 0.0
     journaled, cpu_marks, last_rss = 0, [], 0.0
-    deadline = time.monotonic() + 1800
+    deadline = time.monotonic() + 3600
     while process.poll() is None and time.monotonic() < deadline:
         done = len(list((out / "journal").glob("frame_*.json"))) if (out / "journal").is_dir() else 0
         if done > journaled:  # a frame finished: note the CPU spent by all processes so far
@@ -135,7 +228,8 @@ def run_distributed(capture: Path, out: Path, seed: int, iterations: int,
                 rss = rss_mb(pid)
                 if rss is not None:
                     peak = max(peak, rss)
-        time.sleep(0.005)
+        # 10 ms: a frame is 0.1 s or more, and this loop shares the cores it measures
+        time.sleep(0.01)
     if process.poll() is None:
         process.kill()
     process.wait()
@@ -144,31 +238,66 @@ def run_distributed(capture: Path, out: Path, seed: int, iterations: int,
         tail = "".join(lines[-20:])
         raise click.ClickException(f"hmcpso-master --local {local} failed ({process.returncode}):\n{tail}")
     info = json.loads((out / "run.json").read_text())
-    cpu = (cpu_marks[-1] - cpu_marks[0]) / (len(cpu_marks) - 1) if len(cpu_marks) > 1 else float("nan")
-    return _frame_interval(out), cpu, peak, info
+    figures = journal_figures(out)
+    figures["cpu_s"] = _median_step(cpu_marks)
+    figures["rss_mb"] = peak
+    later = info.get("distributed", {}).get("timing_mean_later_frames", {})  # frame 0 apart
+    for key in ("eval_s", "worker_eval_s", "barrier_wait_s", "master_work_s"):
+        if key in later:
+            figures[key] = later[key]
+    return figures
+
+
+#: Per-side figures of one round, printed as ``<prefix>_<side>`` (medians over rounds).
+SIDE_KEYS = {"frame_s": "frame_s", "frame0_s": "frame0_s", "cpu_s": "cpu_s_per_frame", "maps_s": "frame_maps_s",
+             "search_s": "frame_search_s", "eval_s": "frame_eval_s", "worker_eval_s": "frame_worker_eval_s",
+             "barrier_wait_s": "frame_barrier_wait_s", "master_work_s": "frame_master_work_s"}
+
+
+def summarise(rounds: list[dict], counts: list[int]) -> dict[str, float]:
+    """The printed figures from each round's ``{"inprocess": figures, N: figures, ...}`` (module docstring)."""
+
+    def over_rounds(values) -> float:
+        return statistics.median(values)
+
+    figures: dict[str, float] = {}
+    for side in ["inprocess", *counts]:
+        tag = "inprocess" if side == "inprocess" else f"local{side}"
+        for key, name in SIDE_KEYS.items():
+            values = [r[side][key] for r in rounds if key in r[side]]
+            if values:
+                figures[f"{name}_{tag}"] = over_rounds(values)
+    for n in counts:
+        figures[f"speedup_local{n}"] = over_rounds([r["inprocess"]["frame_s"] / r[n]["frame_s"] for r in rounds])
+        figures[f"cpu_ratio_local{n}"] = over_rounds([r[n]["cpu_s"] / r["inprocess"]["cpu_s"] for r in rounds])
+        figures[f"worker_rss_mb_local{n}"] = max(r[n]["rss_mb"] for r in rounds)
+        figures[f"poses_identical_local{n}"] = int(all(r[n]["identical"] for r in rounds))
+    figures["worker_rss_mb"] = max(figures[f"worker_rss_mb_local{n}"] for n in counts)
+    figures["poses_identical"] = min(figures[f"poses_identical_local{n}"] for n in counts)
+    return figures
 
 
 @click.command("frame")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object of the figures.")
-@click.option("--frames", "n_frames", type=click.IntRange(min=2), default=5, show_default=True,
-              help="Frames of the synthetic capture (the first, with its initialisation, is not timed).")
+@click.option("--frames", "n_frames", type=click.IntRange(min=2), default=8, show_default=True,
+              help="Frames tracked (the first, with its initialisation, is timed apart as frame0_s).")
 @click.option("--cameras", type=click.IntRange(min=1), default=4, show_default=True)
 @click.option("--size", default="656x490", show_default=True, metavar="WxH", help="Image size, px.")
 @click.option("--iterations", type=click.IntRange(min=2), default=30, show_default=True,
               help="Iterations per stage (30 in the paper).")
-@click.option("--local", "local", type=click.IntRange(min=1), default=3, show_default=True,
-              help="Workers of the distributed run.")
+@click.option("--local", "local_text", default="3", show_default=True, metavar="N[,M...]",
+              help="Workers of the distributed run; several (2,3) run one each, every round.")
+@click.option("--rounds", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Interleaved repetitions of the whole comparison (in-process, local N..., in-process, ...).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--capture", "capture_path", type=click.Path(file_okay=False, exists=True), default=None,
-              help="Use this capture instead of making a synthetic one.")
+              help="Track this capture's first --frames frames instead of a synthetic one.")
 @click.option("--report-every", type=click.IntRange(min=1), default=None, metavar="N",
               help="Passed to hmcpso-master: iterations a worker runs between two reports [its default].")
-def command(as_json, n_frames, cameras, size, iterations, local, seed, capture_path, report_every):
-    """Time per frame in one process and with --local N workers, side by side; worker memory."""
-    try:
-        width, height = (int(v) for v in size.lower().split("x"))
-    except ValueError:
-        raise click.BadParameter(f"{size!r}: expected WxH, e.g. 656x490", param_hint="--size") from None
+def command(as_json, n_frames, cameras, size, iterations, local_text, rounds, seed, capture_path, report_every):
+    """Time and CPU per frame in one process and with --local N workers, interleaved; the split; memory."""
+    width, height = parse_size(size)
+    counts = parse_locals(local_text)
     with tempfile.TemporaryDirectory(prefix="hmcpso-bench-frame-") as tmp:
         tmp = Path(tmp)
         if capture_path is None:
@@ -176,25 +305,30 @@ def command(as_json, n_frames, cameras, size, iterations, local, seed, capture_p
 
             capture = make_capture(tmp / "capture", motion="walk", n_frames=n_frames, seed=seed, n_cameras=cameras,
                                    size=(width, height), write_masks=False)
+            frames = None
+            title = f"{cameras} x {width}x{height} synthetic, {n_frames} frames"
         else:
+            from hmcpso_dist.capture import Capture
+
             capture = Path(capture_path)
-        inprocess, cpu_inprocess = run_in_process(capture, tmp / "inprocess", seed, iterations)
-        distributed, cpu_local, rss, info = run_distributed(capture, tmp / "local", seed, iterations, local,
-                                                            report_every)
-        same = (tmp / "inprocess" / "poses.csv").read_bytes() == (tmp / "local" / "poses.csv").read_bytes()
-    later = info.get("distributed", {}).get("timing_mean_later_frames", {})  # frame 0 is the initialisation
-    figures = {
-        "frame_s_inprocess": inprocess,
-        f"frame_s_local{local}": distributed,
-        f"speedup_local{local}": inprocess / distributed,
-        "worker_rss_mb": rss,
-        "cpu_s_per_frame_inprocess": cpu_inprocess,
-        f"cpu_s_per_frame_local{local}": cpu_local,
-    }
-    if later:
-        for key in ("eval_s", "barrier_wait_s", "master_work_s", "worker_eval_s"):
-            figures[f"frame_{key}_local{local}"] = later[key]
-    figures["poses_identical"] = int(same)
-    emit(figures, as_json, f"frame time, H-MCPSO {iterations} iterations, {cameras} x {width}x{height}, "
-                           f"{n_frames} frames, in one process vs --local {local}",
-         units={k: ("s" if k.startswith(("frame_", "cpu_")) else "MB" if k.endswith("_mb") else "") for k in figures})
+            with Capture.open(capture) as cap:
+                frames = range(cap.start, min(cap.stop, cap.start + n_frames))
+                sizes = sorted({f"{c.size[0]}x{c.size[1]}" for c in cap.cameras})
+                title = f"{capture.name}: {len(cap.cameras)} x {','.join(sizes)}, frames {frames.start}:{frames.stop}"
+            if len(frames) < 2:
+                raise click.ClickException(f"{capture}: fewer than two frames to track")
+        results = []
+        for r in range(rounds):
+            here = tmp / f"round{r}"
+            got = {"inprocess": run_in_process(capture, here / "inprocess", seed, iterations, frames)}
+            poses = (here / "inprocess" / "poses.csv").read_bytes()
+            for n in counts:
+                got[n] = run_distributed(capture, here / f"local{n}", seed, iterations, n, report_every, frames)
+                got[n]["identical"] = (here / f"local{n}" / "poses.csv").read_bytes() == poses
+            results.append(got)
+    figures = summarise(results, counts)
+    figures["rounds"] = rounds
+    locals_shown = ",".join(str(n) for n in counts)
+    emit(figures, as_json, f"frame time, H-MCPSO {iterations} iterations, {title}, {rounds} interleaved round(s), "
+                           f"in one process vs --local {locals_shown}",
+         units={k: ("s" if k.startswith(("frame", "cpu_s")) else "MB" if "_mb" in k else "") for k in figures})

@@ -215,7 +215,7 @@ def figures_of(k: int, times: dict[str, list[float]]) -> dict[str, float]:
 
 @click.command("barrier")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object of the figures.")
-@click.option("--rounds", type=click.IntRange(min=1), default=5, show_default=True,
+@click.option("--rounds", type=click.IntRange(min=1), default=4, show_default=True,
               help="Timed rounds per worker count (each runs the frame's 6 stages).")
 @click.option("--warmup", type=click.IntRange(min=0), default=1, show_default=True,
               help="Untimed rounds first (numba compilation, caches).")

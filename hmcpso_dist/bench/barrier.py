@@ -5,7 +5,9 @@ What is timed is the synchronisation path production uses (master/runner.py):
 iteration, each worker runs its sub-swarms' iterations back to back and reports
 every ``report_every`` of them, and the master computes its own swarm as the
 trails come in. A stage's wall time runs from that message to the last report
-(and the master's last iteration and check of the final bests).
+(and the master's last iteration and check of the final bests). The
+lock-step ``step``/``report`` round trip this benchmark timed before
+(750-870 us for 3 workers, codec only) is no longer on production's path.
 
 Setup: a small synthetic capture (``synth.make_capture``, 2 frames), frame 0's
 maps and fitness built as ``trackers.loop.FrameSource`` builds them, and the
@@ -55,7 +57,10 @@ How to read the figures (``_wK``: with ``k`` workers; microseconds per stage):
   seconds summed over workers.
 
 Medians, not means: on a shared machine single stages now and then take
-several times as long.
+several times as long. The default (4 rounds of 6 stages after one warm-up
+round, 1 to 4 workers) takes about a minute on 2 cores; with 24 stages per
+worker count the p99 is close to the slowest of them: raise ``--rounds`` for
+a p99 that means more.
 """
 
 from __future__ import annotations

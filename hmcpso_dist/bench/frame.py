@@ -34,7 +34,11 @@ How to read the figures (``_inprocess`` / ``_localN``):
 * ``cpu_s_per_frame_*``: CPU seconds (user + system) a frame costs, every
   process of the side together (``/proc/PID/stat``: master and workers);
   ``cpu_ratio_localN``: distributed over in-process, round by round: the
-  runtime's CPU overhead, what bounds a speed-up on cores shared with other work;
+  runtime's CPU overhead, what bounds a speed-up on cores shared with other work.
+  It is sampled when each journal record appears, the median of the steps
+  after frame 0; the master's prefetch builds frame k + 1's maps during frame
+  k, so the first step lacks part of a frame's maps: with a handful of frames
+  the distributed figure reads low (use the default 8 frames or more);
 * the split of a frame: ``frame_maps_s_*`` (the journal's ``maps_s``: the maps
   built on the frame's path; with the master's prefetch, only the time it
   waited for them), ``frame_search_s_*`` (the journal's ``wall_s``),

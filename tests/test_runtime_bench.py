@@ -54,6 +54,12 @@ def test_bench_barrier_json():
         assert figures[f"stage_cpu_floor_us_median_w{k}"] >= figures[f"stage_slowest_us_median_w{k}"]
 
 
+def test_median_step_leaves_out_the_last_frame_without_prefetch():
+    assert frame._median_step([0.0, 1.0, 3.0, 3.1]) == 1.5  # steps 1, 2 (and 0.1, left out)
+    assert frame._median_step([0.0, 2.0]) == 2.0  # a single step is kept
+    assert math.isnan(frame._median_step([0.0]))
+
+
 def test_summarise_takes_medians_over_rounds_and_ratios_within_rounds():
     def side(frame_s, cpu_s, **extra):
         return {"frame_s": frame_s, "frame0_s": 1.0, "cpu_s": cpu_s, **extra}

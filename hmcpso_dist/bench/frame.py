@@ -35,10 +35,12 @@ How to read the figures (``_inprocess`` / ``_localN``):
   process of the side together (``/proc/PID/stat``: master and workers);
   ``cpu_ratio_localN``: distributed over in-process, round by round: the
   runtime's CPU overhead, what bounds a speed-up on cores shared with other work.
-  It is sampled when each journal record appears, the median of the steps
-  after frame 0; the master's prefetch builds frame k + 1's maps during frame
-  k, so the first step lacks part of a frame's maps: with a handful of frames
-  the distributed figure reads low (use the default 8 frames or more);
+  It is sampled when each journal record appears;
+* ``frame_s_*`` and ``cpu_s_per_frame_*`` are steps between consecutive
+  records after frame 0's, the last step left out when there are two or more:
+  the master's prefetch builds frame k + 1's maps during frame k, so each
+  step holds one frame's maps but the last (nothing left to prefetch), which
+  would read low; the in-process side is treated alike;
 * the split of a frame: ``frame_maps_s_*`` (the journal's ``maps_s``: the maps
   built on the frame's path; with the master's prefetch, only the time it
   waited for them), ``frame_search_s_*`` (the journal's ``wall_s``),
@@ -106,7 +108,7 @@ def _frame_interval(out: Path) -> float:
     stamps = sorted(p.stat().st_mtime_ns for p in (out / "journal").glob("frame_*.json"))
     if len(stamps) < 2:
         raise click.ClickException(f"{out}: fewer than two frames journaled")
-    return statistics.median(b - a for a, b in zip(stamps, stamps[1:])) / 1e9
+    return _median_step(stamps) / 1e9
 
 
 def _journal(out: Path) -> list[dict]:
@@ -148,8 +150,12 @@ def rss_mb(pid: int) -> float | None:
 
 
 def _median_step(marks: list[float]) -> float:
-    """Median difference of consecutive ``marks`` after the first (frame 0's), NaN when there are none."""
+    """Median difference of consecutive ``marks`` (one per frame, frame 0's first), the last difference
+    left out when there are two or more (no prefetch during the last frame: module docstring); NaN
+    when there are none."""
     steps = [b - a for a, b in zip(marks, marks[1:])]
+    if len(steps) >= 2:
+        steps = steps[:-1]
     return statistics.median(steps) if steps else float("nan")
 
 

@@ -80,7 +80,7 @@ def test_summarise_takes_medians_over_rounds_and_ratios_within_rounds():
 
 def test_bench_frame_json_tiny_several_locals():
     figures = _figures(frame.command, ["--frames", "3", "--cameras", "2", "--size", "96x72", "--iterations", "3",
-                                       "--local", "1,2"])
+                                       "--local", "1,2", "--rounds", "1"])
     assert figures["rounds"] == 1
     for side in ("inprocess", "local1", "local2"):
         for key in ("frame_s", "frame0_s", "cpu_s_per_frame", "frame_search_s", "frame_eval_s",

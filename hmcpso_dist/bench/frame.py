@@ -297,7 +297,7 @@ def summarise(rounds: list[dict], counts: list[int]) -> dict[str, float]:
               help="Iterations per stage (30 in the paper).")
 @click.option("--local", "local_text", default="3", show_default=True, metavar="N[,M...]",
               help="Workers of the distributed run; several (2,3) run one each, every round.")
-@click.option("--rounds", type=click.IntRange(min=1), default=1, show_default=True,
+@click.option("--rounds", type=click.IntRange(min=1), default=3, show_default=True,
               help="Interleaved repetitions of the whole comparison (in-process, local N..., in-process, ...).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--capture", "capture_path", type=click.Path(file_okay=False, exists=True), default=None,

@@ -57,14 +57,15 @@ How to read the figures (``_wK``: with ``k`` workers; microseconds per stage):
   seconds summed over workers.
 
 Medians, not means: on a shared machine single stages now and then take
-several times as long. The default (4 rounds of 6 stages after one warm-up
-round, 1 to 4 workers) takes about a minute on 2 cores; with 24 stages per
+several times as long. The default (4 rounds of 6 stages after 2 warm-up
+stages, 1 to 4 workers) takes about a minute on 2 idle cores; with 24 stages per
 worker count the p99 is close to the slowest of them: raise ``--rounds`` for
 a p99 that means more.
 """
 
 from __future__ import annotations
 
+import logging
 import os
 import statistics
 import sys
@@ -147,6 +148,9 @@ def measure(k: int, capture, config, body, prepared, plans, rounds: int, warmup:
     from hmcpso_dist.trackers.stages import run_stage
 
     cores = usable_cores()
+    log = logging.getLogger("hmcpso.master")
+    level = log.level
+    log.setLevel(max(logging.WARNING, log.getEffectiveLevel()))  # a join per worker count is no figure
     server = MasterServer("tcp://127.0.0.1:0")
     workers = runner = None
     out: dict[str, list[float]] = {"wall": [], "inprocess": [], "slowest": [], "floor": [],
@@ -156,31 +160,33 @@ def measure(k: int, capture, config, body, prepared, plans, rounds: int, warmup:
                                    join_timeout=120.0)
         workers = LocalWorkers(k, server.endpoint, quiet=True)
         runner.begin_frame(prepared.frame, prepared.maps, prepared.fitness)
-        for r in range(warmup + rounds):
-            for plan in plans:
-                # the distributed side first in even rounds, second in odd ones: neither always
-                # follows the other (caches, a core just freed by the other side)
-                if r % 2:
-                    inprocess = _timed(run_stage, plan, config.seed, prepared.fitness)
-                    before = runner.run_info()["timing_s"]
-                    wall = _timed(runner.run, plan)
-                else:
-                    before = runner.run_info()["timing_s"]
-                    wall = _timed(runner.run, plan)
-                    inprocess = _timed(run_stage, plan, config.seed, prepared.fitness)
-                after = runner.run_info()["timing_s"]
-                per_swarm = subswarm_compute_s(plan, config.seed, prepared.fitness)
-                # the master's own swarm is the rest of the in-process stage (same round)
-                master_swarm = max(0.0, inprocess - sum(per_swarm))
-                slowest = max(busiest_worker_s(per_swarm, k), master_swarm)
-                if r >= warmup:  # the warm-up rounds compile numba and fill caches on both sides
-                    out["wall"].append(wall)
-                    out["inprocess"].append(inprocess)
-                    out["slowest"].append(slowest)
-                    out["floor"].append(max(slowest, inprocess / cores))
-                    for key, name in (("wait", "barrier_wait"), ("master", "master_work"),
-                                      ("worker_eval", "worker_eval")):
-                        out[key].append(after[name] - before[name])
+        # warm-up stages first (numba compiles in every fresh worker, caches fill), then the rounds
+        order = [(None, plans[i % len(plans)]) for i in range(warmup)]
+        order += [(r, plan) for r in range(rounds) for plan in plans]
+        for r, plan in order:
+            # the distributed side first in even rounds, second in odd ones: neither always
+            # follows the other (caches, a core just freed by the other side)
+            if r is not None and r % 2:
+                inprocess = _timed(run_stage, plan, config.seed, prepared.fitness)
+                before = runner.run_info()["timing_s"]
+                wall = _timed(runner.run, plan)
+            else:
+                before = runner.run_info()["timing_s"]
+                wall = _timed(runner.run, plan)
+                inprocess = _timed(run_stage, plan, config.seed, prepared.fitness)
+            after = runner.run_info()["timing_s"]
+            if r is None:
+                continue
+            per_swarm = subswarm_compute_s(plan, config.seed, prepared.fitness)
+            # the master's own swarm is the rest of the in-process stage (same round)
+            master_swarm = max(0.0, inprocess - sum(per_swarm))
+            slowest = max(busiest_worker_s(per_swarm, k), master_swarm)
+            out["wall"].append(wall)
+            out["inprocess"].append(inprocess)
+            out["slowest"].append(slowest)
+            out["floor"].append(max(slowest, inprocess / cores))
+            for key, name in (("wait", "barrier_wait"), ("master", "master_work"), ("worker_eval", "worker_eval")):
+                out[key].append(after[name] - before[name])
         runner.end_frame(prepared.frame)
     finally:
         if runner is not None:
@@ -188,6 +194,7 @@ def measure(k: int, capture, config, body, prepared, plans, rounds: int, warmup:
         if workers is not None:
             workers.stop()
         server.close()
+        log.setLevel(level)
     return out
 
 
@@ -222,8 +229,8 @@ def figures_of(k: int, times: dict[str, list[float]]) -> dict[str, float]:
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object of the figures.")
 @click.option("--rounds", type=click.IntRange(min=1), default=4, show_default=True,
               help="Timed rounds per worker count (each runs the frame's 6 stages).")
-@click.option("--warmup", type=click.IntRange(min=0), default=1, show_default=True,
-              help="Untimed rounds first (numba compilation, caches).")
+@click.option("--warmup", type=click.IntRange(min=0), default=2, show_default=True,
+              help="Untimed stages first, for each worker count (numba compilation in the workers, caches).")
 @click.option("--max-workers", type=click.IntRange(1, 8), default=4, show_default=True)
 @click.option("--iterations", type=click.IntRange(min=2), default=30, show_default=True,
               help="Iterations per stage (30 in the paper).")

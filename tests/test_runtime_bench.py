@@ -26,6 +26,7 @@ def test_busiest_worker_sums_the_subswarms_a_worker_owns():
 
 def test_parse_locals_and_size():
     assert frame.parse_locals("2,3,2") == [2, 3]
+    assert frame.parse_locals("2,auto") == [2, "auto"]
     assert frame.parse_size("1088x1920") == (1088, 1920)
     for bad in ("0", "2,x", ""):
         with pytest.raises(Exception):

@@ -20,8 +20,12 @@ round runs every plan, interleaved:
 
 1. distributed: ``runner.run(plan)``, its wall time;
 2. in process: ``run_stage(plan)`` (every swarm, one after the other);
-3. each sub-swarm alone in this process: its ``init_state`` and
-   ``advance_subswarm`` sequence, timed per sub-swarm.
+3. one sub-swarm alone, and the master swarm alone, in this process:
+   ``run_stage`` on the plan cut to that one swarm.
+
+The master and its workers are wired as ``hmcpso-master --local k`` wires
+them (master/cli.py): CURVE with keys made for the run, reports checked but
+not re-evaluated.
 
 How to read the figures (``_wK``: with ``k`` workers; microseconds per stage):
 
@@ -32,17 +36,16 @@ How to read the figures (``_wK``: with ``k`` workers; microseconds per stage):
   stage, the least the stage could take on enough idle cores: the busiest
   worker (the sum of the sub-swarms it owns; sub-swarm ``s`` goes to worker
   ``s mod k``, what ``assign_frame`` gives a fresh pool), or the master's own
-  swarm if that is longer. Each sub-swarm's sequence is timed alone in this
-  process (step 3); the master swarm's compute is the in-process stage minus
-  the sub-swarms (same round). Timing the sequences here rather than reading
-  what workers report was chosen because a worker's ``eval_s`` covers the
-  fitness only, not the swarm update, and the runner sums it over workers:
-  the sequence timed alone is exactly a worker's compute, with no message in
-  it and no other process on its core;
+  swarm if that is longer, each timed alone in this process (step 3). Timing
+  the swarms here rather than reading what workers report was chosen because
+  a worker's ``eval_s`` covers the fitness only, not the swarm update, and
+  the runner sums it over workers: the swarm timed alone is exactly a
+  worker's compute, with no message in it and no other process on its core.
+  The sub-swarms of a stage are the same work, so one is timed for all;
 * ``stage_sync_us_median_wK`` / ``..._p99_wK``: the *synchronisation
   overhead*, per stage ``distributed wall - slowest compute`` of the same
   round, then the median (p99) of those differences. It holds the messages,
-  the codec, the master's checks (re-evaluated bests), the master's
+  the codec, the master's checks of each report, the master's
   iterations after the last report (up to ``report_every``), and what the
   processes lose to each other on shared cores;
 * ``stage_cpu_floor_us_median_wK``: the slowest compute, or the whole stage's
@@ -65,6 +68,8 @@ a p99 that means more.
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import logging
 import os
 import statistics
@@ -116,19 +121,17 @@ def frame_plans(capture, config, seed: int):
     return body, prepared, plans
 
 
-def subswarm_compute_s(plan, seed: int, pose_fitness) -> list[float]:
-    """Seconds each sub-swarm's whole sequence (iteration 0, then 1 .. iterations-1) takes alone here."""
-    from hmcpso_dist.trackers.stages import advance_subswarm, init_state, stage_fitness
+def swarm_alone_s(plan, seed: int, pose_fitness, particles: int) -> float:
+    """Seconds one swarm of ``particles`` takes over the whole stage alone in this process.
 
-    fitness = stage_fitness(plan, pose_fitness)
-    times = []
-    for s in range(plan.n_subswarms):
-        started = time.perf_counter()
-        state, _ = init_state(plan, s, seed, fitness)
-        for t in range(1, plan.iterations):
-            state, _ = advance_subswarm(plan, s, t, state, seed, fitness)
-        times.append(time.perf_counter() - started)
-    return times
+    ``run_stage`` on the plan cut to one sub-swarm of that size and no master:
+    the very code a worker runs for a sub-swarm (iteration 0, then its
+    compiled spans), on the same fitness, with no message and no other swarm.
+    """
+    from hmcpso_dist.trackers.stages import run_stage
+
+    alone = dataclasses.replace(plan, n_subswarms=1, subswarm_particles=particles, master_particles=0)
+    return _timed(run_stage, alone, seed, pose_fitness)
 
 
 def busiest_worker_s(per_swarm: list[float], k: int) -> float:
@@ -142,6 +145,7 @@ def busiest_worker_s(per_swarm: list[float], k: int) -> float:
 def measure(k: int, capture, config, body, prepared, plans, rounds: int, warmup: int) -> dict[str, list[float]]:
     """Per-stage seconds with ``k`` workers, paired by index: ``wall``, ``inprocess``, ``slowest``,
     ``floor`` and the master's ``wait``, ``master`` (its work) and ``worker_eval`` (module docstring)."""
+    from master.cli import run_keys
     from master.local import LocalWorkers
     from master.runner import DistributedRunner
     from master.server import MasterServer
@@ -151,14 +155,20 @@ def measure(k: int, capture, config, body, prepared, plans, rounds: int, warmup:
     log = logging.getLogger("hmcpso.master")
     level = log.level
     log.setLevel(max(logging.WARNING, log.getEffectiveLevel()))  # a join per worker count is no figure
-    server = MasterServer("tcp://127.0.0.1:0")
-    workers = runner = None
     out: dict[str, list[float]] = {"wall": [], "inprocess": [], "slowest": [], "floor": [],
                                    "wait": [], "master": [], "worker_eval": []}
-    try:
+    # wired as `hmcpso-master --local k` is (master/cli.py): CURVE with keys made for the run, so
+    # only these workers may join, and their reports are checked but not re-evaluated
+    with contextlib.ExitStack() as stack:
+        keys = stack.enter_context(run_keys(None, True))
+        server = MasterServer("tcp://127.0.0.1:0", keys=keys)
+        stack.callback(server.close)
+        stack.callback(log.setLevel, level)
         runner = DistributedRunner(server, config, capture.cameras, capture.model_name, body, expect_workers=k,
-                                   join_timeout=120.0)
-        workers = LocalWorkers(k, server.endpoint, quiet=True)
+                                   join_timeout=120.0, reevaluate=False)
+        workers = LocalWorkers(k, server.endpoint, keys=keys, quiet=True)
+        stack.callback(workers.stop)
+        stack.callback(runner.close)
         runner.begin_frame(prepared.frame, prepared.maps, prepared.fitness)
         # warm-up stages first (numba compiles in every fresh worker, caches fill), then the rounds
         order = [(None, plans[i % len(plans)]) for i in range(warmup)]
@@ -177,10 +187,11 @@ def measure(k: int, capture, config, body, prepared, plans, rounds: int, warmup:
             after = runner.run_info()["timing_s"]
             if r is None:
                 continue
-            per_swarm = subswarm_compute_s(plan, config.seed, prepared.fitness)
-            # the master's own swarm is the rest of the in-process stage (same round)
-            master_swarm = max(0.0, inprocess - sum(per_swarm))
-            slowest = max(busiest_worker_s(per_swarm, k), master_swarm)
+            # every sub-swarm is the same work (same particles, iterations, fitness): one is timed
+            one = swarm_alone_s(plan, config.seed, prepared.fitness, plan.subswarm_particles)
+            master_swarm = swarm_alone_s(plan, config.seed, prepared.fitness, plan.master_particles) \
+                if plan.has_master else 0.0
+            slowest = max(busiest_worker_s([one] * plan.n_subswarms, k), master_swarm)
             out["wall"].append(wall)
             out["inprocess"].append(inprocess)
             out["slowest"].append(slowest)
@@ -188,13 +199,6 @@ def measure(k: int, capture, config, body, prepared, plans, rounds: int, warmup:
             for key, name in (("wait", "barrier_wait"), ("master", "master_work"), ("worker_eval", "worker_eval")):
                 out[key].append(after[name] - before[name])
         runner.end_frame(prepared.frame)
-    finally:
-        if runner is not None:
-            runner.close()
-        if workers is not None:
-            workers.stop()
-        server.close()
-        log.setLevel(level)
     return out
 
 

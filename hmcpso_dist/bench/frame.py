@@ -32,7 +32,8 @@ How to read the figures (``_inprocess`` / ``_localN``):
   side only in the first round, since the rounds share this process);
 * ``speedup_localN``: ``frame_s_inprocess / frame_s_localN``, round by round;
 * ``cpu_s_per_frame_*``: CPU seconds (user + system) a frame costs, every
-  process of the side together (``/proc/PID/stat``: master and workers);
+  process of the side together (``/proc/PID/stat``: the master and all its
+  descendants, i.e. the workers and the child that builds the maps);
   ``cpu_ratio_localN``: distributed over in-process, round by round: the
   runtime's CPU overhead, what bounds a speed-up on cores shared with other work.
   It is sampled when each journal record appears;
@@ -42,8 +43,8 @@ How to read the figures (``_inprocess`` / ``_localN``):
   step holds one frame's maps but the last (nothing left to prefetch), which
   would read low; the in-process side is treated alike;
 * the split of a frame: ``frame_maps_s_*`` (the journal's ``maps_s``: the maps
-  built on the frame's path; with the master's prefetch, only the time it
-  waited for them), ``frame_search_s_*`` (the journal's ``wall_s``),
+  built on the frame's path; distributed, where a child process builds frame
+  k + 1's maps during frame k, only the time the master waited for them), ``frame_search_s_*`` (the journal's ``wall_s``),
   ``frame_eval_s_*`` (fitness seconds: in process timed around the fitness;
   distributed, the master's and the workers' summed, from run.json's
   ``timing_mean_later_frames``, a mean over the frames after frame 0),
@@ -86,14 +87,22 @@ def parse_size(size: str) -> tuple[int, int]:
     return width, height
 
 
-def parse_locals(text: str) -> list[int]:
-    """Worker counts of ``--local 2,3`` (distinct, in the order given); a click error otherwise."""
-    try:
-        counts = [int(v) for v in text.split(",")]
-    except ValueError:
-        raise click.BadParameter(f"{text!r}: expected N or N,M,... e.g. 2,3", param_hint="--local") from None
-    if not counts or min(counts) < 1:
-        raise click.BadParameter(f"{text!r}: worker counts must be at least 1", param_hint="--local")
+def parse_locals(text: str) -> list[int | str]:
+    """Worker counts of ``--local 2,3,auto`` (distinct, in the order given; ``auto`` is passed on to
+    hmcpso-master, which picks the count for this machine); a click error otherwise."""
+    counts: list[int | str] = []
+    for value in text.split(","):
+        value = value.strip().lower()
+        if value == "auto":
+            counts.append(value)
+            continue
+        try:
+            count = int(value)
+        except ValueError:
+            raise click.BadParameter(f"{text!r}: expected N, auto or a list, e.g. 2,3", param_hint="--local") from None
+        if count < 1:
+            raise click.BadParameter(f"{text!r}: worker counts must be at least 1", param_hint="--local")
+        counts.append(count)
     return list(dict.fromkeys(counts))
 
 
@@ -127,14 +136,42 @@ def journal_figures(out: Path) -> dict[str, float]:
             "search_s": statistics.median(r["wall_s"] for r in later)}
 
 
-def _cpu_s(pid: int) -> float:
-    """User + system CPU seconds of a process so far (0 when it is gone)."""
+def _stat(pid: int) -> list[str] | None:
+    """The fields of ``/proc/PID/stat`` after the command name (None when the process is gone)."""
     try:
         with open(f"/proc/{pid}/stat") as handle:
-            fields = handle.read().rsplit(")", 1)[1].split()
-        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-    except (OSError, IndexError, ValueError):
+            return handle.read().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+
+
+def _cpu_s(pid: int, reaped: bool = False) -> float:
+    """User + system CPU seconds of a process so far (0 when it is gone); ``reaped``: with those
+    of its children that have exited and been waited for."""
+    fields = _stat(pid)
+    if fields is None:
         return 0.0
+    used = int(fields[11]) + int(fields[12]) + ((int(fields[13]) + int(fields[14])) if reaped else 0)
+    return used / os.sysconf("SC_CLK_TCK")
+
+
+def tree_cpu_s(root: int) -> float:
+    """CPU seconds of ``root`` and every live descendant (the master, its workers, its maps child),
+    plus what its exited children left (``cutime``, ``cstime``)."""
+    parents = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            fields = _stat(int(entry))
+            if fields is not None:
+                parents[int(entry)] = int(fields[1])
+    tree, grew = {root}, True
+    while grew:
+        more = {pid for pid, ppid in parents.items() if ppid in tree} - tree
+        tree |= more
+        grew = bool(more)
+    # a live descendant's own time, not its reaped children's: those are counted where they ran
+    # until they exit, then in their parent's cutime (the root's own, or a dead one's: rare)
+    return _cpu_s(root, reaped=True) + sum(_cpu_s(pid) for pid in tree - {root})
 
 
 def rss_mb(pid: int) -> float | None:
@@ -199,7 +236,7 @@ def run_in_process(capture: Path, out: Path, seed: int, iterations: int, frames:
     return figures
 
 
-def run_distributed(capture: Path, out: Path, seed: int, iterations: int, local: int,
+def run_distributed(capture: Path, out: Path, seed: int, iterations: int, local: int | str,
                     report_every: int | None = None, frames: range | None = None) -> dict[str, float]:
     """Figures of ``hmcpso-master --local N``: :func:`journal_figures`, ``cpu_s`` (master and workers
     together), ``rss_mb`` (peak of one worker), the split of run.json's ``timing_mean_later_frames``."""
@@ -231,7 +268,7 @@ def run_distributed(capture: Path, out: Path, seed: int, iterations: int, local:
         done = len(list((out / "journal").glob("frame_*.json"))) if (out / "journal").is_dir() else 0
         if done > journaled:  # a frame finished: note the CPU spent by all processes so far
             journaled = done
-            cpu_marks.append(sum(_cpu_s(pid) for pid in [process.pid, *pids]))
+            cpu_marks.append(tree_cpu_s(process.pid))
         if time.monotonic() - last_rss > 0.05:
             last_rss = time.monotonic()
             for pid in list(pids):
@@ -296,7 +333,7 @@ def summarise(rounds: list[dict], counts: list[int]) -> dict[str, float]:
 @click.option("--iterations", type=click.IntRange(min=2), default=30, show_default=True,
               help="Iterations per stage (30 in the paper).")
 @click.option("--local", "local_text", default="3", show_default=True, metavar="N[,M...]",
-              help="Workers of the distributed run; several (2,3) run one each, every round.")
+              help="Workers of the distributed run (a count or auto); several (2,3,auto) run one each, every round.")
 @click.option("--rounds", type=click.IntRange(min=1), default=3, show_default=True,
               help="Interleaved repetitions of the whole comparison (in-process, local N..., in-process, ...).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)

@@ -45,13 +45,14 @@ How to read the figures (``_inprocess`` / ``_localN``):
 * the split of a frame: ``frame_maps_s_*`` (the journal's ``maps_s``: the maps
   built on the frame's path; distributed, where a child process builds frame
   k + 1's maps during frame k, only the time the master waited for them), ``frame_search_s_*`` (the journal's ``wall_s``),
-  ``frame_eval_s_*`` (fitness seconds: in process timed around the fitness;
-  distributed, the master's and the workers' summed, from run.json's
-  ``timing_mean_later_frames``, a mean over the frames after frame 0),
-  ``frame_worker_eval_s_localN``, ``frame_barrier_wait_s_localN`` (the master
-  blocked waiting for reports) and ``frame_master_work_s_*`` (in process: the
-  search less the evaluations, i.e. the swarm updates; distributed: the
-  master's own swarm and checks);
+  ``frame_eval_s_*`` (fitness seconds: in process the stages' time, whose
+  spans run the swarm updates and the fitness in one compiled loop;
+  distributed, the master's and the workers' spans and evaluations summed,
+  from run.json's ``timing_mean_later_frames``, a mean over the frames after
+  frame 0), ``frame_worker_eval_s_localN``, ``frame_barrier_wait_s_localN``
+  (the master blocked waiting for reports) and ``frame_master_work_s_*`` (in
+  process: the search less its stages, i.e. the schedules' bookkeeping;
+  distributed: the master's own swarm, the reports and checks);
 * ``worker_rss_mb_localN``: peak resident memory of one worker
   (``/proc/PID/status`` VmRSS, sampled while it holds a frame's maps);
 * ``poses_identical_localN``: 1 when every round's poses.csv is byte for byte
@@ -201,28 +202,25 @@ def run_in_process(capture: Path, out: Path, seed: int, iterations: int, frames:
     from hmcpso_dist.capture import Capture
     from hmcpso_dist.trackers.config import TrackerConfig
     from hmcpso_dist.trackers.loop import LocalRunner, track
-    from hmcpso_dist.trackers.stages import run_stage
 
     class TimedRunner(LocalRunner):
-        """``LocalRunner`` with its fitness timed: the evaluation seconds of each frame."""
+        """``LocalRunner`` with its stages timed. A stage's spans evaluate the fitness inside one
+        compiled loop (``trackers.stages``), so the stage time stands for the evaluation time; a
+        wrapper around the fitness would hide the compiled fitness and time the slow path instead."""
 
         def __init__(self, seed: int):
             super().__init__(seed)
             self.frame_eval_s: list[float] = []
 
         def begin_frame(self, frame, maps, pose_fitness) -> None:
+            super().begin_frame(frame, maps, pose_fitness)
             self.frame_eval_s.append(0.0)
 
-            def timed(poses):
-                started = time.perf_counter()
-                costs = pose_fitness(poses)
-                self.frame_eval_s[-1] += time.perf_counter() - started
-                return costs
-
-            self.timed_fitness = timed
-
         def run(self, plan):
-            return run_stage(plan, self.seed, self.timed_fitness)
+            started = time.perf_counter()
+            outcome = super().run(plan)
+            self.frame_eval_s[-1] += time.perf_counter() - started
+            return outcome
 
     cpu = []
     runner = TimedRunner(seed)
@@ -232,7 +230,7 @@ def run_in_process(capture: Path, out: Path, seed: int, iterations: int, frames:
     figures = journal_figures(out)
     figures["cpu_s"] = _median_step(cpu)
     figures["eval_s"] = statistics.median(runner.frame_eval_s[1:])
-    figures["master_work_s"] = figures["search_s"] - figures["eval_s"]  # the swarm updates, bookkeeping
+    figures["master_work_s"] = figures["search_s"] - figures["eval_s"]  # the schedules' own bookkeeping
     return figures
 
 

@@ -3,15 +3,18 @@
 A message travels as one ZeroMQ multipart ``[header, *buffers]`` (DESIGN.md, "The
 wire protocol"). The header is a msgpack map::
 
-    {"protocol": 1, "type": "report",
+    {"protocol": 2, "type": "report",
      "run": "r1", "frame": 3, "stage": 2, "iteration": 17, "swarm": 0,   # ids, absent when None
-     "arrays": [{"name": "positions", "dtype": "<f8", "shape": [20, 40]}, ...],  # one per buffer
+     "arrays": [{"name": "positions", "dtype": "<f8", "shape": [20, 40]}, ...],  # in buffer order
      "meta": {"best_cost": 0.31, "n_evals": 600}}                         # plain values only
 
-and buffer ``i`` holds the C-order bytes of ``arrays[i]``. :func:`encode` hands out
-the arrays' own memory (zero copy) and :func:`decode` builds read-only arrays over the
-received frames (zero copy) only after the header, the dtypes, the shapes and every
-size have been checked against :class:`Limits`. Nothing is ever unpickled: dtypes come
+and buffer ``i`` holds the C-order bytes of ``arrays[i]``; or, when the arrays
+together hold at most :data:`PACK_LIMIT_BYTES` and the header says ``"packed": true``
+(protocol 2), one buffer holds them all, each at the next multiple of
+:data:`PACK_ALIGN` bytes. :func:`encode` hands out the arrays' own memory of an
+unpacked message (zero copy: a frame's maps) and :func:`decode` builds read-only
+arrays over the received frames (zero copy) only after the header, the dtypes, the
+shapes and every size have been checked against :class:`Limits`. Nothing is ever unpickled: dtypes come
 from a whitelist of plain little-endian numbers, and the header parser is bounded.
 
 :func:`decode` raises only :class:`ProtocolError`, whose ``kind`` (``malformed``,
@@ -40,8 +43,14 @@ import numpy as np
 
 from hmcpso_dist.errors import HmcpsoError
 
-PROTOCOL_VERSION = 1
-SUPPORTED_VERSIONS: tuple[int, ...] = (1,)
+PROTOCOL_VERSION = 2
+SUPPORTED_VERSIONS: tuple[int, ...] = (2,)
+#: Arrays of a message whose bytes sum to at most this travel in one buffer ("packed": every
+#: frame of a multipart costs the sender and the receiver about 9 us here, whatever its size;
+#: a report's 6 arrays were 6 frames). Larger ones (a frame's maps) keep a buffer each: zero copy.
+PACK_LIMIT_BYTES = 64 * 1024
+#: Each packed array starts at a multiple of this many bytes of the buffer.
+PACK_ALIGN = 8
 
 
 class MessageType(StrEnum):
@@ -83,7 +92,7 @@ WIRE_DTYPES: Mapping[str, np.dtype] = {
 } | {"<u1": np.dtype("u1"), "<b1": np.dtype("?")}
 _ALLOWED = frozenset(WIRE_DTYPES.values())
 
-_HEADER_KEYS = frozenset({"protocol", "type", "arrays", "meta", *ID_NAMES})
+_HEADER_KEYS = frozenset({"protocol", "type", "arrays", "meta", "packed", *ID_NAMES})
 _ARRAY_KEYS = frozenset({"name", "dtype", "shape"})
 _MAX_ID = 2**63 - 1
 
@@ -241,7 +250,8 @@ def encode(message: Message, limits: Limits = DEFAULT_LIMITS) -> list[bytes | me
     -------
     list of bytes | memoryview
         The msgpack header, then one flat byte memoryview per array, in the order of
-        ``message.arrays``. A C-contiguous little-endian array is not copied: its
+        ``message.arrays``, or one for them all when they are small (packed, see the module
+        docstring; copied once). An unpacked C-contiguous little-endian array is not copied: its
         buffer aliases the array, so do not modify it until the send is complete
         (with pyzmq ``copy=False``, wait on ``track=True``). Other arrays are copied once.
 
@@ -260,6 +270,9 @@ def encode(message: Message, limits: Limits = DEFAULT_LIMITS) -> list[bytes | me
     header: dict[str, Any] = {"protocol": message.protocol, "type": mtype.value}
     header.update(message.ids)
     header["arrays"] = descriptors
+    if len(buffers) > 1 and _packed_size(b.nbytes for b in buffers) <= min(PACK_LIMIT_BYTES, limits.max_buffer_bytes):
+        header["packed"] = True
+        buffers = [_pack(buffers)]
     meta = message.meta
     if meta:
         meta = header["meta"] = _plain(meta, limits, "meta", 0)
@@ -270,6 +283,37 @@ def encode(message: Message, limits: Limits = DEFAULT_LIMITS) -> list[bytes | me
     packed = msgpack.packb(header, use_bin_type=True)
     _check_sizes(len(packed), [b.nbytes for b in buffers], limits)
     return [packed, *buffers]
+
+
+def _packed_size(sizes) -> int:
+    offset = 0
+    for n in sizes:
+        offset += -offset % PACK_ALIGN + n
+    return offset
+
+
+def _pack(buffers: Sequence[memoryview]) -> memoryview:
+    """The bytes of several arrays in one buffer, each from the next multiple of PACK_ALIGN."""
+    parts, offset = [], 0
+    for buffer in buffers:
+        pad = -offset % PACK_ALIGN
+        if pad:
+            parts.append(bytes(pad))
+        parts.append(buffer)
+        offset += pad + buffer.nbytes
+    return memoryview(b"".join(parts))
+
+
+def _unpacked(view: memoryview, specs) -> list[memoryview]:
+    """The per-array views of a packed buffer; raises MalformedMessage unless its size is exact."""
+    views, offset = [], 0
+    for _, _, _, nbytes in specs:
+        offset += -offset % PACK_ALIGN
+        views.append(view[offset:offset + nbytes])
+        offset += nbytes
+    if offset != view.nbytes:
+        raise MalformedMessage(f"packed buffer of {view.nbytes} bytes, its arrays need {offset}")
+    return views
 
 
 def _checked_ids(header: Mapping, limits: Limits) -> dict:
@@ -368,11 +412,18 @@ def decode(frames: Sequence[Any], limits: Limits = DEFAULT_LIMITS) -> Message:
     views = [_byte_view(f, i) for i, f in enumerate(frames)]
     _check_sizes(views[0].nbytes, [v.nbytes for v in views[1:]], limits)
     header = _unpack(views[0], limits)
-    mtype, ids, specs, meta, protocol = _parse_header(header, limits)
-    if len(specs) != len(views) - 1:
+    mtype, ids, specs, meta, protocol, packed = _parse_header(header, limits)
+    if packed:
+        if len(views) != 2 or len(specs) < 2:
+            raise MalformedMessage(f"a packed message has one buffer for two arrays or more, not "
+                                   f"{len(views) - 1} for {len(specs)}")
+        buffers = _unpacked(views[1], specs)
+    elif len(specs) != len(views) - 1:
         raise MalformedMessage(f"header lists {len(specs)} arrays but {len(views) - 1} buffers came")
+    else:
+        buffers = views[1:]
     arrays = {}
-    for (name, dtype, shape, nbytes), view in zip(specs, views[1:]):
+    for (name, dtype, shape, nbytes), view in zip(specs, buffers):
         if nbytes != view.nbytes:
             raise MalformedMessage(f"array {name!r}: {dtype.str}{list(shape)} needs {nbytes} bytes, "
                                    f"buffer has {view.nbytes}")
@@ -472,7 +523,10 @@ def _parse_header(header: Any, limits: Limits):
     meta = header.get("meta", {})
     if not isinstance(meta, dict):
         raise MalformedMessage("header 'meta' must be a map")
-    return mtype, ids, specs, _plain(meta, limits, "meta", 0), protocol
+    packed = header.get("packed", False)
+    if packed is not True and packed is not False:
+        raise MalformedMessage(f"header 'packed' must be true or false, got {packed!r}"[:200])
+    return mtype, ids, specs, _plain(meta, limits, "meta", 0), protocol, packed
 
 
 #: Accepted descriptors, per Limits object: (name, dtype name, *shape) -> parsed spec. Only

@@ -33,7 +33,7 @@ def raw(header: dict, *buffers: bytes) -> list[bytes]:
 
 
 def good_header(**changes) -> dict:
-    header = {"protocol": 1, "type": "report", "run": "r1", "frame": 0, "stage": 1, "iteration": 2,
+    header = {"protocol": P.PROTOCOL_VERSION, "type": "report", "run": "r1", "frame": 0, "stage": 1, "iteration": 2,
               "swarm": 0, "arrays": [{"name": "x", "dtype": "<f8", "shape": [2, 3]}], "meta": {"n_evals": 6}}
     header.update(changes)
     return header
@@ -63,7 +63,7 @@ def test_round_trip_every_dtype_and_shape(dtype, shape):
     message = P.Message("report", run="r", frame=1, stage=2, iteration=3, swarm=4,
                         arrays={"a": array, "b": array}, meta={"n_evals": 5})
     frames = P.encode(message)
-    assert len(frames) == 3
+    assert len(frames) == 2  # small arrays travel packed in one buffer
     back = P.decode([bytes(f) for f in frames])
     for name in ("a", "b"):
         got = back.arrays[name]
@@ -92,7 +92,7 @@ def test_round_trip_non_contiguous_input(make):
 
 
 def test_encode_is_zero_copy_for_contiguous_arrays_and_copies_others_once():
-    array = sample("<f8", (20, 40))
+    array = sample("<f8", (100, 100))  # over PACK_LIMIT_BYTES together: a buffer each
     frames = P.encode(P.Message("heartbeat", arrays={"c": array, "t": array.T}))
     assert np.shares_memory(np.frombuffer(frames[1], np.uint8), array)
     assert not np.shares_memory(np.frombuffer(frames[2], np.uint8), array)
@@ -135,7 +135,7 @@ def test_zero_copy_through_a_real_socket_pair():
 
 def test_constructors_round_trip():
     cases = [
-        (P.hello("w1", meta={"software": "0.1.0"}), {}, {"name": "w1", "versions": [1], "software": "0.1.0"}),
+        (P.hello("w1", meta={"software": "0.1.0"}), {}, {"name": "w1", "versions": [2], "software": "0.1.0"}),
         (P.welcome("r1", 2, {"seed": 7, "particles": [20, 10]}), {"run": "r1", "swarm": 2},
          {"config": {"seed": 7, "particles": [20, 10]}}),
         (P.welcome("r1", None, {}), {"run": "r1"}, {"config": {}}),
@@ -176,7 +176,7 @@ def test_meta_numpy_scalars_and_tuples_become_plain():
     (P.Message("heartbeat", meta={"s": "x" * 5000}), "limits"),
     (P.Message("step", run="r", frame=0, stage=0), "schema"),  # no iteration
     (P.Message("step", run="r", frame=-1, stage=0, iteration=0), "malformed"),
-    (P.Message("heartbeat", protocol=2), "version"),
+    (P.Message("heartbeat", protocol=3), "version"),
 ], ids=lambda v: v if isinstance(v, str) else "")
 def test_encode_refuses_what_decode_would(message, kind):
     with pytest.raises(P.ProtocolError) as info:
@@ -204,12 +204,12 @@ def test_errors_are_hmcpso_errors_with_kinds():
 
 
 def test_version_mismatch_carries_supported_versions():
-    error = expect_error(raw(good_header(protocol=2, arrays=[], extra_v2_field=1)), "version")
+    error = expect_error(raw(good_header(protocol=3, arrays=[], extra_v3_field=1)), "version")
     assert isinstance(error, P.UnsupportedVersion)
-    assert error.received == 2 and error.supported == P.SUPPORTED_VERSIONS == (1,)
-    assert error.message_type == "report" and "supported: 1" in str(error)
+    assert error.received == 3 and error.supported == P.SUPPORTED_VERSIONS == (2,)
+    assert error.message_type == "report" and "supported: 2" in str(error)
     answer = P.decode(P.encode(P.reject(str(error), error.supported)))
-    assert answer.meta["versions"] == [1]
+    assert answer.meta["versions"] == [2]
 
 
 def test_header_size_limit():
@@ -225,7 +225,7 @@ def test_header_size_limit():
     expect_error([b"\xdd\xff\xff\xff\xff"], "limits")
     expect_error([b"\xdf\xff\xff\xff\xff"], "limits")
     expect_error([b"\xdb\xff\xff\xff\xff"], "malformed")  # a str is never allocated before its bytes came
-    expect_error([msgpack.packb({"protocol": 1, "s": "x" * 5000})], "limits")  # over max_str_len
+    expect_error([msgpack.packb({"protocol": P.PROTOCOL_VERSION, "s": "x" * 5000})], "limits")  # over max_str_len
 
 
 def test_buffer_and_message_limits():
@@ -241,6 +241,35 @@ def test_buffer_and_message_limits():
     frames = P.encode(P.Message("heartbeat", arrays={"a": np.zeros(126)}))
     with pytest.raises(P.LimitExceeded):
         P.decode(frames, limits)
+
+
+def test_small_arrays_travel_packed_at_aligned_offsets():
+    arrays = {"u": np.arange(3, dtype=np.uint8), "f": sample("<f8", (2, 3)), "b": np.array([True, False]),
+              "i": np.arange(5, dtype="<i4")}
+    frames = P.encode(P.Message("heartbeat", arrays=arrays))
+    assert len(frames) == 2 and frames[1].nbytes == 8 + 48 + 8 + 20  # 3 bytes padded to 8, 2 to 8
+    assert msgpack.unpackb(frames[0])["packed"] is True
+    back = P.decode([bytes(f) for f in frames]).arrays
+    for name, array in arrays.items():
+        assert back[name].dtype == array.dtype and np.array_equal(back[name], array)
+    assert np.frombuffer(bytes(frames[1])[3:8], np.uint8).tolist() == [0] * 5  # the padding
+    big = {"a": np.zeros(P.PACK_LIMIT_BYTES // 8), "b": np.zeros(1)}  # together over the limit
+    assert len(P.encode(P.Message("heartbeat", arrays=big))) == 3
+    assert len(P.encode(P.Message("heartbeat", arrays={"a": np.zeros(3)}))) == 2  # one array: its own buffer
+    assert "packed" not in msgpack.unpackb(P.encode(P.Message("heartbeat", arrays={"a": np.zeros(3)}))[0])
+
+
+def test_packed_buffers_must_fit_their_arrays_exactly():
+    arrays = [{"name": "x", "dtype": "<f8", "shape": [2, 3]}, {"name": "y", "dtype": "|u1", "shape": [3]}]
+    header = good_header(arrays=arrays, packed=True)
+    P.decode(raw(header, bytes(48 + 3)))  # right: no padding after the last array
+    for buffers, what in (((bytes(50),), "need 51"), ((bytes(52),), "need 51"), ((bytes(48), bytes(3)), "one buffer")):
+        with pytest.raises(P.MalformedMessage, match=what):
+            P.decode(raw(header, *buffers))
+    with pytest.raises(P.MalformedMessage, match="two arrays or more"):
+        P.decode(raw(good_header(arrays=arrays[:1], packed=True), bytes(48)))
+    with pytest.raises(P.MalformedMessage, match="'packed' must be true or false"):
+        P.decode(raw(good_header(arrays=arrays, packed=1), bytes(51)))
 
 
 def one(dtype, shape, *buffers) -> list[bytes]:
@@ -265,13 +294,13 @@ def bad_cases():
     yield "protocol as str", raw(good_header(protocol="1")), "malformed"
     yield "protocol as bool", raw(good_header(protocol=True)), "malformed"
     yield "version 0", raw(good_header(protocol=0), x), "version"
-    yield "version 2", raw(good_header(protocol=2), x), "version"
+    yield "version 3", raw(good_header(protocol=3), x), "version"
     yield "non-utf8 string", [b"\x81\xa8protocol\xa2\xff\xfe"], "malformed"
     yield "non-str key", [msgpack.packb({1: 2})], "malformed"
-    yield "bytes key", raw({"protocol": 1, "type": "heartbeat", "arrays": [], b"k": 1}), "schema"
-    yield "extension type", [msgpack.packb({"protocol": 1, "t": msgpack.ExtType(5, b"x")})], "schema"
-    yield "empty extension", [msgpack.packb({"protocol": 1, "t": msgpack.ExtType(5, b"")})], "schema"
-    yield "timestamp", [msgpack.packb({"protocol": 1, "t": msgpack.Timestamp(1)})], "schema"
+    yield "bytes key", raw({"protocol": P.PROTOCOL_VERSION, "type": "heartbeat", "arrays": [], b"k": 1}), "schema"
+    yield "extension type", [msgpack.packb({"protocol": P.PROTOCOL_VERSION, "t": msgpack.ExtType(5, b"x")})], "schema"
+    yield "empty extension", [msgpack.packb({"protocol": P.PROTOCOL_VERSION, "t": msgpack.ExtType(5, b"")})], "schema"
+    yield "timestamp", [msgpack.packb({"protocol": P.PROTOCOL_VERSION, "t": msgpack.Timestamp(1)})], "schema"
     yield "unknown type", raw(good_header(type="shout"), x), "schema"
     yield "type not str", raw(good_header(type=3), x), "malformed"
     yield "unknown key", raw(good_header(pickle="cos\nsystem"), x), "schema"

@@ -33,13 +33,13 @@ def reference(capture, tmp_path_factory):
 
 
 def _header(**fields) -> bytes:
-    base = {"protocol": 1, "type": "report", "arrays": []}
+    base = {"protocol": protocol.PROTOCOL_VERSION, "type": "report", "arrays": []}
     base.update(fields)
     return msgpack.packb(base, use_bin_type=True)
 
 
 def _report(run, frame=0, stage=0, iteration=1, swarm=0, n=5, d=6, dtype="<f8", shapes=None, nan=False,
-            n_evals=5, version=1, cut=0, extra_meta=None):
+            n_evals=5, version=protocol.PROTOCOL_VERSION, cut=0, extra_meta=None):
     """A report-like multipart, optionally wrong in one way."""
     shapes = shapes or {"positions": (n, d), "velocities": (n, d), "pbest_positions": (n, d), "pbest_costs": (n,),
                         "trail_costs": (1,), "trail_positions": (1, d)}
@@ -64,7 +64,7 @@ def hostile_messages(run: str, rng: random.Random, count: int) -> list[list[byte
         lambda: [_header()[: rng.randrange(1, 20)]],  # truncated header
         lambda: _report(run, cut=8),  # truncated buffers
         lambda: _report(run)[:-1],  # a buffer missing
-        lambda: _report(run, version=2),  # wrong protocol versions
+        lambda: _report(run, version=protocol.PROTOCOL_VERSION + 1),  # wrong protocol versions
         lambda: [_header(protocol=99, type="hello", meta={"name": "x", "versions": [99]})],
         lambda: _report(run, dtype="<f4"),  # wrong dtypes
         lambda: _report(run, dtype="|O"),
@@ -86,7 +86,7 @@ def hostile_messages(run: str, rng: random.Random, count: int) -> list[list[byte
         lambda: [_header(arrays=[{"name": "x", "dtype": "<f8", "shape": [10**9, 10**9]}])],  # oversize claim
         lambda: [_header()] + [b"x"] * 20,  # too many frames
         lambda: [_header(meta={"deep": [[[[[[[[[[1]]]]]]]]]]})],  # nesting over the limit
-        lambda: [msgpack.packb({"protocol": 1, "type": "heartbeat", "arrays": [],
+        lambda: [msgpack.packb({"protocol": protocol.PROTOCOL_VERSION, "type": "heartbeat", "arrays": [],
                                 "meta": {"e": msgpack.ExtType(1, b"x")}})],  # ext types
         lambda: [b"\xc1"],  # never-used msgpack byte
     ]
@@ -99,7 +99,7 @@ def test_rogue_flood_changes_nothing_and_is_counted(capture, reference, procs, t
     out = tmp_path / "out"
     master = procs.master(capture, out, "--local", 3, "--bind", endpoint, "--insecure")  # the rogue joins
     master.wait_for(r"frame 0: sub-swarm 0 on local", timeout=30)
-    future = procs.test_worker("other_version_worker.py", 2, endpoint, name="future")
+    future = procs.test_worker("other_version_worker.py", 3, endpoint, name="future")
 
     context = zmq.Context()
     rogue = context.socket(zmq.DEALER)
@@ -132,6 +132,6 @@ def test_rogue_flood_changes_nothing_and_is_counted(capture, reference, procs, t
 
     # the other-version worker was told which versions, and said so
     assert future.wait(20) == 3
-    assert re.search(r"rejected worker future: it speaks protocol version\(s\) \[?2\]?, the master speaks 1", log)
-    assert re.search(r"rejected by the master: .*version 2.*the master speaks .*1.*this worker speaks 2",
+    assert re.search(r"rejected worker future: it speaks protocol version\(s\) \[?3\]?, the master speaks 2", log)
+    assert re.search(r"rejected by the master: .*version 3.*the master speaks .*2.*this worker speaks 3",
                      future.text()), future.text()

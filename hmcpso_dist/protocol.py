@@ -621,6 +621,9 @@ def _plain(value: Any, limits: Limits, where: str, depth: int) -> Any:
         for k, v in value.items():
             if not isinstance(k, str):
                 raise SchemaError(f"{where}: map key {k!r} is not a string"[:200])
+            if type(v) is float or type(v) is bool or v is None:  # a report's meta: no path to format
+                out[k] = v
+                continue
             out[k] = _plain(v, limits, f"{where}.{k}"[:100], depth + 1)
         return out
     raise SchemaError(f"{where}: {type(value).__name__} is not a plain value (send arrays as arrays)")

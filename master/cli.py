@@ -75,7 +75,7 @@ class LocalWorkersType(click.ParamType):
 @click.option("--prefetch/--no-prefetch", default=True, show_default=True,
               help="Build the next frame's maps in a child process while the current frame is searched.")
 @click.option("--report-every", type=click.IntRange(min=1), default=None, metavar="N",
-              help="Iterations a worker runs between two reports [5]. The poses do not depend on it.")
+              help="Iterations a worker runs between two reports [10]. The poses do not depend on it.")
 @common_options
 def command(capture_path, out, local, expect_workers, bind, algorithm, seed, particles, subswarms, iterations,
             fitness_kind, frames_text, body_path, calibrate, calibration_frames, force, resume, marker_set, trc_style,

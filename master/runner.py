@@ -31,8 +31,9 @@ takes the reports in order, computes its own iteration ``t`` as soon as every
 sub-swarm's trail reaches ``t``, and keeps the latest full state of each for a
 take-over (which then recomputes at most ``report_every`` iterations: the same
 numbers, since an iteration is a pure function of its state and ids). Fewer,
-larger messages: one report every five iterations instead of every one cut a
-frame's reports from 540 to 126 at the paper's sizes.
+larger messages: one report every ten iterations (the default) instead of
+every one cuts a frame's reports from 540 to 72 at the paper's sizes (3
+sub-swarms, 6 stages, 4 reports each with the initialisation's).
 
 Failures (DESIGN.md): every report carries the full sub-swarm state, and the
 master keeps the latest one. When a worker is lost (its connection closed or
@@ -97,8 +98,10 @@ from master.pool import BASE_SPECS, POLL_MS, WorkerPool
 from master.registry import WorkerInfo, assign_frame, takeover_owner
 from master.server import MasterServer
 
-#: ``report_every`` default: `hmcpso bench frame` on 2 cores (see the closing note of the runtime issue).
-DEFAULT_REPORT_EVERY = 5
+#: ``report_every`` default. Each report costs both ends about a millisecond of Python and of
+#: ZeroMQ; with the master's swarm computed in spans, 10 (4 reports a sub-swarm and stage, with
+#: the initialisation's) cost less CPU than 5 on 2 cores and no frame time (docs/benchmarks.md).
+DEFAULT_REPORT_EVERY = 10
 
 log = logging.getLogger("hmcpso.master")
 

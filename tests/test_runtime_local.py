@@ -85,3 +85,14 @@ def test_hpso_plans_without_master_swarm(capture, procs, tmp_path):
     assert master.wait(60) == 0, master.text()
     assert (out / "poses.csv").read_bytes() == (tmp_path / "ref" / "poses.csv").read_bytes()
     assert re.search(r"standby local-\d", master.text())
+
+
+@pytest.mark.parametrize("workers, every", [(2, 1), (1, 7)])
+def test_any_split_and_report_cadence_gives_the_same_poses(capture, reference, procs, tmp_path, workers, every):
+    """Two workers for three sub-swarms reporting every iteration; one worker with all three,
+    reporting every 7 (the last report of a stage covers what is left)."""
+    out = tmp_path / "out"
+    master = procs.master(capture, out, "--local", workers, "--report-every", every, "--bind", "tcp://127.0.0.1:0")
+    assert master.wait(60) == 0, master.text()
+    assert (out / "poses.csv").read_bytes() == reference
+    assert run_json(out)["distributed"]["workers_joined"] == workers

@@ -329,9 +329,16 @@ def _compiled(pose_fitness) -> tuple | None:
 
 
 def _omegas(plan: StagePlan) -> np.ndarray:
-    omegas = np.zeros(plan.iterations)
-    for t in range(1, plan.iterations):
-        omegas[t] = swarm.omega_for_iteration(t, plan.g_max)
+    """``omega_for_iteration(t, g_max)`` at ``[t]`` for every update of the stage (read-only)."""
+    return _omega_table(int(plan.iterations), int(plan.g_max))
+
+
+@functools.lru_cache(maxsize=64)
+def _omega_table(iterations: int, g_max: int) -> np.ndarray:
+    omegas = np.zeros(iterations)
+    for t in range(1, iterations):
+        omegas[t] = swarm.omega_for_iteration(t, g_max)
+    omegas.setflags(write=False)
     return omegas
 
 

@@ -5,18 +5,26 @@ functions, so that the two give bit-identical poses (DESIGN.md, "Determinism").
 Nothing here touches a socket, a file or a clock.
 
 A sub-swarm's iteration is a pure function of its :class:`SwarmState`, the ids
-that seed its generator (:func:`rng_for`) and the fitness; the master's is a pure
-function of its state, the sub-swarms' reported bests, the ids and the fitness.
+that seed its draws and the fitness; the master's is a pure function of its
+state, the sub-swarms' reported bests, the ids and the fitness. A step takes
+its random numbers from anything with a Generator's ``random`` and
+``standard_normal``: the trackers pass :class:`Draws`, slices of the one
+stream a swarm draws per stage (:func:`stage_generator`, laid out by
+``trackers.stages.swarm_draws``; docs/method.md, "Random streams").
+The same updates run many at a time, compiled, in
+:mod:`hmcpso_dist.likelihood.span_kernel` (the same numbers).
 A fitness is a callable ``fitness(positions (n, d)) -> costs (n,)``, lower is
 better; a non-finite cost (an invalid pose) counts as ``+inf`` (§10).
 
 Conventions, shared by every caller
 -----------------------------------
-Ids.  ``rng_for(seed, frame, stage, swarm, iteration)``: sub-swarms are
+Ids.  ``stage_generator(seed, frame, stage, swarm)``: sub-swarms are
 ``swarm = 0 .. K-1``, the master is ``swarm = K`` (``K`` = number of sub-swarms);
 a single-swarm baseline (PSO, HPSO) uses ``swarm = 0``. Within one optimisation
 run (a hierarchy stage) ``iteration = 0`` is the initialisation
 (:func:`init_swarm`) and ``iteration = t >= 1`` is the t-th update.
+:func:`rng_for` (one generator per iteration too) seeds the particle filters
+and the examples below.
 
 Inertia (§8, [MM]).  ``c`` starts at 0 and grows by ``ln(10 omega_max) / g_max``
 after each update, so update ``t`` uses ``omega = inertia(t - 1, g_max)``

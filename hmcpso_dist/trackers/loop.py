@@ -3,8 +3,8 @@
 ``track`` runs any algorithm over a capture. Who runs a PSO stage is a
 *stage runner*: :class:`LocalRunner` runs it in this process; the distributed
 master passes its own runner, which sends the stage to the sub-swarm workers,
-and its own :class:`FrameSource`, which builds the next frame's maps while the
-swarms search. Everything else (the schedules, the propagation, the lost-track
+and its own frame source (``master.prefetch``), which builds the next frame's
+maps in a child process while the swarms search. Everything else (the schedules, the propagation, the lost-track
 rule, the journal) is this module's, so both runtimes take the same decisions.
 """
 

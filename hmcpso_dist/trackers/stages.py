@@ -4,11 +4,13 @@ A :class:`StagePlan` says everything a sub-swarm needs to run its part of a
 stage: which DOFs move, the pose the other DOFs stay at, where the swarms start,
 their bounds, sizes and ids. It packs into plain arrays and scalars, so the
 distributed master sends it to the workers as it is; the in-process tracker and
-the workers then call the very same :func:`init_state`, :func:`advance_subswarm`
-and :func:`advance_master`, and the poses agree bit for bit (DESIGN.md,
-"Determinism").
+the workers then call the very same :func:`init_state`,
+:func:`advance_subswarm_span` and :func:`advance_master_span` (runs of
+updates in one compiled loop; :func:`advance_subswarm` and
+:func:`advance_master` are one update each, the reference), and the poses
+agree bit for bit (docs/architecture.md, "Determinism").
 
-Swarm ids (``rng_for``): sub-swarms are ``0 .. n_subswarms - 1``, the master is
+Swarm ids (``swarm_draws``): sub-swarms are ``0 .. n_subswarms - 1``, the master is
 ``n_subswarms``. A plan with ``master_particles == 0`` is a plain (multi-)swarm
 PSO without a master (PSO, HPSO).
 """
@@ -34,9 +36,9 @@ class StagePlan:
     Attributes
     ----------
     frame : int
-        Frame id for ``rng_for`` (the capture's frame index).
+        Frame id of the random streams (``swarm_draws``) (the capture's frame index).
     stage : int
-        Stage id for ``rng_for``: unique within a frame (initialisation and
+        Stage id of the random streams: unique within a frame (initialisation and
         recovery passes continue the count after the six regular stages).
     label : str
         What this stage is, for logs and run.json (e.g. ``"l_arm"``).
@@ -107,7 +109,7 @@ class StagePlan:
 
     @property
     def master_id(self) -> int:
-        """The master swarm's id for ``rng_for``: one past the last sub-swarm."""
+        """The master swarm's id for its random stream: one past the last sub-swarm."""
         return self.n_subswarms
 
     def swarm_size(self, swarm_id: int) -> int:

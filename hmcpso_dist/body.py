@@ -1,6 +1,6 @@
 """Articulated body model: layouts, kinematic tree, limits, part shapes, forward kinematics.
 
-Implements ALGORITHM.md §1 (state, tree, parts, virtual markers, limits,
+Implements docs/method.md §1 (state, tree, parts, virtual markers, limits,
 inter-penetration), §9 (hierarchy stages and soft partitioning) and the
 resolutions A9 (hand, foot, pelvis shapes), A10 (Euler ZXY) and A12 (the [PB]
 31-vector).
@@ -138,7 +138,7 @@ __all__ = [
 ]
 
 # ---------------------------------------------------------------------------
-# Names (ALGORITHM.md §1 eq-8 order; contracts.md)
+# Names (docs/method.md §1, eq-8 order)
 # ---------------------------------------------------------------------------
 
 DOF_NAMES_34: tuple[str, ...] = (

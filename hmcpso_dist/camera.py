@@ -1,7 +1,7 @@
 """Calibrated pinhole cameras with OpenCV lens distortion, and calibration files.
 
 A :class:`Camera` maps world points (metres, calibration frame, Z up) to pixels
-exactly as ``cv2.projectPoints`` does (ALGORITHM.md §2), in one vectorised numpy
+exactly as ``cv2.projectPoints`` does (docs/method.md §2), in one vectorised numpy
 pass for any number of points; :func:`project_many` does all cameras of a rig
 at once (the fitness hot path). The readers turn the calibration formats we
 meet into cameras: Pose2Sim / anipose ``Calib.toml`` (read and write), Qualisys
@@ -227,7 +227,7 @@ class Camera:
         return p @ self.R.T + self.t
 
     def project(self, points) -> tuple[np.ndarray, np.ndarray]:
-        """Project world points to pixels with the OpenCV model (ALGORITHM.md §2).
+        """Project world points to pixels with the OpenCV model (docs/method.md §2).
 
         ``x = X_c / Z_c``, ``y = Y_c / Z_c``, ``r^2 = x^2 + y^2``;
         ``x_d = x (1 + k1 r^2 + k2 r^4 + k3 r^6) + 2 p1 x y + p2 (r^2 + 2 x^2)``,
@@ -785,7 +785,7 @@ def import_qca(path) -> list[Camera]:
 
 
 def import_humaneva_cal(path, name: str, size) -> Camera:
-    """Import a HumanEva ``.cal`` camera (ALGORITHM.md §2, HumanEva ``ReadSpicaCalib.m``).
+    """Import a HumanEva ``.cal`` camera (docs/method.md §2, HumanEva ``ReadSpicaCalib.m``).
 
     The file holds 22 whitespace-separated numbers: ``fc(2) cc(2) alpha_c(1) kc(5)
     R(9, row-major) T(3)``, with ``X_c = R X + T`` in millimetres. Bouguet's

@@ -1,6 +1,6 @@
 """Capture folders: reading one (validated, fast sequential frame access) and writing one.
 
-Layout (DESIGN.md, "A capture on disk")::
+Layout (docs/formats.md, "A capture folder")::
 
     CAPTURE/
       calibration/Calib.toml   the cameras, in order

@@ -5,7 +5,7 @@ captures (rendered with sensor noise, lighting flicker and floor shadows, and
 segmented by the same background subtraction as real footage, so the
 silhouettes carry realistic segmentation noise), repeated over seeds, and
 reported as mean +- std of the eq-15 error next to the published numbers
-(ALGORITHM.md §12, subject S2). Runs shared between tables (H-MCPSO at 20
+(docs/method.md, "The paper's figures"; subject S2). Runs shared between tables (H-MCPSO at 20
 particles and 3 sub-swarms is in Tables 2-5) are run once.
 """
 
@@ -26,7 +26,7 @@ from hmcpso_dist.export import atomic_write_text
 
 MOTIONS = ("walk", "jog", "balance")
 
-#: Published mean errors (mm) for subject S2, walk / jog / balance (ALGORITHM.md §12).
+#: Published mean errors (mm) for subject S2, walk / jog / balance (docs/method.md, "The paper's figures").
 PAPER = {
     "table2": {"apf": (84, 92, 98), "hpso": (62, 72, 68), "pso": (72, 78, 66), "mcpso": (60, 70, 60),
                "hmcpso": (48, 52, 42)},
@@ -206,7 +206,7 @@ def write_report(out: Path, results: dict, sizes: Sizes, machine: str, wall_s: f
     lines = ["# H-MCPSO: the paper's experiments on synthetic captures", "",
              f"Sizes: {sizes.describe()}.", f"Machine: {machine}. Total wall time: {wall_s / 60:.1f} min.", "",
              "Errors are the mean eq-15 3D joint error (mm) over the frames of a run, then mean +- std over runs. "
-             "Paper: subject S2 of HumanEva-II (ALGORITHM.md §12); ours are synthetic captures, so the "
+             "Paper: subject S2 of HumanEva-II (docs/method.md); ours are synthetic captures, so the "
              "comparison is of order and scale, not of exact values.", ""]
     titles = {"table2": "Table 2: algorithms at 3600 evaluations per frame",
               "table3": "Table 3: H-MCPSO particle count", "table4": "Table 4: H-MCPSO sub-swarm count",

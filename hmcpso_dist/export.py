@@ -1,6 +1,6 @@
 """Files that leave the tracker: atomic writes, TRC marker files, pose CSV files.
 
-TRC files follow Pose2Sim's convention (DESIGN.md, "A capture on disk") so that
+TRC files follow Pose2Sim's convention (docs/formats.md, "TRC styles") so that
 Pose2Sim and OpenSim users can open ours and we can read theirs:
 
 * metres, Y up: a TRC row ``(X, Y, Z)`` is the world point ``(x, y, z) = (Z, X, Y)``

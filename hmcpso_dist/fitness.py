@@ -1,4 +1,4 @@
-"""The likelihood of many poses against one frame's image maps (ALGORITHM.md §5); lower is better.
+"""The likelihood of many poses against one frame's image maps (docs/method.md §5); lower is better.
 
 :class:`Fitness` is the callable the trackers and workers hand to the swarms
 (``fitness(poses (n, n_dof)) -> costs (n,)``). Two kinds:

@@ -1,4 +1,4 @@
-"""One frame's image evidence for the fitness: silhouettes and edge maps (ALGORITHM.md §3-4).
+"""One frame's image evidence for the fitness: silhouettes and edge maps (docs/method.md §3-4).
 
 :class:`MapBuilder` holds a capture's background models (learned once) and
 turns a frame's images into a :class:`FrameMaps`; the pieces live in
@@ -270,7 +270,7 @@ class FrameMaps:
 
 @dataclass(frozen=True)
 class MapParams:
-    """Everything :class:`MapBuilder` does to a view, with the defaults of ALGORITHM.md §3-4.
+    """Everything :class:`MapBuilder` does to a view, with the defaults of docs/method.md §3-4.
 
     Attributes
     ----------

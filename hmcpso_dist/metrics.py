@@ -1,6 +1,6 @@
 """Tracking error: eq 15 of the paper, per joint and per frame, and the summary table.
 
-Eq 15 (ALGORITHM.md §1, "Virtual markers"): the error of frame ``t`` is the mean,
+Eq 15 (docs/method.md §1, "Virtual markers"): the error of frame ``t`` is the mean,
 over the ``M`` virtual markers, of the Euclidean distance between the estimated
 and the true marker position,
 

@@ -1,6 +1,6 @@
 """The body model as a camera sees it: its filled silhouette, and its parts painted over an image.
 
-The model's 15 truncated elliptical cones (ALGORITHM.md §1) are meshed and
+The model's 15 truncated elliptical cones (docs/method.md §1) are meshed and
 rasterised exactly as the synthetic renderer draws the person
 (:class:`hmcpso_dist.synth.render.PersonMesh`, :func:`~hmcpso_dist.synth.render.rasterize_person`:
 lens distortion included, 1/16 px polygon precision), so the mask of the true

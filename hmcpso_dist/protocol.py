@@ -1,7 +1,7 @@
 """The wire codec between master and workers: a msgpack header plus raw array buffers.
 
-A message travels as one ZeroMQ multipart ``[header, *buffers]`` (DESIGN.md, "The
-wire protocol"). The header is a msgpack map::
+A message travels as one ZeroMQ multipart ``[header, *buffers]`` (docs/protocol.md,
+"Framing"). The header is a msgpack map::
 
     {"protocol": 2, "type": "report",
      "run": "r1", "frame": 3, "stage": 2, "iteration": 17, "swarm": 0,   # ids, absent when None

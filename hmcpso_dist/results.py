@@ -1,4 +1,4 @@
-"""A result folder on disk (DESIGN.md, "A result on disk"): journal, resume, final files.
+"""A result folder on disk (docs/formats.md, "A result folder"): journal, resume, final files.
 
 ::
 

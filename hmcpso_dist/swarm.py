@@ -1,7 +1,7 @@
 """PSO maths for H-MCPSO: sub-swarm and master steps as pure functions of arrays.
 
 Both the in-process trackers and the distributed master/worker runtime call these
-functions, so that the two give bit-identical poses (DESIGN.md, "Determinism").
+functions, so that the two give bit-identical poses (docs/architecture.md, "Determinism").
 Nothing here touches a socket, a file or a clock.
 
 A sub-swarm's iteration is a pure function of its :class:`SwarmState`, the ids
@@ -228,7 +228,7 @@ class SwarmState:
 
 
 def rng_for(seed: int, frame: int, stage: int, swarm: int, iteration: int) -> np.random.Generator:
-    """The generator for one swarm's one iteration (DESIGN.md, "Determinism").
+    """The generator for one swarm's one iteration (docs/method.md, "Random streams").
 
     Parameters
     ----------

@@ -14,7 +14,7 @@ and the computing.
 
 Iteration 0 is the initialisation: the master's own iteration 0 needs
 nothing from the sub-swarms. The poses are those of the step-by-step
-exchange of the DESIGN, bit for bit; only the messages are fewer.
+exchange first designed (docs/architecture.md), bit for bit; only the messages are fewer.
 """
 
 from __future__ import annotations

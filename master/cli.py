@@ -97,7 +97,7 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
     from hmcpso_dist.commands.track import say
     from hmcpso_dist.trackers.loop import FrameSource, ProgressLine, track
     from hmcpso_dist.trackers.shape_fit import ShapeFitSettings, resolve_body
-    from master.local import LocalWorkers, auto_workers, available_cores
+    from master.local import LocalWorkers, auto_split, available_cores
     from master.prefetch import ProcessFrameSource
     from master.runner import DEFAULT_REPORT_EVERY, DistributedRunner, subswarm_count
     from master.server import MasterServer
@@ -113,9 +113,11 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
         # With the run's own keys only the workers started here can join: their reports are checked,
         # but not re-evaluated (master.runner, "A well-formed report can still lie").
         own_workers_only = keys is None and local is not None and not insecure
+        master_subswarms = 0
         if local == "auto":
-            local = auto_workers(subswarm_count(config), available_cores())
-            log.info("--local auto: %d workers for %d cores", local, available_cores())
+            local, master_subswarms = auto_split(subswarm_count(config), available_cores())
+            log.info("--local auto: %d workers for %d cores (the master runs %d sub-swarm(s) too)", local,
+                     available_cores(), master_subswarms)
         keys = stack.enter_context(run_keys(keys, own_workers_only))  # after every check of the input
         server = MasterServer(bind, keys=keys, insecure=insecure, heartbeat_timeout=heartbeat_timeout)
         workers = runner = source = progress = None
@@ -125,7 +127,7 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
                                        expect_workers=local or expect_workers, join_timeout=join_timeout,
                                        stall_timeout=stall_timeout, info=info,
                                        report_every=report_every or DEFAULT_REPORT_EVERY,
-                                       reevaluate=not own_workers_only)
+                                       reevaluate=not own_workers_only, master_subswarms=master_subswarms)
             if local:
                 workers = LocalWorkers(local, server.endpoint, keys=keys, heartbeat_timeout=heartbeat_timeout,
                                        master_timeout=max(3.0, 2 * heartbeat_timeout), quiet=verbose == 0)

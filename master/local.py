@@ -18,6 +18,11 @@ import time
 
 log = logging.getLogger("hmcpso.master")
 
+#: The local workers' niceness. The master's own swarm trails every sub-swarm (its update t
+#: needs theirs) and its last updates end the stage, while the workers finish early and wait;
+#: when the processes outnumber the cores, the master must not wait for a core behind them.
+WORKER_NICENESS = 5
+
 #: Variables a local worker must not inherit from the master's environment (another role's settings).
 _NOT_INHERITED = ("HMCPSO_NAME", "HMCPSO_MASTER", "HMCPSO_KEY_NAME")
 
@@ -30,18 +35,28 @@ def available_cores() -> int:
         return os.cpu_count() or 1
 
 
-def auto_workers(n_subswarms: int, cores: int) -> int:
-    """``--local auto``: how many workers suit ``cores`` cores for ``n_subswarms`` sub-swarms.
+def auto_split(n_subswarms: int, cores: int) -> tuple[int, int]:
+    """``--local auto``: ``(workers, sub-swarms the master runs itself)`` for ``cores`` cores.
 
-    One sub-swarm a worker, as long as there are two cores or more: the
-    sub-swarms of a stage are equal work, so equal processes finish together
-    under the kernel's fair share, while a worker holding two sub-swarms would
-    be the slowest at half a core (docs/benchmarks.md measures 2 and 3 workers on
-    2 cores). On one core, one worker: more would only take turns.
+    A stage is ``n_subswarms + 1`` equal swarms of work (the master's own
+    swarm too) that end together. With a core for the master and one for each
+    sub-swarm's worker, each runs one. With fewer cores there are no more
+    processes than cores: with more, a report waits milliseconds for its
+    sender's or the master's turn on a core at every step of a stage
+    (docs/benchmarks.md, "Two cores"), so the master runs a share of the
+    sub-swarms beside its own swarm and ``cores - 1`` workers run the rest.
+    On 2 cores and 3 sub-swarms: one worker with two, the master with one and
+    its own.
     """
     if n_subswarms < 1 or cores < 1:
-        raise ValueError("auto_workers needs at least one sub-swarm and one core")
-    return 1 if cores == 1 else n_subswarms
+        raise ValueError("auto_split needs at least one sub-swarm and one core")
+    if cores > n_subswarms:
+        return n_subswarms, 0
+    if cores == 1:
+        return 1, 0
+    per_process = -(-(n_subswarms + 1) // cores)  # ceil: the swarms over the processes
+    kept = min(per_process - 1, n_subswarms - 1)
+    return cores - 1, kept
 
 
 class LocalWorkers:
@@ -72,6 +87,10 @@ class LocalWorkers:
             if quiet:
                 args.append("-q")
             process = subprocess.Popen(args, env=env, stdin=subprocess.DEVNULL)
+            try:
+                os.setpriority(os.PRIO_PROCESS, process.pid, WORKER_NICENESS)
+            except (AttributeError, OSError):  # not on this platform, or not allowed: only slower
+                pass
             self.processes.append(process)
             log.info("started local worker local-%d (pid %d)", i, process.pid)
 

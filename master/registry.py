@@ -3,9 +3,9 @@
 Nothing here touches a socket or reads a clock: the server passes ``now``
 (seconds, any monotonic origin) and connection events in, and asks who is lost
 and who should own which sub-swarm. So the rules are tested without a socket
-(STYLE.md, ipyparallel's heart monitor).
+(as ipyparallel's heart monitor does).
 
-Liveness has two sources (DESIGN.md, "Determinism and failures"):
+Liveness has two sources (docs/protocol.md, "Heartbeats and liveness"):
 
 * the connection: libzmq's ZMTP heartbeats (``ZMQ_HEARTBEAT_*``) drop a peer
   that stops answering pings, and the kernel closes the TCP connection of a

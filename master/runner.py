@@ -18,7 +18,7 @@
 The messages themselves are built and specified in
 :mod:`hmcpso_dist.run_messages`.
 
-Streaming (a departure from the DESIGN's step-by-step barrier on the wire, not
+Streaming (a departure from the first design's step-by-step barrier on the wire, not
 from its results): the ``stage`` message releases every iteration of the stage
 at once. Within a stage a sub-swarm's update ``t + 1`` uses only its own state
 (eq 1-2), so each worker runs its iterations back to back and reports without
@@ -35,7 +35,7 @@ larger messages: one report every ten iterations (the default) instead of
 every one cuts a frame's reports from 540 to 72 at the paper's sizes (3
 sub-swarms, 6 stages, 4 reports each with the initialisation's).
 
-Failures (DESIGN.md): every report carries the full sub-swarm state, and the
+Failures (docs/architecture.md, "Failure handling"): every report carries the full sub-swarm state, and the
 master keeps the latest one. When a worker is lost (its connection closed or
 timed out, or it owes a report and has been silent for ``stall_timeout``), each
 of its sub-swarms continues from its last reported state on a standby, else on
@@ -230,15 +230,22 @@ class DistributedRunner:
     reevaluate : bool
         Re-evaluate the reported bests the master's swarm and the outcome read
         (False only when every worker that can join is one this master started).
+    master_subswarms : int
+        Sub-swarms the master runs itself every frame, the last ones (``--local auto`` on
+        fewer cores than swarms: the master's process has a core of its own to fill).
     """
 
     def __init__(self, server: MasterServer, config, cameras, model_name: str, body, *,
                  expect_workers: int = 0, join_timeout: float = 60.0, stall_timeout: float = 60.0,
-                 report_every: int = DEFAULT_REPORT_EVERY, info: dict | None = None, reevaluate: bool = True):
+                 report_every: int = DEFAULT_REPORT_EVERY, info: dict | None = None, reevaluate: bool = True,
+                 master_subswarms: int = 0):
         if report_every < 1:
             raise ValueError("report_every must be >= 1")
         self.report_every = int(report_every)
         self.reevaluate = reevaluate
+        if not 0 <= master_subswarms < max(1, subswarm_count(config)):
+            raise ValueError(f"master_subswarms {master_subswarms} must leave the workers a sub-swarm")
+        self.master_subswarms = int(master_subswarms)
         self.server = server
         self.info = info
         self.config = config
@@ -308,7 +315,9 @@ class DistributedRunner:
             else:
                 self.pool.lose(info, "could not be sent the frame")
         workers = [w for w in self.pool.workers if w.ready_frame == frame]
-        owners = assign_frame(self.n_subswarms, self.owners, workers)
+        kept = self.master_subswarms if workers else 0
+        owners = assign_frame(self.n_subswarms - kept, self.owners, workers)
+        owners.update({s: None for s in range(self.n_subswarms - kept, self.n_subswarms)})
         if owners != self.owners:
             log.info("frame %d: %s", frame, self._describe(owners))
         self.owners = owners
@@ -466,6 +475,7 @@ class DistributedRunner:
             "failed_sends": self.server.send_failure_summary(),
             "checks": dict(sorted(self.checks.items())),
             "reevaluated_reports": self.reevaluate,
+            "master_subswarms": self.master_subswarms,
             "timing_s": {"barrier_wait": self.stats.wait_s, "master_work": self.stats.master_s,
                          "master_eval": self.stats.eval_s, "worker_eval": self.stats.worker_eval_s},
             # frame 0 (the initialisation, numba compilation) apart; the others as a mean
@@ -629,7 +639,8 @@ class DistributedRunner:
         self.stats.master_s += time.perf_counter() - started
 
     def _run_local(self, stage: _Stage) -> bool:
-        """Catch up the sub-swarms the master runs itself (no worker left for them), one span each."""
+        """One report interval of each sub-swarm the master runs itself (kept, or left without a
+        worker), so that its own swarm and the messages are served in between."""
         barrier, plan = stage.barrier, stage.plan
         worked = False
         for s in range(plan.n_subswarms):
@@ -641,8 +652,9 @@ class DistributedRunner:
                 stage.keep(s, _as_reported(state, 0))
                 barrier.record(s, 0)
                 stage.evaluations += n
-            first, last = barrier.reported[s] + 1, barrier.released
-            if first <= last:
+            else:
+                first = barrier.reported[s] + 1
+                last = min(first + self.report_every - 1, barrier.released)
                 span = advance_subswarm_span(plan, s, stage.states[s].state(), first, last, self.seed, self.fitness)
                 stage.keep(s, _as_reported(span.state, last),
                            [_Best(float(c), p) for c, p in zip(span.best_costs, span.best_positions)])

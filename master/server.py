@@ -12,7 +12,7 @@ a message that fails the protocol's outgoing check (e.g. a reason quoting what
 a peer sent); each is counted by kind (:attr:`MasterServer.send_failures`) and
 the caller drops the peer or the message.
 
-Liveness (DESIGN.md, "Determinism and failures"): the ROUTER runs libzmq's
+Liveness (docs/protocol.md, "Heartbeats and liveness"): the ROUTER runs libzmq's
 ZMTP heartbeats (``ZMQ_HEARTBEAT_IVL/TIMEOUT/TTL``). They are sent and answered
 by libzmq's own I/O thread, so no Python computation -- a master step, a numba
 compilation, the GIL -- ever delays them. A peer that stops answering (hung
@@ -22,7 +22,7 @@ process's connection closes at once. The socket monitor reports either as
 message carries the descriptor it came on (``ZMQ_SRCFD``), which is how the
 registry maps a disconnect back to a worker.
 
-Security (DESIGN.md, "Security"): binding anything but a loopback address needs
+Security (docs/protocol.md, "CURVE keys"): binding anything but a loopback address needs
 CURVE keys (:func:`hmcpso_dist.commands.keys.master_keys`) or an explicit
 ``insecure=True``. With keys, a :class:`zmq.auth.thread.ThreadAuthenticator`
 admits only the public keys of the allow-list and logs every refusal.

@@ -18,7 +18,7 @@ from test_runtime_support import (  # noqa: F401  (procs is a fixture)
     track_in_process,
 )
 
-from master.local import auto_workers, available_cores
+from master.local import auto_split, available_cores
 
 
 @pytest.fixture(scope="module")
@@ -39,9 +39,10 @@ def reference(reference_folder):
 
 
 def test_local_auto_equals_in_process_byte_for_byte(capture, reference, reference_folder, procs, tmp_path):
-    """``--local`` alone: as many workers as suit the cores (three sub-swarms: three from 2 cores on)."""
+    """``--local`` alone: no more processes than cores (on 2 cores one worker, and the master runs a
+    sub-swarm beside its own swarm)."""
     out = tmp_path / "out"
-    n = auto_workers(3, available_cores())
+    n, kept = auto_split(3, available_cores())
     master = procs.master(capture, out, "--bind", "tcp://127.0.0.1:0", "--local")
     assert master.wait(60) == 0, master.text()
     assert (out / "poses.csv").read_bytes() == reference
@@ -50,7 +51,8 @@ def test_local_auto_equals_in_process_byte_for_byte(capture, reference, referenc
     assert re.search(rf"frame 3/3 .* fps .*workers {n} alive \(0 standby\)", log)  # the progress line
     info = run_json(out)
     assert info["distributed"]["workers_joined"] == n and info["distributed"]["failures"] == []
-    assert all(set(f["workers"]) == {f"local-{i}" for i in range(n)} for f in journal_records(out))
+    used = {f"local-{i}" for i in range(n)} | ({"master"} if kept else set())
+    assert all(set(f["workers"]) == used for f in journal_records(out))
     assert info["distributed"]["reevaluated_reports"] is False  # only its own workers could join
     assert info["distributed"]["dropped_messages"] == {}
     assert [f["evaluations"] for f in journal_records(out)] == [f["evaluations"] for f in journal_records(reference_folder)]

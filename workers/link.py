@@ -49,7 +49,7 @@ class WorkerExit(Exception):
 
 
 def make_identity() -> bytes:
-    """``hostname-pid-random`` (DESIGN.md): unique per process, readable in the master's log."""
+    """``hostname-pid-random`` (docs/protocol.md): unique per process, readable in the master's log."""
     host = "".join(c if c.isalnum() or c in "-._" else "_" for c in socket.gethostname())[:64] or "host"
     return f"{host}-{os.getpid()}-{secrets.token_hex(3)}".encode("ascii")
 

@@ -1,6 +1,6 @@
 """`hmcpso bench fitness`: microseconds per fitness evaluation, and milliseconds per frame of maps.
 
-The tracker spends 3600 evaluations per frame (ALGORITHM.md §10), each one
+The tracker spends 3600 evaluations per frame (docs/method.md §10), each one
 swarm's 5 particles at a time (20 for plain PSO), against one frame's
 ``FrameMaps``; this measures both halves on a HumanEva-II-sized synthetic frame:
 4 cameras, 656 x 490 px (``hmcpso_dist.synth.make_capture``, one frame of the

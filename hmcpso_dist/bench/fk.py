@@ -1,7 +1,7 @@
 """`hmcpso bench fk`: forward-kinematics time per pose, batches of 5 and 20.
 
 Every fitness evaluation runs :meth:`hmcpso_dist.body.BodyModel.forward` on one
-swarm's particles (5-20 poses, ALGORITHM.md §10), so this is the per-pose cost
+swarm's particles (5-20 poses, docs/method.md §10), so this is the per-pose cost
 the likelihood pays before it renders anything.
 """
 

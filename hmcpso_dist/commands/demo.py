@@ -5,7 +5,7 @@ Renders a walk seen by 4 HumanEva-II-like cameras, tracks it with a local
 ``--in-process``), and prints the error table against the ground truth.
 
 The master runs as a child process (``python -m master.cli``): the core package
-never imports the runtime (DESIGN.md, import direction).
+never imports the runtime (docs/architecture.md, "Packages").
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """`hmcpso keys generate DIR`: CURVE key pairs for a master and its workers (zmq.auth).
 
 The layout of DIR, which `hmcpso-master --keys DIR` and `hmcpso-worker --keys DIR`
-both read (DESIGN.md, "Security")::
+both read (docs/protocol.md, "CURVE keys")::
 
     DIR/master.key            the master's public key: every worker needs it
     DIR/master.key_secret     the master's secret key: the master only

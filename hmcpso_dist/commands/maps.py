@@ -1,4 +1,4 @@
-"""`hmcpso maps`: the debug view of one frame's maps (ALGORITHM.md §3-4), as PNGs per camera.
+"""`hmcpso maps`: the debug view of one frame's maps (docs/method.md §3-4), as PNGs per camera.
 
 For every camera it writes, in OUT:
 

@@ -1,4 +1,4 @@
-"""Per-pixel background models and the eq-11 foreground test (ALGORITHM.md §3.1).
+"""Per-pixel background models and the eq-11 foreground test (docs/method.md §3).
 
 A :class:`BackgroundModel` is, per camera, a mixture of ``m`` per-pixel diagonal
 RGB Gaussians (HumanEva's ``BackgroundSubtraction.m`` form, eq 11)::
@@ -175,7 +175,7 @@ class BackgroundModel:
             ``log p_bg(I) < -log(256^3 delta)``.
         best : np.ndarray, (h, w) uint8
             Index of the component with the highest density (the shadow test
-            compares against its mean, ALGORITHM.md §3 PROPOSAL); 0 with one component.
+            compares against its mean, docs/method.md §3); 0 with one component.
         """
         h, w = self.shape
         if image.shape != (h, w, 3) or image.dtype != np.uint8:

@@ -1,4 +1,4 @@
-"""The edge map of ALGORITHM.md §4.
+"""The edge map of docs/method.md §4.
 
 As [PB] ``TrackingModel.cpp``: a 3 x 3 Sobel with weights +-1/8 and +-1/4 on the
 8-bit grey image, an edge where the squared gradient magnitude is at least 16

@@ -1,4 +1,4 @@
-"""Learning a background from the video itself, when there are no clean plates (ALGORITHM.md §3.1).
+"""Learning a background from the video itself, when there are no clean plates (docs/method.md §3).
 
 A temporal median fails when the subject stands on the same pixels for more
 than half the sequence (a balancing subject does: the real Pose2Sim

@@ -1,4 +1,4 @@
-"""The HSV shadow test of eq 12 (ALGORITHM.md §3.3; Cucchiara et al., as in Sanin's ``ChromacityShadRem``).
+"""The HSV shadow test of eq 12 (docs/method.md §3; Cucchiara et al., as in Sanin's ``ChromacityShadRem``).
 
 A foreground pixel is a cast shadow when, against the background ``B``::
 

@@ -1,4 +1,4 @@
-"""Cleaning a raw foreground mask into the subject's silhouette (ALGORITHM.md §3.4 PROPOSAL).
+"""Cleaning a raw foreground mask into the subject's silhouette (docs/method.md §3).
 
 In order, on the eq-11 foreground minus the eq-12 shadows, inside the capture volume:
 

@@ -11,7 +11,7 @@ that they see the same pixels, the same cameras and the same body.
   :meth:`hmcpso_dist.camera.Camera.project` applies them.
 - :class:`BodyTables` is the body's own public
   :class:`~hmcpso_dist.body.KinematicTables` (the kinematic tree as plain
-  arrays, ALGORITHM.md §1), which ``BodyModel.forward`` and the compiled
+  arrays, docs/method.md §1), which ``BodyModel.forward`` and the compiled
   kernel both read; a test proves they agree.
 """
 

@@ -1,4 +1,4 @@
-"""The fitness in pure numpy: the definition of the maths (ALGORITHM.md §2, §5).
+"""The fitness in pure numpy: the definition of the maths (docs/method.md §2, §5).
 
 Vectorised over poses, cameras and samples together (a loop over the handful
 of cameras only for the projection and the look-ups). It is the fallback when

@@ -1,4 +1,4 @@
-"""Where on each projected body part the fitness looks (ALGORITHM.md §2, §5 "Sampling").
+"""Where on each projected body part the fitness looks (docs/method.md §2, §5 "Sampling").
 
 Every part is drawn in a camera as the quadrilateral of its cone's outline
 (§2): with ``s``, ``e`` the ends of the part's axis and ``d`` the unit direction

@@ -1,7 +1,7 @@
 """Motions that drive synthetic captures: parametric gaits and retargeted motion capture.
 
 - :mod:`.parametric`: ``walk``, ``jog``, ``balance`` written as joint-angle curves
-  (ALGORITHM.md §1 state, within its joint limits), feet on the floor.
+  (docs/method.md §1 state, within its joint limits), feet on the floor.
 - :mod:`.bvh`: BVH reader (CMU cgspeed/Hahne clips) -> world joint positions,
   metres, Z up.
 - :mod:`.clip`: :class:`MocapClip` (world joint positions of a clip), resampling.

@@ -11,7 +11,7 @@ Axis mapping (BVH -> our world, :data:`BVH_TO_WORLD`)
 -----------------------------------------------------
 world (x, y, z) = BVH (Z, X, Y). In the CMU T-pose the subject faces BVH +Z and its
 left is BVH +X; under this mapping it faces world +X, its left is world +Y and up is
-world +Z, which is the body model's zero-pose convention (contracts.md). The mapping
+world +Z, which is the body model's zero-pose convention (docs/method.md §1). The mapping
 is a cyclic permutation of the axes, so its determinant is +1: right-handed frames
 stay right-handed and rotations stay rotations.
 

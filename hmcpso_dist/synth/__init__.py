@@ -1,7 +1,7 @@
 """Synthetic captures with ground truth: the body model, clothed and lit, in a textured room.
 
 ``make_capture(out, motion="walk", n_frames=60, seed=0, n_cameras=4)`` writes a
-capture folder (DESIGN.md, "A capture on disk") that the tracker reads like a
+capture folder (docs/formats.md, "A capture folder") that the tracker reads like a
 real recording -- HumanEva-II-like cameras (656 x 490 px, 60 Hz, about 3.5 m
 from the subject), lossless video, a clean background plate per camera, a
 calibration, ``capture.toml`` -- plus ground truth: ``gt/joints.trc`` (the 15

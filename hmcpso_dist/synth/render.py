@@ -1,7 +1,7 @@
 """Rendering the body model as a clothed person, and its soft floor shadow.
 
 Each of the 15 parts is the body model's own truncated elliptical cone
-(ALGORITHM.md §1), meshed as ``N_ALONG`` rings of ``N_AROUND`` vertices from
+(docs/method.md §1), meshed as ``N_ALONG`` rings of ``N_AROUND`` vertices from
 ``part_start`` to ``part_end`` in the part frame ``part_rotation`` (columns a, b,
 axis), with the section semi-axes interpolated linearly between the proximal and
 distal ``part_radii``, and closed by a polygon cap at each end. So the rendered
@@ -22,7 +22,7 @@ The shadow is the body's cone vertices projected onto the floor along the light
 direction, one convex hull per part (a convex solid's shadow on a plane is the
 hull of its vertices' shadows), filled, projected into the camera and blurred
 for a soft edge; it scales the floor's radiance down by ``shadow_depth`` (all
-channels alike: value drops, hue and saturation are kept, ALGORITHM.md §3).
+channels alike: value drops, hue and saturation are kept, docs/method.md §3).
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ like a real recording, plus what only a synthetic capture can have: the true
 silhouette and shadow of every view. :func:`hmcpso_dist.synth.check.check_capture`
 reads one back and checks it.
 
-Layout written (DESIGN.md "A capture on disk", by :func:`capture.write_capture`,
+Layout written (docs/formats.md "A capture folder", by :func:`capture.write_capture`,
 plus ``gt/masks`` and ``gt/shadows``)::
 
     OUT/

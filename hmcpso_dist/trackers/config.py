@@ -1,6 +1,6 @@
 """Tracker settings: one frozen dataclass, shared by every algorithm and both runtimes.
 
-The values are ALGORITHM.md's (the paper's where it gives them, the PROPOSAL
+The values are docs/method.md's (the paper's where it gives them, the PROPOSAL
 resolutions where it does not). Everything that changes a pose is here, so that
 ``run.json`` records it and a distributed run can send it to its workers.
 """
@@ -75,7 +75,7 @@ class TrackerConfig:
     init_refine_sigma_translation, init_refine_sigma_angle, init_refine_window_translation, init_refine_window_angle : float
         Their spread and half-width.
 
-    Departures from ALGORITHM.md §10's initialisation PROPOSAL (measured on
+    Departures from the initialisation first proposed (docs/method.md §11) (measured on
     synthetic captures, 4 cameras 328x246, walk / jog / balance, capture
     seeds 1-10, tracker seed 0: frames until the mean joint error is below
     60 mm, within 5 frames):

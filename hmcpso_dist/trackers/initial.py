@@ -1,6 +1,6 @@
 """The truncated pose that seeds automatic initialisation (§10, Fig 4 of [P]).
 
-ALGORITHM.md's PROPOSAL: a neutral standing pose with the root at the centroid of
+docs/method.md §11: a neutral standing pose with the root at the centroid of
 the silhouette rays. Each camera's silhouette centroid back-projects to a ray;
 the point nearest to all rays (least squares) is where the subject stands. The
 heading is left to the initialisation's yaw hypotheses.

@@ -215,7 +215,7 @@ def track(capture: Capture, config: TrackerConfig, out, *, frames: range | None 
     capture : Capture
     config : TrackerConfig
     out : str or Path
-        RESULT folder (DESIGN.md).
+        RESULT folder (docs/formats.md).
     frames : range, optional
         Capture frame indices (default: the capture's range).
     runner : optional

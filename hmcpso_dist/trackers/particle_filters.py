@@ -1,4 +1,4 @@
-"""Particle-filter baselines (ALGORITHM.md §11): annealed (APF) and plain.
+"""Particle-filter baselines (docs/method.md §13): annealed (APF) and plain.
 
 Both spend the same 3600 evaluations a frame as H-MCPSO: APF 600 particles x
 6 layers, the plain filter 3600 particles x 1 layer. Random numbers come from

@@ -8,7 +8,7 @@ fitness and no swarm: whoever drives it runs each stage, in this process
 worker processes (the distributed master drives the very same generator), so
 both runtimes take the same decisions from the same numbers.
 
-Schedules (ALGORITHM.md §9-11):
+Schedules (docs/method.md §9-13):
 
 * H-MCPSO: 6 hierarchical stages, soft partitioning, 3 x 5 + 5 particles, 30
   iterations: 3600 evaluations a frame. The first frame runs the automatic

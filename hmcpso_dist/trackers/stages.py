@@ -31,7 +31,7 @@ PoseFitness = Callable[[np.ndarray], np.ndarray]  # poses (n, n_dof) -> costs (n
 
 @dataclass(frozen=True, eq=False)
 class StagePlan:
-    """One optimisation run over a subset of the DOFs (ALGORITHM.md §9-10).
+    """One optimisation run over a subset of the DOFs (docs/method.md §9-10).
 
     Attributes
     ----------

@@ -6,15 +6,22 @@ import click
 import pytest
 
 from master.cli import LocalWorkersType
-from master.local import auto_workers, available_cores
+from master.local import auto_split, available_cores
 
 
-def test_auto_gives_each_subswarm_its_worker_from_two_cores_on():
-    assert auto_workers(3, 1) == 1
-    assert [auto_workers(3, cores) for cores in (2, 4, 16)] == [3, 3, 3]
-    assert auto_workers(1, 8) == 1  # PSO and HPSO: one swarm
+def test_auto_runs_no_more_processes_than_cores():
+    assert auto_split(3, 1) == (1, 0)
+    assert auto_split(3, 2) == (1, 1)  # one worker with two sub-swarms; the master one and its own
+    assert auto_split(3, 3) == (2, 1)  # two workers with one each; the master one and its own
+    assert [auto_split(3, cores) for cores in (4, 16)] == [(3, 0), (3, 0)]  # a core for every swarm
+    assert auto_split(1, 8) == (1, 0)  # PSO and HPSO: one swarm
+    assert auto_split(5, 2) == (1, 2)
+    for n in range(1, 9):
+        for cores in range(1, 12):
+            workers, kept = auto_split(n, cores)
+            assert workers >= 1 and 0 <= kept < n and workers + (1 if kept else 0) <= max(cores, 1) + 1
     with pytest.raises(ValueError):
-        auto_workers(0, 2)
+        auto_split(0, 2)
     assert available_cores() >= 1
 
 

@@ -92,6 +92,37 @@ def _evaluate_and_keep(x, base_pose, dims, poses, kargs, costs, terms, valid, p,
     return finite
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _scratch(n, d, n_dof):
+    """The work arrays of a span: poses (n, n_dof), the kernel's outputs, velocity, moved state."""
+    return (np.empty((n, n_dof)), np.empty(n), np.empty((n, 4)), np.empty(n, dtype=np.bool_), np.empty((n, d)),
+            np.empty((n, d)), np.empty((n, d)))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _fly(x, v, vel, lower, upper, vmax, x_new, v_new, base_pose, dims, poses, kargs, costs, terms, valid, p, pc,
+         trail_costs, trail_positions, k):
+    """The end shared by eq 2 and eq 4 (``swarm._fly``): clamp, move, confine, score, keep the
+    personal bests, and write the swarm's best into row ``k`` of the trail. False on a
+    non-finite position or velocity."""
+    n, d = x.shape
+    ok = True
+    _clamp_move_confine(x, vel, lower, upper, vmax, x_new, v_new)
+    for i in range(n):
+        for j in range(d):
+            x[i, j] = x_new[i, j]
+            v[i, j] = v_new[i, j]
+            if not math.isfinite(v_new[i, j]):
+                ok = False
+    if not _evaluate_and_keep(x, base_pose, dims, poses, kargs, costs, terms, valid, p, pc):
+        ok = False
+    b = _best_index(pc)
+    trail_costs[k] = pc[b]
+    for j in range(d):
+        trail_positions[k, j] = p[b, j]
+    return ok
+
+
 @njit(cache=True, nogil=True)
 def subswarm_span(x, v, p, pc, draws, omegas, first, last, phi1, phi2, lower, upper, vmax, base_pose, dims,
                   kargs, trail_costs, trail_positions):
@@ -123,13 +154,7 @@ def subswarm_span(x, v, p, pc, draws, omegas, first, last, phi1, phi2, lower, up
         False when an update left a non-finite position or velocity.
     """
     n, d = x.shape
-    poses = np.empty((n, base_pose.shape[0]))
-    costs = np.empty(n)
-    terms = np.empty((n, 4))
-    valid = np.empty(n, dtype=np.bool_)
-    vel = np.empty((n, d))
-    x_new = np.empty((n, d))
-    v_new = np.empty((n, d))
+    poses, costs, terms, valid, vel, x_new, v_new = _scratch(n, d, base_pose.shape[0])
     ok = True
     for t in range(first, last + 1):
         omega = omegas[t]
@@ -140,19 +165,9 @@ def subswarm_span(x, v, p, pc, draws, omegas, first, last, phi1, phi2, lower, up
             for j in range(d):
                 xi = x[i, j]
                 vel[i, j] = omega * v[i, j] + phi1 * r1[i, j] * (p[i, j] - xi) + phi2 * r2[i, j] * (p[g, j] - xi)
-        _clamp_move_confine(x, vel, lower, upper, vmax, x_new, v_new)
-        for i in range(n):
-            for j in range(d):
-                x[i, j] = x_new[i, j]
-                v[i, j] = v_new[i, j]
-                if not math.isfinite(v_new[i, j]):
-                    ok = False
-        if not _evaluate_and_keep(x, base_pose, dims, poses, kargs, costs, terms, valid, p, pc):
+        if not _fly(x, v, vel, lower, upper, vmax, x_new, v_new, base_pose, dims, poses, kargs, costs, terms,
+                    valid, p, pc, trail_costs, trail_positions, t - first):
             ok = False
-        b = _best_index(pc)
-        trail_costs[t - first] = pc[b]
-        for j in range(d):
-            trail_positions[t - first, j] = p[b, j]
     return ok
 
 
@@ -167,13 +182,7 @@ def master_span(x, v, p, pc, draws, omegas, first, slave_costs, slave_positions,
     Everything else as :func:`subswarm_span`.
     """
     n, d = x.shape
-    poses = np.empty((n, base_pose.shape[0]))
-    costs = np.empty(n)
-    terms = np.empty((n, 4))
-    valid = np.empty(n, dtype=np.bool_)
-    vel = np.empty((n, d))
-    x_new = np.empty((n, d))
-    v_new = np.empty((n, d))
+    poses, costs, terms, valid, vel, x_new, v_new = _scratch(n, d, base_pose.shape[0])
     ok = True
     for k in range(slave_costs.shape[0]):
         t = first + k
@@ -194,17 +203,7 @@ def master_span(x, v, p, pc, draws, omegas, first, slave_costs, slave_positions,
                 vel[i, j] = (omega * v[i, j] + phi1 * r1[i, j] * (p[i, j] - xi)
                              + pull_master * r2[i, j] * (p[m, j] - xi)
                              + pull_slaves * r3[i, j] * (slave_positions[k, j] - xi))
-        _clamp_move_confine(x, vel, lower, upper, vmax, x_new, v_new)
-        for i in range(n):
-            for j in range(d):
-                x[i, j] = x_new[i, j]
-                v[i, j] = v_new[i, j]
-                if not math.isfinite(v_new[i, j]):
-                    ok = False
-        if not _evaluate_and_keep(x, base_pose, dims, poses, kargs, costs, terms, valid, p, pc):
+        if not _fly(x, v, vel, lower, upper, vmax, x_new, v_new, base_pose, dims, poses, kargs, costs, terms,
+                    valid, p, pc, trail_costs, trail_positions, k):
             ok = False
-        b = _best_index(pc)
-        trail_costs[k] = pc[b]
-        for j in range(d):
-            trail_positions[k, j] = p[b, j]
     return ok

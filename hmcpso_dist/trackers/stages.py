@@ -349,6 +349,16 @@ def _span_arrays(state: SwarmState):
             np.array(state.pbest_costs))
 
 
+def _span_by_steps(state: SwarmState, m: int, d: int, step) -> Span:
+    """A span as ``m`` numpy steps, ``step(k, state) -> (state, evaluations)`` (a Python fitness)."""
+    costs, positions, evaluations = np.empty(m), np.empty((m, d)), 0
+    for k in range(m):
+        state, n = step(k, state)
+        costs[k], positions[k] = state.best_cost, state.best_position
+        evaluations += n
+    return Span(state, costs, positions, evaluations)
+
+
 def _finish_span(pose_fitness, ok: bool, x, v, p, pc, costs, positions) -> Span:
     if not ok:
         raise ValueError("positions or velocities hold a non-finite value")
@@ -386,12 +396,8 @@ def advance_subswarm_span(plan: StagePlan, swarm_id: int, state: SwarmState, fir
     m = last - first + 1
     if arguments is None:
         fitness = stage_fitness(plan, pose_fitness)
-        costs, positions, evaluations = np.empty(m), np.empty((m, plan.dimensions)), 0
-        for k, t in enumerate(range(first, last + 1)):
-            state, n = advance_subswarm(plan, swarm_id, t, state, seed, fitness)
-            costs[k], positions[k] = state.best_cost, state.best_position
-            evaluations += n
-        return Span(state, costs, positions, evaluations)
+        return _span_by_steps(state, m, plan.dimensions,
+                              lambda k, s: advance_subswarm(plan, swarm_id, first + k, s, seed, fitness))
     from hmcpso_dist.likelihood.span_kernel import subswarm_span
 
     x, v, p, pc = _span_arrays(state)
@@ -427,13 +433,9 @@ def advance_master_span(plan: StagePlan, state: SwarmState, first: int, slave_co
     arguments = _compiled(pose_fitness)
     if arguments is None:
         fitness = stage_fitness(plan, pose_fitness)
-        costs, positions, evaluations = np.empty(m), np.empty((m, plan.dimensions)), 0
-        for k in range(m):
-            state, n = advance_master(plan, first + k, state, float(slave_costs[k]), slave_positions[k], seed,
-                                      fitness)
-            costs[k], positions[k] = state.best_cost, state.best_position
-            evaluations += n
-        return Span(state, costs, positions, evaluations)
+        return _span_by_steps(state, m, plan.dimensions,
+                              lambda k, s: advance_master(plan, first + k, s, float(slave_costs[k]),
+                                                          slave_positions[k], seed, fitness))
     from hmcpso_dist.likelihood.span_kernel import master_span
 
     x, v, p, pc = _span_arrays(state)

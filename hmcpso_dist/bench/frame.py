@@ -25,11 +25,12 @@ How to read the figures (``_inprocess`` / ``_localN``):
 * ``frame_s_*``: seconds per frame: the median interval between consecutive
   journal records (written as frames finish), so it covers everything a frame
   costs (maps, search, journal);
-* ``frame0_s_*``: frame 0's maps and search (its journal record's ``maps_s +
-  wall_s``; the workers' start and join are not in it). It holds numba's
-  compilation wherever the process compiles (every distributed run's master
-  and workers, unless numba's on-disk cache has the functions; the in-process
-  side only in the first round, since the rounds share this process);
+* ``frame0_s_*``: from the side's start to frame 0's journal record: what a
+  user waits for the first frame (in process: opening the capture, learning
+  the background where there are no plates, frame 0's maps and its
+  automatic initialisation; distributed: the same, plus starting the
+  processes, the workers' join and numba loading its cached functions in
+  each of them, or compiling them where the on-disk cache lacks them);
 * ``speedup_localN``: ``frame_s_inprocess / frame_s_localN``, round by round;
 * ``cpu_s_per_frame_*``: CPU seconds (user + system) a frame costs, every
   process of the side together (``/proc/PID/stat``: the master and all its
@@ -127,12 +128,16 @@ def _journal(out: Path) -> list[dict]:
     return sorted(records, key=lambda record: record["frame"])
 
 
-def journal_figures(out: Path) -> dict[str, float]:
-    """``frame_s``, ``frame0_s`` and the medians after frame 0 of ``maps_s`` and ``wall_s`` (``search_s``)."""
+def journal_figures(out: Path, started_ns: int) -> dict[str, float]:
+    """``frame_s``, ``frame0_s`` and the medians after frame 0 of ``maps_s`` and ``wall_s`` (``search_s``).
+
+    ``started_ns``: when the side started (``time.time_ns()``); frame 0 counts from there to its
+    journal record, so that every side pays for what comes before its first frame."""
     records = _journal(out)
     later = records[1:]
+    first = (out / "journal" / f"frame_{records[0]['frame']:06d}.json").stat().st_mtime_ns
     return {"frame_s": _frame_interval(out),
-            "frame0_s": records[0]["maps_s"] + records[0]["wall_s"],
+            "frame0_s": (first - started_ns) / 1e9,
             "maps_s": statistics.median(r["maps_s"] for r in later),
             "search_s": statistics.median(r["wall_s"] for r in later)}
 
@@ -224,10 +229,11 @@ def run_in_process(capture: Path, out: Path, seed: int, iterations: int, frames:
 
     cpu = []
     runner = TimedRunner(seed)
+    started_ns = time.time_ns()
     with Capture.open(capture) as cap:
         track(cap, TrackerConfig(seed=seed, iterations=iterations), out, frames=frames, runner=runner, force=True,
               progress=lambda record, done, total: cpu.append(time.process_time()))
-    figures = journal_figures(out)
+    figures = journal_figures(out, started_ns)
     figures["cpu_s"] = _median_step(cpu)
     figures["eval_s"] = statistics.median(runner.frame_eval_s[1:])
     figures["master_work_s"] = figures["search_s"] - figures["eval_s"]  # the schedules' own bookkeeping
@@ -245,6 +251,7 @@ def run_distributed(capture: Path, out: Path, seed: int, iterations: int, local:
         args += ["--report-every", str(report_every)]
     if frames is not None:
         args += ["--frames", f"{frames.start}:{frames.stop}"]
+    started_ns = time.time_ns()
     process = subprocess.Popen(args, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, stdin=subprocess.DEVNULL,
                                text=True, errors="replace")
     pids: list[int] = []
@@ -283,7 +290,7 @@ def run_distributed(capture: Path, out: Path, seed: int, iterations: int, local:
         tail = "".join(lines[-20:])
         raise click.ClickException(f"hmcpso-master --local {local} failed ({process.returncode}):\n{tail}")
     info = json.loads((out / "run.json").read_text())
-    figures = journal_figures(out)
+    figures = journal_figures(out, started_ns)
     figures["cpu_s"] = _median_step(cpu_marks)
     figures["rss_mb"] = peak
     later = info.get("distributed", {}).get("timing_mean_later_frames", {})  # frame 0 apart

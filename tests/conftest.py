@@ -4,7 +4,7 @@ The unit tests of the runtime's packages mirror them: tests/master/ and tests/wo
 Those folders have no ``__init__.py`` on purpose: with one, pytest's default import mode
 would put tests/ first on ``sys.path`` and ``import master`` would find tests/master instead
 of the package. So every test module's file name is unique across tests/ (pytest refuses
-two of the same name), and helpers such as ``test_runtime_support`` import from anywhere below
+two of the same name), and helpers such as ``runtime_support`` import from anywhere below
 tests/ because this file's folder is on ``sys.path``.
 """
 

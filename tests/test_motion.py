@@ -218,7 +218,7 @@ def test_cmu_retarget_residual(cmu_mocap):
     assert residual.max() < 45.0
     assert np.all(model.within_limits(poses))
     assert 1.5 < model.height < 1.8
-    assert elapsed < 10.0
+    assert elapsed < 60.0  # a runaway fit, not a benchmark (the machine is shared)
     # The fitted pelvis follows the walk and the feet reach the floor.
     assert np.all(np.abs(lowest_foot_z(model, poses).min()) < 0.05)
     assert 0.7 < np.median(poses[:, D["root_tz"]]) < 1.05

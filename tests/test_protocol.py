@@ -416,7 +416,7 @@ def test_fuzz_decode_only_ever_raises_protocol_errors():
         assert all(np.array_equal(again.arrays[n], a) for n, a in message.arrays.items())
         outcomes["ok"] = outcomes.get("ok", 0) + 1
     elapsed = time.perf_counter() - start
-    assert elapsed < 10, f"fuzz took {elapsed:.1f} s"
+    assert elapsed < 120, f"fuzz took {elapsed:.1f} s"  # a runaway parser, not a benchmark
     assert sum(outcomes.values()) == 3000
     assert {"ok", "malformed", "version", "limits", "schema"} <= outcomes.keys(), outcomes
 

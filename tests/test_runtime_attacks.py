@@ -17,7 +17,7 @@ import zmq
 
 from hmcpso_dist import protocol
 from test_runtime_hostile import hostile_messages
-from test_runtime_support import (  # noqa: F401  (procs is a fixture)
+from runtime_support import (  # noqa: F401  (procs is a fixture)
     PYTHON,
     REPO,
     Proc,

@@ -11,7 +11,7 @@ import pytest
 import zmq
 
 from hmcpso_dist import protocol
-from test_runtime_support import (  # noqa: F401  (procs is a fixture)
+from runtime_support import (  # noqa: F401  (procs is a fixture)
     free_port,
     make_tiny_capture,
     procs,

@@ -6,7 +6,7 @@ import re
 
 import pytest
 
-from test_runtime_support import (  # noqa: F401  (procs is a fixture)
+from runtime_support import (  # noqa: F401  (procs is a fixture)
     ITERATIONS,
     SEED,
     Proc,

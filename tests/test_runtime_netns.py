@@ -21,7 +21,7 @@ import pytest
 from click.testing import CliRunner
 
 from hmcpso_dist.commands.keys import command as keys_command
-from test_runtime_support import PYTHON, REPO, env, make_tiny_capture, procs, track_in_process  # noqa: F401
+from runtime_support import PYTHON, REPO, env, make_tiny_capture, procs, track_in_process  # noqa: F401
 
 pytestmark = pytest.mark.netns
 

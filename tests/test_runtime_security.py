@@ -9,7 +9,7 @@ import pytest
 from click.testing import CliRunner
 
 from hmcpso_dist.commands.keys import command as keys_command
-from test_runtime_support import (  # noqa: F401  (procs is a fixture)
+from runtime_support import (  # noqa: F401  (procs is a fixture)
     free_port,
     make_tiny_capture,
     procs,

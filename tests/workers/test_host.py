@@ -25,7 +25,7 @@ from hmcpso_dist.trackers.loop import FrameSource
 from hmcpso_dist.trackers.schedules import make_plan
 from hmcpso_dist.trackers.stages import advance_subswarm, init_state, stage_fitness
 from master.checks import report_rejection
-from test_runtime_support import make_tiny_capture
+from runtime_support import make_tiny_capture
 from workers.host import SubswarmHost
 
 RUN = "test-run"

@@ -54,14 +54,13 @@ PACK_ALIGN = 8
 
 
 class MessageType(StrEnum):
-    """Message types; each compares equal to its wire string (``MessageType.STEP == "step"``)."""
+    """Message types; each compares equal to its wire string (``MessageType.STAGE == "stage"``)."""
 
     HELLO = "hello"  # worker -> master: name, protocol versions it speaks
     WELCOME = "welcome"  # master -> worker: run id, swarm index, run configuration
     REJECT = "reject"  # master -> worker: reason, versions the master speaks
     FRAME = "frame"  # master -> worker: the frame's maps (hmcpso_dist.run_messages)
     STAGE = "stage"  # master -> worker: a stage plan and the sub-swarms to run (hmcpso_dist.run_messages)
-    STEP = "step"  # master -> worker: go, iteration t (only ``hmcpso bench barrier`` sends it)
     REPORT = "report"  # worker -> master: full sub-swarm state after iteration t
     HEARTBEAT = "heartbeat"  # both ways
     BYE = "bye"  # both ways: leaving, with a reason
@@ -78,7 +77,6 @@ REQUIRED_IDS: Mapping[MessageType, tuple[str, ...]] = {
     MessageType.REJECT: (),
     MessageType.FRAME: ("run", "frame"),
     MessageType.STAGE: ("run", "frame", "stage"),
-    MessageType.STEP: ("run", "frame", "stage", "iteration"),
     MessageType.REPORT: ("run", "frame", "stage", "iteration", "swarm"),
     MessageType.HEARTBEAT: (),
     MessageType.BYE: (),
@@ -809,17 +807,6 @@ def welcome(run: str, swarm: int | None, config: Mapping[str, Any],
 def reject(reason: str, versions: Sequence[int] = SUPPORTED_VERSIONS) -> Message:
     """Master -> worker: why it may not join, and the protocol versions the master speaks."""
     return Message(MessageType.REJECT, meta={"reason": reason, "versions": list(versions)})
-
-
-def step(run: str, frame: int, stage: int, iteration: int, swarm: int | None = None,
-         meta: Mapping[str, Any] | None = None) -> Message:
-    """Master -> worker: run iteration ``iteration`` of the stage.
-
-    The runtime streams its stages and no longer sends it; ``hmcpso bench barrier`` still
-    measures a step/report round trip with it.
-    """
-    return Message(MessageType.STEP, run=run, frame=frame, stage=stage, iteration=iteration,
-                   swarm=swarm, meta=dict(meta or {}))
 
 
 def report(run: str, frame: int, stage: int, iteration: int, swarm: int, state: Mapping[str, np.ndarray],

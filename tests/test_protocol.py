@@ -140,7 +140,6 @@ def test_constructors_round_trip():
          {"config": {"seed": 7, "particles": [20, 10]}}),
         (P.welcome("r1", None, {}), {"run": "r1"}, {"config": {}}),
         (P.reject("version 2 not spoken", (1,)), {}, {"reason": "version 2 not spoken", "versions": [1]}),
-        (P.step("r1", 4, 3, 29), {"run": "r1", "frame": 4, "stage": 3, "iteration": 29}, {}),
         (a_report(), {"run": "r1", "frame": 3, "stage": 2, "iteration": 17, "swarm": 1},
          {"best_cost": 0.25, "n_evals": 600}),
         (P.heartbeat(), {}, {}),
@@ -174,8 +173,8 @@ def test_meta_numpy_scalars_and_tuples_become_plain():
     (P.Message("heartbeat", meta={1: "int key"}), "schema"),
     (P.Message("heartbeat", meta={"big": 2**70}), "schema"),
     (P.Message("heartbeat", meta={"s": "x" * 5000}), "limits"),
-    (P.Message("step", run="r", frame=0, stage=0), "schema"),  # no iteration
-    (P.Message("step", run="r", frame=-1, stage=0, iteration=0), "malformed"),
+    (P.Message("report", run="r", frame=0, stage=0, swarm=0), "schema"),  # no iteration
+    (P.Message("stage", run="r", frame=-1, stage=0), "malformed"),
     (P.Message("heartbeat", protocol=3), "version"),
 ], ids=lambda v: v if isinstance(v, str) else "")
 def test_encode_refuses_what_decode_would(message, kind):
@@ -502,4 +501,4 @@ def test_expectations_refuse_bad_specs():
     with pytest.raises(ValueError):
         P.ArraySpec("<c16")
     with pytest.raises(ValueError, match="no current value"):
-        P.validate(P.step("r", 0, 0, 0), P.Expectations({"step": {"match": ("frame",)}}))
+        P.validate(P.Message("stage", run="r", frame=0, stage=0), P.Expectations({"stage": {"match": ("frame",)}}))

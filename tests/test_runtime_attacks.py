@@ -74,8 +74,8 @@ def reply(sock: zmq.Socket, timeout_ms: int = 10_000) -> protocol.Message:
     return protocol.decode(sock.recv_multipart())
 
 
-def forger(procs, endpoint: str, mode: str, name: str) -> Proc:
-    proc = Proc([FORGER, mode, "--master", endpoint, "--name", name, "--master-timeout", "60"],
+def forger(procs, endpoint: str, mode: str, name: str, master_timeout: float = 60) -> Proc:
+    proc = Proc([FORGER, mode, "--master", endpoint, "--name", name, "--master-timeout", str(master_timeout)],
                 procs._log(name))
     procs.all.append(proc)
     return proc
@@ -136,7 +136,8 @@ def test_attacks_1_to_3_end_stall_or_grow_nothing(capture, reference, procs, tmp
 def test_attack_4_hijack_before_bind_is_locked_out_of_local_runs(capture, reference, procs, tmp_path):
     """Hellos queued before the master binds used to take the sub-swarms; --local is CURVE now."""
     endpoint = f"tcp://127.0.0.1:{free_port()}"
-    hijackers = [forger(procs, endpoint, "negative", f"hijack{i}") for i in range(2)]
+    # alive when the master binds (a few seconds from now); they give up 15 s after they start
+    hijackers = [forger(procs, endpoint, "negative", f"hijack{i}", master_timeout=15) for i in range(2)]
     time.sleep(1.0)  # their hellos wait in their queues for the master to bind
     out = tmp_path / "out"
     master = procs.master(capture, out, "--local", 3, "--bind", endpoint)

@@ -148,36 +148,19 @@ def write_overlay(result, capture, out: str | os.PathLike, *, frames: Sequence[i
         result lacks, or a video OpenCV cannot write.
     """
     from hmcpso_dist.body import layout_by_name
-    from hmcpso_dist.modelview import ModelView, silhouette_iou
+    from hmcpso_dist.modelview import ModelView
 
-    out = Path(out)
-    if out.suffix.lower() not in VIDEO_SUFFIXES:
-        raise HmcpsoError(f"{out}: the overlay video must end in {', '.join(VIDEO_SUFFIXES)}")
-    if out.exists() and not force:
-        raise HmcpsoError(f"{out}: already exists (pass --force to replace it)")
-    if out.exists() and not out.is_file():
-        raise HmcpsoError(f"{out}: exists and is not a file; refusing to replace it")
-    if not out.parent.is_dir():
-        raise HmcpsoError(f"{out.parent}: no such folder for the overlay video")
-    frames = [int(k) for k in (result.frames if frames is None else frames)]
-    missing = sorted(set(frames) - set(result.frames.tolist()))
-    if missing:
-        raise HmcpsoError(f"{result.path}: frame {missing[0]} was not tracked in this result")
-    bad = [k for k in frames if not 0 <= k < capture.n_frames]
-    if bad:
-        raise HmcpsoError(f"{capture.path}: has no frame {bad[0]} (frames 0..{capture.n_frames - 1})")
+    out = _checked_target(Path(out), force)
+    frames = _checked_frames(result, capture, frames)
     view = ModelView(result.body.model(layout_by_name(capture.model_name)))
-    names = [c.name for c in capture.cameras]
     tile = tile_size([tuple(c.size) for c in capture.cameras], int(tile_height))
-    rows, cols = grid_shape(len(names), tile[0] / tile[1])
+    rows, cols = grid_shape(len(capture.cameras), tile[0] / tile[1])
     size = (cols * tile[0], _BANNER_PX + rows * tile[1])
     builder = None
     if silhouettes:
-        from hmcpso_dist.imaging.volume import CaptureVolume
         from hmcpso_dist.maps import MapBuilder
 
         builder = MapBuilder.from_capture(capture)
-        half = builder.volume.half_extents
     flags = {int(r["frame"]): r for r in result.run.get("frames", []) if isinstance(r, dict) and "frame" in r}
 
     partial = out.with_name(f".{out.stem}.partial{out.suffix}")
@@ -187,22 +170,7 @@ def write_overlay(result, capture, out: str | os.PathLike, *, frames: Sequence[i
         raise HmcpsoError(f"{out}: this OpenCV cannot write mp4v video")
     try:
         for k in frames:
-            pose = result.pose_of(k)
-            images = capture.frame(k)
-            painted = [view.paint(image, camera, pose) for image, camera in zip(images, capture.cameras)]
-            labels = list(names)
-            if builder is not None:
-                builder.set_volume(CaptureVolume.around(pose[:3], half))
-                masks = view.masks(capture.cameras, pose)
-                for c, image in enumerate(images):
-                    observed = builder.view(c, image)["silhouette"]
-                    _outline(painted[c], observed, (255, 0, 255))
-                    labels[c] = f"{names[c]}  IoU {silhouette_iou(masks[c], observed):.2f}"
-            cost = result.costs[np.flatnonzero(result.frames == k)[0]]
-            record = flags.get(k, {})
-            note = " (initialised)" if record.get("initialised") else " (lost, recovered)" if record.get("lost") else ""
-            banner = f"frame {k}   cost {cost:.4f}{note}" if np.isfinite(cost) else f"frame {k}   cost -{note}"
-            writer.write(compose_frame(painted, labels, banner, tile))
+            writer.write(_overlay_frame(result, capture, view, builder, k, flags.get(k, {}), tile))
             if progress is not None:
                 progress(1)
     except BaseException:
@@ -210,6 +178,59 @@ def write_overlay(result, capture, out: str | os.PathLike, *, frames: Sequence[i
         partial.unlink(missing_ok=True)
         raise
     writer.release()
+    _replace_if_readable(partial, out)
+    return len(frames), size
+
+
+def _checked_target(out: Path, force: bool) -> Path:
+    """``out`` if an overlay video may be written there, else HmcpsoError."""
+    if out.suffix.lower() not in VIDEO_SUFFIXES:
+        raise HmcpsoError(f"{out}: the overlay video must end in {', '.join(VIDEO_SUFFIXES)}")
+    if out.exists() and not force:
+        raise HmcpsoError(f"{out}: already exists (pass --force to replace it)")
+    if out.exists() and not out.is_file():
+        raise HmcpsoError(f"{out}: exists and is not a file; refusing to replace it")
+    if not out.parent.is_dir():
+        raise HmcpsoError(f"{out.parent}: no such folder for the overlay video")
+    return out
+
+
+def _checked_frames(result, capture, frames: Sequence[int] | None) -> list[int]:
+    """The frames to draw: each tracked in ``result`` and present in ``capture``."""
+    frames = [int(k) for k in (result.frames if frames is None else frames)]
+    missing = sorted(set(frames) - set(result.frames.tolist()))
+    if missing:
+        raise HmcpsoError(f"{result.path}: frame {missing[0]} was not tracked in this result")
+    bad = [k for k in frames if not 0 <= k < capture.n_frames]
+    if bad:
+        raise HmcpsoError(f"{capture.path}: has no frame {bad[0]} (frames 0..{capture.n_frames - 1})")
+    return frames
+
+
+def _overlay_frame(result, capture, view, builder, k: int, record: dict, tile: tuple[int, int]) -> np.ndarray:
+    """One video frame: every camera's image with the model painted on, in tiles, under a banner."""
+    from hmcpso_dist.imaging.volume import CaptureVolume
+    from hmcpso_dist.modelview import silhouette_iou
+
+    pose = result.pose_of(k)
+    images = capture.frame(k)
+    painted = [view.paint(image, camera, pose) for image, camera in zip(images, capture.cameras)]
+    labels = [c.name for c in capture.cameras]
+    if builder is not None:  # outline the observed silhouette, and give the model's IoU with it
+        builder.set_volume(CaptureVolume.around(pose[:3], builder.volume.half_extents))
+        masks = view.masks(capture.cameras, pose)
+        for c, image in enumerate(images):
+            observed = builder.view(c, image)["silhouette"]
+            _outline(painted[c], observed, (255, 0, 255))
+            labels[c] = f"{labels[c]}  IoU {silhouette_iou(masks[c], observed):.2f}"
+    cost = result.costs[np.flatnonzero(result.frames == k)[0]]
+    note = " (initialised)" if record.get("initialised") else " (lost, recovered)" if record.get("lost") else ""
+    banner = f"frame {k}   cost {cost:.4f}{note}" if np.isfinite(cost) else f"frame {k}   cost -{note}"
+    return compose_frame(painted, labels, banner, tile)
+
+
+def _replace_if_readable(partial: Path, out: Path) -> None:
+    """Move the written ``partial`` video to ``out`` once OpenCV can read a frame of it back."""
     check = cv2.VideoCapture(str(partial), cv2.CAP_FFMPEG)
     readable = check.isOpened() and check.read()[0]
     check.release()
@@ -217,4 +238,3 @@ def write_overlay(result, capture, out: str | os.PathLike, *, frames: Sequence[i
         partial.unlink(missing_ok=True)
         raise HmcpsoError(f"{out}: written, but OpenCV cannot read it back")
     os.replace(partial, out)
-    return len(frames), size

@@ -151,6 +151,54 @@ class _Tokens:
         return self.items[self.pos][0] if self.pos < len(self.items) else None
 
 
+def _joint_name(tokens: _Tokens, kind: str, stack: list[int], names: list[str]) -> str:
+    """The next joint's name; an End Site is named after its joint (``<joint>_End``)."""
+    if kind == "End":
+        tok, line = tokens.next("'Site'")
+        if tok != "Site":
+            raise tokens.fail(f"expected 'Site' after 'End', found {tok!r}", line)
+        if not stack:
+            raise tokens.fail("End Site outside a joint", line)
+        name = f"{names[stack[-1]]}_End"
+    else:
+        name, _ = tokens.next("a joint name")
+    if name in names:
+        raise tokens.fail(f"duplicate joint name {name!r}")
+    return name
+
+
+def _joint_channels(tokens: _Tokens, name: str) -> tuple[str, ...]:
+    """A joint's ``CHANNELS n c1 ... cn`` line: known, unrepeated channel names."""
+    tokens.expect("CHANNELS")
+    count_tok, line = tokens.next("a channel count")
+    if not count_tok.isdigit():
+        raise tokens.fail(f"bad channel count {count_tok!r} for {name}", line)
+    chans = tuple(tokens.next(f"a channel name of {name}")[0] for _ in range(int(count_tok)))
+    for c in chans:
+        if c not in _ROTATION_CHANNELS and c not in _POSITION_CHANNELS:
+            raise tokens.fail(f"unknown channel {c!r} for {name}")
+    if len(set(chans)) != len(chans):
+        raise tokens.fail(f"repeated channel for {name}")
+    return chans
+
+
+def _next_child(tokens: _Tokens, stack: list[int], end_site: list[bool]) -> str | None:
+    """After a joint's header: close braces until a child starts (its kind,
+    ``"JOINT"`` or ``"End"``), or None once the root has closed."""
+    while True:
+        tok, line = tokens.next("'JOINT', 'End Site' or '}'")
+        if tok == "}":
+            stack.pop()
+            if not stack:
+                return None
+            continue
+        if tok in ("JOINT", "End"):
+            if end_site[stack[-1]]:
+                raise tokens.fail("an End Site cannot have children", line)
+            return tok
+        raise tokens.fail(f"expected 'JOINT', 'End Site' or '}}', found {tok!r}", line)
+
+
 def _parse_hierarchy(tokens: _Tokens) -> BvhSkeleton:
     names: list[str] = []
     parents: list[int] = []
@@ -162,56 +210,19 @@ def _parse_hierarchy(tokens: _Tokens) -> BvhSkeleton:
     tokens.expect("ROOT")
     # Iterative descent: a stack of open joints; parents are always written before children.
     stack: list[int] = []
-    kind = "ROOT"
-    while True:
-        if kind == "End":
-            tok, line = tokens.next("'Site'")
-            if tok != "Site":
-                raise tokens.fail(f"expected 'Site' after 'End', found {tok!r}", line)
-            if not stack:
-                raise tokens.fail("End Site outside a joint", line)
-            name = f"{names[stack[-1]]}_End"
-        else:
-            name, _ = tokens.next("a joint name")
-        if name in names:
-            raise tokens.fail(f"duplicate joint name {name!r}")
+    kind: str | None = "ROOT"
+    while kind is not None:
+        name = _joint_name(tokens, kind, stack, names)
         tokens.expect("{")
         tokens.expect("OFFSET")
         offset = tuple(tokens.number(f"the OFFSET of {name}") for _ in range(3))
-        chans: tuple[str, ...] = ()
-        if kind != "End":
-            tokens.expect("CHANNELS")
-            count_tok, line = tokens.next("a channel count")
-            if not count_tok.isdigit():
-                raise tokens.fail(f"bad channel count {count_tok!r} for {name}", line)
-            chans = tuple(tokens.next(f"a channel name of {name}")[0] for _ in range(int(count_tok)))
-            for c in chans:
-                if c not in _ROTATION_CHANNELS and c not in _POSITION_CHANNELS:
-                    raise tokens.fail(f"unknown channel {c!r} for {name}")
-            if len(set(chans)) != len(chans):
-                raise tokens.fail(f"repeated channel for {name}")
         names.append(name)
         parents.append(stack[-1] if stack else -1)
         offsets.append(offset)  # type: ignore[arg-type]
-        channels.append(chans)
+        channels.append(() if kind == "End" else _joint_channels(tokens, name))
         end_site.append(kind == "End")
         stack.append(len(names) - 1)
-        # After a joint's header: children ("JOINT", "End") or closing braces.
-        while True:
-            tok, line = tokens.next("'JOINT', 'End Site' or '}'")
-            if tok == "}":
-                stack.pop()
-                if not stack:
-                    break
-                continue
-            if tok in ("JOINT", "End"):
-                if end_site[stack[-1]]:
-                    raise tokens.fail("an End Site cannot have children", line)
-                kind = tok
-                break
-            raise tokens.fail(f"expected 'JOINT', 'End Site' or '}}', found {tok!r}", line)
-        if not stack:
-            break
+        kind = _next_child(tokens, stack, end_site)
     if tokens.peek() is not None:
         tok, line = tokens.next("")
         raise tokens.fail(f"unexpected {tok!r} after the root joint closed", line)

@@ -36,9 +36,9 @@ sub-swarm update ``r1, r2``; master update ``r1, r2, r3`` (all three are drawn
 whatever the migration factor, so the stream never depends on a cost).
 Initialisation draws one ``rng.standard_normal((n, d))``.
 
-Ties.  Every best is ``np.argmin`` over the costs: the lowest index wins. A
-pbest is replaced only by a strictly lower cost (A14: evaluate all particles,
-then update pbest).
+Ties.  Every best is :func:`lowest_cost_index` over the costs: among equal
+costs the lowest index wins. A pbest is replaced only by a strictly lower cost
+(:func:`compute_pbest`; A14: evaluate all particles, then update pbest).
 
 One hierarchy stage of H-MCPSO (§10), 3 sub-swarms of 5 and a master of 5::
 
@@ -62,8 +62,7 @@ evaluation as iteration 1). The baselines reuse the same functions:
 * HPSO: one swarm of 10, 6 stages (hard partitioning: each stage's
   :class:`Bounds` holds only that stage's dimensions) of 60 iterations,
   ``g_max = 60``: 6 x 60 x 10 = 3600 evaluations.
-* APF: :func:`annealing_weights`, :func:`systematic_resample` /
-  :func:`multinomial_resample`, :func:`apf_diffusion_std`, :func:`diffuse`.
+* APF and PF do not use these steps: their maths is :mod:`hmcpso_dist.annealing`.
 
 The soft partitioning of §9 (parents seeded from N(best, sigma_soft) and kept
 within best +- 3 sigma_soft) is a per-stage :class:`Bounds`:
@@ -116,6 +115,28 @@ def sanitize_costs(costs) -> np.ndarray:
     if not finite.all():  # the common all-finite case skips the masked write
         costs[~finite] = np.inf
     return costs
+
+
+def lowest_cost_index(costs: np.ndarray, axis: int | None = None):
+    """Where the lowest cost lies; among equal costs the lowest index wins (the tie rule).
+
+    Every best in both runtimes is chosen by this rule (a swarm's best
+    particle, p^S_g among the sub-swarms, a stage's result), so that they pick
+    the same particle; ``likelihood.span_kernel._best_index`` is its compiled twin.
+    It is ``np.argmin``'s first minimum, called as the array method (no wrapper).
+
+    Parameters
+    ----------
+    costs : numpy.ndarray, shape (n,) or (n, m)
+        Sanitised costs (:func:`sanitize_costs`: no NaN, so the order is total).
+    axis : int or None
+        None: one index into ``costs`` (n,); 0: one per column of an (n, m) array.
+
+    Returns
+    -------
+    numpy.intp, or numpy.ndarray of intp with shape (m,)
+    """
+    return costs.argmin(axis=axis)
 
 
 @dataclass(frozen=True, eq=False)
@@ -185,8 +206,8 @@ class SwarmState:
 
     @property
     def best_index(self) -> int:
-        """Index of the swarm's best particle, ``np.argmin(pbest_costs)``: ties go to the lowest index."""
-        return int(self.pbest_costs.argmin())  # = np.argmin, without its wrapper
+        """Index of the swarm's best particle: ties go to the lowest index (:func:`lowest_cost_index`)."""
+        return int(lowest_cost_index(self.pbest_costs))
 
     @property
     def best_position(self) -> np.ndarray:
@@ -570,14 +591,13 @@ def init_swarm(center, sigma, n: int, bounds: Bounds, rng: np.random.Generator, 
     return state, n
 
 
-def _fly(state: SwarmState, velocities: np.ndarray, bounds: Bounds, fitness: Fitness) -> tuple[SwarmState, int]:
-    """Clamp v, move, confine, evaluate, update pbest: the end shared by eq 2 and eq 4."""
+def _move_evaluate_update_pbest(state: SwarmState, velocities: np.ndarray, bounds: Bounds,
+                                fitness: Fitness) -> tuple[SwarmState, int]:
+    """The end shared by eq 2 and eq 4: clamp v, move, confine, evaluate, update pbest."""
     velocities = bounds.clamp_velocity(velocities)
     positions, velocities = bounds.confine(state.positions + velocities, velocities)
     costs = _evaluate_owned(fitness, positions)  # fresh from confine: read-only from here on
-    improved = costs < state.pbest_costs  # compute_pbest, on costs already sanitised
-    pbest_positions = np.where(improved[:, None], positions, state.pbest_positions)
-    pbest_costs = np.where(improved, costs, state.pbest_costs)
+    pbest_positions, pbest_costs = compute_pbest(state.pbest_positions, state.pbest_costs, positions, costs)
     return SwarmState._trusted(positions, velocities, pbest_positions, pbest_costs), state.n_particles
 
 
@@ -618,7 +638,7 @@ def subswarm_step(state: SwarmState, omega: float, rng: np.random.Generator, bou
     r1 = rng.random(shape)
     r2 = rng.random(shape)
     velocities = omega * v + phi1 * r1 * (p - x) + phi2 * r2 * (g - x)
-    return _fly(state, velocities, bounds, fitness)
+    return _move_evaluate_update_pbest(state, velocities, bounds, fitness)
 
 
 pso_step = subswarm_step
@@ -655,13 +675,13 @@ def best_of_reports(costs, positions) -> tuple[float, np.ndarray]:
     -------
     cost : float
     position : numpy.ndarray, shape (d,)
-        Ties go to the lowest swarm id (``np.argmin``).
+        Ties go to the lowest swarm id (:func:`lowest_cost_index`).
     """
     costs = sanitize_costs(costs)
     positions = np.asarray(positions, dtype=np.float64)
     if costs.ndim != 1 or costs.size == 0 or positions.shape[:1] != costs.shape or positions.ndim != 2:
         raise ValueError(f"best_of_reports needs costs (k,) and positions (k, d), got {costs.shape}, {positions.shape}")
-    i = int(np.argmin(costs))
+    i = int(lowest_cost_index(costs))
     return float(costs[i]), positions[i].copy()
 
 
@@ -725,137 +745,4 @@ def master_step(state: SwarmState, slave_best_position, slave_best_cost: float, 
     velocities = (omega * v + phi1 * r1 * (p - x)
                   + (phi * phi2) * r2 * (m_g - x)
                   + ((1.0 - phi) * phi3) * r3 * (s_g - x))
-    return _fly(state, velocities, bounds, fitness)
-
-
-# ---------------------------------------------------------------- APF layer maths (§11)
-
-def survival_rate(costs, beta: float) -> float:
-    """D/N with D = (sum w)^2 / sum w^2 and w = exp(-beta (f - f_min)) (§11).
-
-    Invalid particles (``+inf`` cost) have weight 0 and are left out of N, as
-    [PB] removes them before weighting. Shifting by ``f_min`` changes no ratio.
-    """
-    costs = sanitize_costs(costs)
-    valid = costs[np.isfinite(costs)]
-    if valid.size == 0:
-        return 0.0
-    w = np.exp(-beta * (valid - valid.min()))
-    return float(w.sum() ** 2 / np.sum(w * w) / valid.size)
-
-
-def annealing_beta(costs, alpha: float = 0.5, beta_min: float = 0.0, beta_max: float = 1000.0,
-                   precision: float = 1e-5, max_iterations: int = 100) -> float:
-    """The annealing factor beta giving survival rate ``alpha`` ([PB] ``BetaAnnealingFactor``).
-
-    Bisection on ``[beta_min, beta_max]`` until ``|D/N - alpha| <= precision`` or
-    ``max_iterations`` halvings; when ``D/N - alpha`` has the same strict sign at
-    both ends there is no crossing and, as in [PB], 1.0 is returned.
-
-    Parameters
-    ----------
-    costs : array_like, shape (n,)
-    alpha : float
-        Desired survival rate, 0.5 ([P], [MM]).
-
-    Returns
-    -------
-    float
-    """
-    def delta(beta: float) -> float:
-        return survival_rate(costs, beta) - alpha
-
-    d_lo, d_hi = delta(beta_min), delta(beta_max)
-    if (d_lo > 0 and d_hi > 0) or (d_lo < 0 and d_hi < 0):
-        return 1.0
-    beta = 0.5 * (beta_min + beta_max)
-    d_mid = delta(beta)
-    for _ in range(max_iterations):
-        if abs(d_mid) <= precision:
-            break
-        if (d_lo > 0 and d_mid > 0) or (d_lo <= 0 and d_mid < 0):
-            beta_min, d_lo = beta, d_mid
-        else:
-            beta_max = beta
-        beta = 0.5 * (beta_min + beta_max)
-        d_mid = delta(beta)
-    return beta
-
-
-def annealing_weights(costs, alpha: float = 0.5) -> tuple[np.ndarray, float]:
-    """Normalised APF weights ``w ∝ exp(-beta f)`` with beta from :func:`annealing_beta` (§11).
-
-    Returns
-    -------
-    weights : numpy.ndarray, shape (n,)
-        Sum 1; 0 for invalid particles; uniform when no particle is valid (beta 0).
-    beta : float
-    """
-    costs = sanitize_costs(costs)
-    finite = np.isfinite(costs)
-    if not finite.any():
-        return np.full(costs.shape, 1.0 / costs.size), 0.0
-    beta = annealing_beta(costs, alpha)
-    w = np.zeros(costs.shape)
-    w[finite] = np.exp(-beta * (costs[finite] - costs[finite].min()))
-    return w / w.sum(), beta
-
-
-def _check_weights(weights) -> np.ndarray:
-    weights = np.asarray(weights, dtype=np.float64)
-    if weights.ndim != 1 or weights.size == 0 or np.any(~np.isfinite(weights)) or np.any(weights < 0) \
-            or weights.sum() <= 0:
-        raise ValueError("weights must be a non-empty (n,) array of finite values >= 0 with a positive sum")
-    return weights
-
-
-def _cumulative(weights) -> np.ndarray:
-    cumulative = np.cumsum(_check_weights(weights))
-    return cumulative / cumulative[-1]  # the last edge is exactly 1 whatever the rounding
-
-
-def systematic_resample(weights, rng: np.random.Generator) -> np.ndarray:
-    """Systematic resampling: indices (n,) into the particles, one ``rng.random()`` draw.
-
-    Sample j picks the particle whose cumulative-weight interval holds ``(u + j) / n``.
-    """
-    cumulative = _cumulative(weights)
-    n = cumulative.size
-    points = (rng.random() + np.arange(n)) / n
-    return np.minimum(np.searchsorted(cumulative, points, side="right"), n - 1)
-
-
-def multinomial_resample(weights, rng: np.random.Generator, size: int | None = None) -> np.ndarray:
-    """Multinomial resampling: ``size`` (default n) indices, one ``rng.random(size)`` draw."""
-    cumulative = _cumulative(weights)
-    size = cumulative.size if size is None else operator.index(size)
-    return np.minimum(np.searchsorted(cumulative, rng.random(size), side="right"), cumulative.size - 1)
-
-
-def apf_diffusion_std(sigma0, layer: int, alpha: float = 0.5):
-    """Diffusion std of APF layer ``layer`` (0 = first): ``sigma0 * sqrt(alpha) ** (layer + 1)`` (§11).
-
-    ([PB]'s quirk of reverting to sigma0 on the final layer is not reproduced.)
-    """
-    if layer < 0:
-        raise ValueError("layer must be >= 0")
-    return np.asarray(sigma0, dtype=np.float64) * math.sqrt(alpha) ** (layer + 1)
-
-
-def diffuse(positions, std, rng: np.random.Generator, bounds: Bounds | None = None) -> np.ndarray:
-    """Gaussian diffusion: ``positions + std * rng.standard_normal((n, d))``, clipped to ``bounds``.
-
-    Parameters
-    ----------
-    positions : array_like, shape (n, d)
-    std : array_like, shape (d,) or scalar
-    """
-    positions = np.asarray(positions, dtype=np.float64)
-    moved = positions + np.asarray(std, dtype=np.float64) * rng.standard_normal(positions.shape)
-    return moved if bounds is None else bounds.clip(moved)
-
-
-def weighted_mean(positions, weights) -> np.ndarray:
-    """The APF estimate ([PB] ``Estimate``, [MM]): ``sum_i w_i x_i / sum_i w_i``, shape (d,)."""
-    weights = _check_weights(weights)
-    return (weights / weights.sum()) @ np.asarray(positions, dtype=np.float64)
+    return _move_evaluate_update_pbest(state, velocities, bounds, fitness)

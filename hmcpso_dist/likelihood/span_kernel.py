@@ -61,7 +61,8 @@ def _clamp_move_confine(x, vel, lower, upper, vmax, x_out, v_out):
 
 @njit(cache=True, nogil=True, inline="always")
 def _best_index(costs):
-    """``argmin``: the lowest index among equal costs."""
+    """The lowest cost's index, the lowest index among equal costs: the tie rule of
+    ``swarm.lowest_cost_index``, compiled."""
     best = 0
     for i in range(1, costs.shape[0]):
         if costs[i] < costs[best]:
@@ -100,11 +101,11 @@ def _scratch(n, d, n_dof):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _fly(x, v, vel, lower, upper, vmax, x_new, v_new, base_pose, dims, poses, kargs, costs, terms, valid, p, pc,
-         trail_costs, trail_positions, k):
-    """The end shared by eq 2 and eq 4 (``swarm._fly``): clamp, move, confine, score, keep the
-    personal bests, and write the swarm's best into row ``k`` of the trail. False on a
-    non-finite position or velocity."""
+def _move_evaluate_record_best(x, v, vel, lower, upper, vmax, x_new, v_new, base_pose, dims, poses, kargs, costs,
+                               terms, valid, p, pc, trail_costs, trail_positions, k):
+    """The end shared by eq 2 and eq 4 (``swarm._move_evaluate_update_pbest``): clamp, move,
+    confine, score, keep the personal bests, and write the swarm's best into row ``k`` of the
+    trail. False on a non-finite position or velocity."""
     n, d = x.shape
     ok = True
     _clamp_move_confine(x, vel, lower, upper, vmax, x_new, v_new)
@@ -165,8 +166,8 @@ def subswarm_span(x, v, p, pc, draws, omegas, first, last, phi1, phi2, lower, up
             for j in range(d):
                 xi = x[i, j]
                 vel[i, j] = omega * v[i, j] + phi1 * r1[i, j] * (p[i, j] - xi) + phi2 * r2[i, j] * (p[g, j] - xi)
-        if not _fly(x, v, vel, lower, upper, vmax, x_new, v_new, base_pose, dims, poses, kargs, costs, terms,
-                    valid, p, pc, trail_costs, trail_positions, t - first):
+        if not _move_evaluate_record_best(x, v, vel, lower, upper, vmax, x_new, v_new, base_pose, dims, poses, kargs,
+                                          costs, terms, valid, p, pc, trail_costs, trail_positions, t - first):
             ok = False
     return ok
 
@@ -203,7 +204,7 @@ def master_span(x, v, p, pc, draws, omegas, first, slave_costs, slave_positions,
                 vel[i, j] = (omega * v[i, j] + phi1 * r1[i, j] * (p[i, j] - xi)
                              + pull_master * r2[i, j] * (p[m, j] - xi)
                              + pull_slaves * r3[i, j] * (slave_positions[k, j] - xi))
-        if not _fly(x, v, vel, lower, upper, vmax, x_new, v_new, base_pose, dims, poses, kargs, costs, terms,
-                    valid, p, pc, trail_costs, trail_positions, k):
+        if not _move_evaluate_record_best(x, v, vel, lower, upper, vmax, x_new, v_new, base_pose, dims, poses, kargs,
+                                          costs, terms, valid, p, pc, trail_costs, trail_positions, k):
             ok = False
     return ok

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hmcpso_dist import swarm
+from hmcpso_dist import annealing, swarm
 from hmcpso_dist.body import BodyLayout
 from hmcpso_dist.swarm import Bounds
 from hmcpso_dist.trackers.config import TrackerConfig
@@ -44,20 +44,20 @@ def apf_frame(config: TrackerConfig, layout: BodyLayout, frame: int, start_pose:
     sigma0 = _sigma0(config, layout)
     bounds = _window_bounds(config, layout, start_pose)
     rng = swarm.rng_for(config.seed, frame, 0, 0, 0)
-    particles = swarm.diffuse(np.repeat(np.asarray(start_pose)[None], n, axis=0), sigma0, rng, bounds)
+    particles = annealing.diffuse(np.repeat(np.asarray(start_pose)[None], n, axis=0), sigma0, rng, bounds)
     evaluations = 0
     weights = np.full(n, 1.0 / n)
     costs = np.zeros(n)
     for layer in range(config.apf_layers):
         costs = swarm.sanitize_costs(pose_fitness(particles))
         evaluations += n
-        weights, _ = swarm.annealing_weights(costs, config.apf_alpha)
+        weights, _ = annealing.annealing_weights(costs, config.apf_alpha)
         if layer == config.apf_layers - 1:
             break
         rng = swarm.rng_for(config.seed, frame, layer + 1, 0, 0)
-        chosen = swarm.systematic_resample(weights, rng)
-        std = swarm.apf_diffusion_std(sigma0, layer, config.apf_alpha)
-        particles = swarm.diffuse(particles[chosen], std, rng, bounds)
+        chosen = annealing.systematic_resample(weights, rng)
+        std = annealing.apf_diffusion_std(sigma0, layer, config.apf_alpha)
+        particles = annealing.diffuse(particles[chosen], std, rng, bounds)
     return _estimate(particles, weights, costs, bounds, evaluations, "apf")
 
 
@@ -73,9 +73,9 @@ def pf_frame(config: TrackerConfig, layout: BodyLayout, frame: int, start_pose: 
     sigma0 = _sigma0(config, layout)
     bounds = _window_bounds(config, layout, start_pose)
     rng = swarm.rng_for(config.seed, frame, 0, 0, 0)
-    particles = swarm.diffuse(np.repeat(np.asarray(start_pose)[None], n, axis=0), sigma0, rng, bounds)
+    particles = annealing.diffuse(np.repeat(np.asarray(start_pose)[None], n, axis=0), sigma0, rng, bounds)
     costs = swarm.sanitize_costs(pose_fitness(particles))
-    weights, _ = swarm.annealing_weights(costs, config.apf_alpha)
+    weights, _ = annealing.annealing_weights(costs, config.apf_alpha)
     return _estimate(particles, weights, costs, bounds, n, "pf")
 
 
@@ -85,6 +85,6 @@ def _estimate(particles, weights, costs, bounds: Bounds, evaluations: int, label
     The mean itself is not scored, so the budget stays exactly as specified;
     the recorded cost is the best particle's.
     """
-    estimate = bounds.clip(swarm.weighted_mean(particles, weights))
+    estimate = bounds.clip(annealing.weighted_mean(particles, weights))
     best = float(np.min(costs))
     return FrameOutcome(pose=estimate, cost=best, evaluations=evaluations, stage_costs=[(label, best)])

@@ -321,7 +321,7 @@ class _RegionObjective:
             for t in range(1, st.inner_iterations):
                 omega = swarm.omega_for_iteration(t, g_max=st.inner_iterations)
                 state, _ = swarm.subswarm_step(state, omega, rng(t), bounds, cost)
-            best = int(np.argmin(state.pbest_costs))
+            best = state.best_index
             total += float(state.pbest_costs[best])
             poses[j, self.pose_dims] = state.pbest_positions[best]
             self.evaluations += st.inner_particles * st.inner_iterations
@@ -348,7 +348,7 @@ def _region_step(objective: _RegionObjective, lower, upper, settings: ShapeFitSe
     for t in range(1, settings.iterations):
         omega = swarm.omega_for_iteration(t, g_max=settings.iterations)
         state, _ = swarm.subswarm_step(state, omega, rng(t), bounds, objective)
-    return objective.shape_of(state.pbest_positions[int(np.argmin(state.pbest_costs))])
+    return objective.shape_of(state.best_position)
 
 
 @dataclass

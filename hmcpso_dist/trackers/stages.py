@@ -461,10 +461,10 @@ def slave_bests(trails: Sequence[Span]) -> tuple[np.ndarray, np.ndarray]:
     costs : numpy.ndarray, (m,)
     positions : numpy.ndarray, (m, d)
         Per update, the best of the sub-swarms' bests; ties go to the lowest
-        swarm id (``swarm.best_of_reports``).
+        swarm id (``swarm.lowest_cost_index``, as ``swarm.best_of_reports``).
     """
     costs = swarm.sanitize_costs(np.stack([t.best_costs for t in trails]))  # (k, m)
-    winners = costs.argmin(axis=0)  # the first minimum: the lowest id
+    winners = swarm.lowest_cost_index(costs, axis=0)  # per update: ties to the lowest id
     columns = np.arange(costs.shape[1])
     positions = np.stack([t.best_positions for t in trails])  # (k, m, d)
     return costs[winners, columns], positions[winners, columns]

@@ -13,12 +13,18 @@ import importlib
 import logging
 import signal
 import sys
+import time
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
 from hmcpso_dist.errors import HmcpsoError, Interrupted
+
+if TYPE_CHECKING:  # only named in annotations: the worker's start-up does not load the results module
+    from hmcpso_dist.results import FrameRecord
 
 log = logging.getLogger("hmcpso")
 
@@ -165,3 +171,38 @@ def run_main(command: click.Command, args=None, prog_name: str | None = None) ->
     except KeyboardInterrupt:
         click.echo("interrupted", err=True)
         sys.exit(130)
+
+
+class ProgressLine:
+    """A one-line progress display on stderr: frames, frames per second, cost."""
+
+    def __init__(self, stream=sys.stderr, extra: Callable[[], str] | None = None):
+        self.stream = stream
+        self.started = time.perf_counter()
+        self.extra = extra
+        self._open = False  # a line without its newline is on screen
+
+    def __call__(self, record: FrameRecord, done: int, total: int) -> None:
+        elapsed = time.perf_counter() - self.started
+        rate = done / elapsed if elapsed > 0 else 0.0
+        tail = f"  {self.extra()}" if self.extra else ""
+        flags = " init" if record.initialised else (" lost->recovered" if record.lost else "")
+        self.stream.write(f"\rframe {done}/{total}  {rate:5.2f} fps  cost {record.cost:.4f}  "
+                          f"evals {record.evaluations}{flags}{tail}   ")
+        self._open = done != total
+        if not self._open:
+            self.stream.write("\n")
+        self.stream.flush()
+
+    def end(self) -> None:
+        """End an unfinished line, so that what is printed next (an error) starts on its own."""
+        if self._open:
+            self.stream.write("\n")
+            self.stream.flush()
+            self._open = False
+
+    def __enter__(self) -> ProgressLine:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.end()

@@ -22,13 +22,20 @@ import tempfile
 
 import click
 
-from hmcpso_dist.cli_support import common_options, configure_logging, interrupt_on_sigterm, resume_hint, run_main
+from hmcpso_dist.cli_support import (
+    ProgressLine,
+    common_options,
+    configure_logging,
+    interrupt_on_sigterm,
+    resume_hint,
+    run_main,
+)
 from hmcpso_dist.commands.track import make_config, output_options, parse_frames, tracker_options
+from hmcpso_dist.trackers.config import PSO_FAMILY
 
 log = logging.getLogger("hmcpso.master")
 
 DEFAULT_BIND = "tcp://127.0.0.1:5750"  # = master.server.DEFAULT_BIND (not imported: keeps --help light)
-PSO_FAMILY = ("hmcpso", "mcpso", "pso", "hpso")
 
 
 class LocalWorkersType(click.ParamType):
@@ -95,7 +102,7 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
     from hmcpso_dist.body import layout_by_name
     from hmcpso_dist.capture import Capture
     from hmcpso_dist.commands.track import say
-    from hmcpso_dist.trackers.loop import FrameSource, ProgressLine, track
+    from hmcpso_dist.trackers.loop import FrameSource, track
     from hmcpso_dist.trackers.shape_fit import ShapeFitSettings, resolve_body
     from master.local import LocalWorkers, auto_split, available_cores
     from master.prefetch import ProcessFrameSource

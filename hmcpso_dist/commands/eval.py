@@ -75,7 +75,7 @@ def heldout_command(result: Path, capture_path: Path | None, frames_text: str | 
     from hmcpso_dist.capture import Capture
     from hmcpso_dist.commands.track import parse_frames
     from hmcpso_dist.heldout import HELDOUT_JSON, capture_of, format_report, heldout_check, read_result
-    from hmcpso_dist.trackers.loop import ProgressLine
+    from hmcpso_dist.cli_support import ProgressLine
 
     if (result / HELDOUT_JSON).exists() and not force:
         raise HmcpsoError(f"{result / HELDOUT_JSON}: already exists (pass --force to replace it)")

@@ -6,7 +6,7 @@ import sys
 
 import click
 
-from hmcpso_dist.cli_support import interrupt_on_sigterm, resume_hint
+from hmcpso_dist.cli_support import ProgressLine, interrupt_on_sigterm, resume_hint
 from hmcpso_dist.errors import HmcpsoError
 from hmcpso_dist.trackers.config import ALGORITHMS, TrackerConfig
 
@@ -97,7 +97,7 @@ def command(capture_path, out, algorithm, seed, particles, subswarms, iterations
     """
     from hmcpso_dist.capture import Capture
     from hmcpso_dist.results import ResultFolder
-    from hmcpso_dist.trackers.loop import ProgressLine, track
+    from hmcpso_dist.trackers.loop import track
     from hmcpso_dist.trackers.shape_fit import ShapeFitSettings, resolve_body
 
     interrupt_on_sigterm()

@@ -11,6 +11,9 @@ import dataclasses
 from dataclasses import dataclass, field
 
 ALGORITHMS = ("hmcpso", "pso", "mcpso", "hpso", "apf", "pf")
+#: The algorithms that run as PSO stages, so in either runtime (the distributed master
+#: runs only these; APF and PF run in one process, docs/method.md §13).
+PSO_FAMILY = ("hmcpso", "mcpso", "pso", "hpso")
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import logging
 import statistics
-import sys
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -25,13 +24,11 @@ from hmcpso_dist.body import BodyModel, layout_by_name
 from hmcpso_dist.capture import Capture
 from hmcpso_dist.results import FrameRecord, ResultFolder
 from hmcpso_dist.trackers import particle_filters, schedules
-from hmcpso_dist.trackers.config import TrackerConfig
+from hmcpso_dist.trackers.config import PSO_FAMILY, TrackerConfig
 from hmcpso_dist.trackers.initial import truncated_pose
 from hmcpso_dist.trackers.stages import StageOutcome, StagePlan, run_stage
 
 log = logging.getLogger(__name__)
-
-PSO_FAMILY = ("hmcpso", "pso", "mcpso", "hpso")
 
 
 class LocalRunner:
@@ -306,37 +303,3 @@ def _remember(recent: deque, record: FrameRecord) -> None:
     if not (record.lost or record.initialised) and np.isfinite(record.cost):
         recent.append(record)
 
-
-class ProgressLine:
-    """A one-line progress display on stderr: frames, frames per second, cost."""
-
-    def __init__(self, stream=sys.stderr, extra: Callable[[], str] | None = None):
-        self.stream = stream
-        self.started = time.perf_counter()
-        self.extra = extra
-        self._open = False  # a line without its newline is on screen
-
-    def __call__(self, record: FrameRecord, done: int, total: int) -> None:
-        elapsed = time.perf_counter() - self.started
-        rate = done / elapsed if elapsed > 0 else 0.0
-        tail = f"  {self.extra()}" if self.extra else ""
-        flags = " init" if record.initialised else (" lost->recovered" if record.lost else "")
-        self.stream.write(f"\rframe {done}/{total}  {rate:5.2f} fps  cost {record.cost:.4f}  "
-                          f"evals {record.evaluations}{flags}{tail}   ")
-        self._open = done != total
-        if not self._open:
-            self.stream.write("\n")
-        self.stream.flush()
-
-    def end(self) -> None:
-        """End an unfinished line, so that what is printed next (an error) starts on its own."""
-        if self._open:
-            self.stream.write("\n")
-            self.stream.flush()
-            self._open = False
-
-    def __enter__(self) -> ProgressLine:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.end()

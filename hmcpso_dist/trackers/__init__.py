@@ -2,9 +2,10 @@
 
 * :mod:`~hmcpso_dist.trackers.stages`: one optimisation run as data (``StagePlan``)
   and the pure functions both runtimes call;
+* :mod:`~hmcpso_dist.trackers.plans`: how a stage plan is built (labels, spreads, swarm sizes);
 * :mod:`~hmcpso_dist.trackers.schedules`: which stages a frame runs (generators);
 * :mod:`~hmcpso_dist.trackers.particle_filters`: APF and the plain particle filter;
-* :mod:`~hmcpso_dist.trackers.initial`: the truncated pose for initialisation;
+* :mod:`~hmcpso_dist.trackers.initialisation`: the automatic initialisation (truncated pose, search);
 * :mod:`~hmcpso_dist.trackers.loop`: the frame loop and the result folder.
 """
 

@@ -53,14 +53,14 @@ class TrackerConfig:
         motion than these captures hold.
     init_yaws : int
         Heading hypotheses scanned on the first frame (automatic initialisation,
-        :func:`~hmcpso_dist.trackers.schedules.initialisation`), each a root-only stage.
+        :func:`~hmcpso_dist.trackers.initialisation.initialisation`), each a root-only stage.
     init_keep : int
         Best headings of that scan kept as hypotheses.
     init_mirror : bool
         Also try each kept heading turned by pi (not in [P]; see below).
     init_passes : int
         Wide hierarchical passes: the first for every hypothesis, with every
-        limb stage run from each limb template (``schedules.INIT_*_TEMPLATES``),
+        limb stage run from each limb template (``initialisation.INIT_*_TEMPLATES``),
         the others for the ``init_survivors`` best.
     init_survivors : int
         Hypotheses kept for the second and later wide passes.
@@ -72,7 +72,7 @@ class TrackerConfig:
         Spread of the limb DOFs around a limb template (rad).
     init_secondary_sigma, init_secondary_window : float
         Spread and half-width of the axial twists, clavicles and wrists
-        (``schedules.INIT_SECONDARY_DOFS``) during the wide passes (rad).
+        (``initialisation.INIT_SECONDARY_DOFS``) during the wide passes (rad).
     init_refine_passes : int
         Narrow passes on the best hypothesis, every DOF free.
     init_refine_sigma_translation, init_refine_sigma_angle, init_refine_window_translation, init_refine_window_angle : float
@@ -109,7 +109,7 @@ class TrackerConfig:
       root as an own or soft DOF of the limb stages, legs before arms, joint
       two-leg / two-arm template stages.
 
-    Budget: at most :func:`~hmcpso_dist.trackers.schedules.initialisation_budget`
+    Budget: at most :func:`~hmcpso_dist.trackers.initialisation.initialisation_budget`
     (110 400 evaluations at these values, about 31 regular frames; about 3 s at
     328x246), recorded as the first frame's extra evaluations.
     init_restarts : int

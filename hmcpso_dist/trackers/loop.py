@@ -25,7 +25,7 @@ from hmcpso_dist.capture import Capture
 from hmcpso_dist.results import FrameRecord, ResultFolder
 from hmcpso_dist.trackers import particle_filters, schedules
 from hmcpso_dist.trackers.config import PSO_FAMILY, TrackerConfig
-from hmcpso_dist.trackers.initial import truncated_pose
+from hmcpso_dist.trackers.initialisation import truncated_pose
 from hmcpso_dist.trackers.stages import StageOutcome, StagePlan, run_stage
 
 log = logging.getLogger(__name__)

@@ -120,9 +120,9 @@ def sanitize_costs(costs) -> np.ndarray:
 def lowest_cost_index(costs: np.ndarray, axis: int | None = None):
     """Where the lowest cost lies; among equal costs the lowest index wins (the tie rule).
 
-    Every best in both runtimes is chosen by this rule (a swarm's best
-    particle, p^S_g among the sub-swarms, a stage's result), so that they pick
-    the same particle; ``likelihood.span_kernel._best_index`` is its compiled twin.
+    Every best is chosen by this rule (a swarm's best particle, p^S_g among the
+    sub-swarms, a stage's result), whichever runtime computes it, so that both
+    pick the same particle; ``likelihood.span_kernel._best_index`` is its compiled twin.
     It is ``np.argmin``'s first minimum, called as the array method (no wrapper).
 
     Parameters
@@ -597,6 +597,7 @@ def _move_evaluate_update_pbest(state: SwarmState, velocities: np.ndarray, bound
     velocities = bounds.clamp_velocity(velocities)
     positions, velocities = bounds.confine(state.positions + velocities, velocities)
     costs = _evaluate_owned(fitness, positions)  # fresh from confine: read-only from here on
+    # the operator sanitises the costs again: a copy, the same values (bit-identical pbests)
     pbest_positions, pbest_costs = compute_pbest(state.pbest_positions, state.pbest_costs, positions, costs)
     return SwarmState._trusted(positions, velocities, pbest_positions, pbest_costs), state.n_particles
 

@@ -1,6 +1,7 @@
 """Automatic initialisation (§10, Fig 4 of [P]): the truncated pose and the bounded search from it.
 
-docs/method.md §11-12. The truncated pose is a neutral standing pose with the
+Described in docs/method.md §11 (§12: a lost frame is searched again with it).
+The truncated pose is a neutral standing pose with the
 root at the centroid of the silhouette rays: each camera's silhouette centroid
 back-projects to a ray, and the point nearest to all rays (least squares) is
 where the subject stands. The heading is left to the search: a scan of
@@ -21,6 +22,7 @@ from hmcpso_dist.body import BodyLayout, BodyModel, hierarchy_stages, soft_paren
 from hmcpso_dist.camera import Camera
 from hmcpso_dist.trackers.config import TrackerConfig
 from hmcpso_dist.trackers.plans import STAGE_LABELS, FrameTally, make_plan, multi_swarm_sizes, spread_and_window
+
 
 # ---------------------------------------------------------------- the truncated pose
 

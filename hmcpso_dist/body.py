@@ -1,22 +1,15 @@
-"""Articulated body model: layouts, kinematic tree, limits, part shapes, forward kinematics.
+"""Articulated body model: kinematic tree, part frames, forward kinematics, inter-penetration.
 
-Implements docs/method.md §1 (state, tree, parts, virtual markers, limits,
-inter-penetration), §9 (hierarchy stages and soft partitioning) and the
-resolutions A9 (hand, foot, pelvis shapes), A10 (Euler ZXY) and A12 (the [PB]
-31-vector).
+Implements docs/method.md §1 (tree, parts, virtual markers, inter-penetration)
+and the resolution A10 (Euler ZXY). The pose vectors it reads (DOF names,
+limits, hierarchy stages) are :mod:`hmcpso_dist.layouts`; the part dimensions
+of a subject (lengths, radii, joint placements, overrides) are
+:mod:`hmcpso_dist.anthropometry`. Their public names are importable from here
+as well.
 
-Layouts
--------
-``LAYOUT_34`` is the paper's 34-D state in eq-8 order (``DOF_NAMES_34``);
-``LAYOUT_31`` is the [PB] 31-vector (``DOF_NAMES_31``: pelvis rotation 0-2,
-root translation 3-5, L hip 6-8, knee 9, R hip 10-12, knee 13, L clavicle
-14-15, shoulder 16-18, elbow 19, R arm 20-25, thorax 26-27 = ``torso_y``,
-``torso_z`` (as [PB]'s ``thoraxTpelvis(0, y, z)``), head 28-30). A DOF with the
-same name means the same thing in both layouts; :func:`convert_poses` maps one
-to the other by name (DOFs the target lacks are dropped, DOFs the source lacks
-are zero). Forward kinematics reads any layout by name, so a 31-DOF pose and
-its 34-DOF conversion give the same markers whenever the dropped DOFs
-(``head_y``, ``head_z`` one way; ``torso_x``, wrists, ankles the other) are 0.
+Forward kinematics reads any layout by name, so a 31-DOF pose and its 34-DOF
+conversion give the same markers whenever the dropped DOFs (``head_y``,
+``head_z`` one way; ``torso_x``, wrists, ankles the other) are 0.
 
 Frames and zero pose
 --------------------
@@ -29,7 +22,8 @@ centre. A joint's local rotation is Euler ZXY, ``R = Rz(z) Rx(x) Ry(s*y)``
 positive y angle is flexion everywhere. x and z angles are plain right-handed
 rotations about the (parent-rotated) world axes, so their anatomical meaning
 flips between left and right (y points left) and the limits mirror:
-``right [lo, hi] = [-hi_left, -lo_left]`` for x and z, equal for y.
+``right [lo, hi] = [-hi_left, -lo_left]`` for x and z, equal for y (the
+limits themselves: :mod:`hmcpso_dist.layouts`).
 
 Sign table (positive angle ->)
 
@@ -51,40 +45,12 @@ l/r_knee       -                            flexion, ankle backward (s=+1)      
 l/r_ankle      -                            dorsiflexion, toes up (s=-1)          -
 =============  ===========================  ====================================  ============================
 
-Joint limits (degrees; §1 clinical ROM [VS], PROPOSAL values, left side)
-    hip x [-25 add, 45 abd], y [-20 ext, 120 flex], z [-40 int, 45 ext];
-    knee [0, 135]; ankle [-50 plantar, 20 dorsi];
-    shoulder x [-35 add, 180 abd], y [-60 ext, 180 flex], z [-80 int, 90 ext];
-    elbow [0, 150]; wrist +-70; clavicle +-20 (x, y); torso y +-45, x, z +-30;
-    head +-60 (x; and y, z in the 31 layout); pelvis x, y +-60;
-    pelvis_z (yaw) [-2 pi, 2 pi]: finite for the PSO clamps yet wide enough that a
-    swarm never meets it within a frame; call :meth:`BodyModel.wrap_yaw` on the
-    best pose between frames so that long turning sequences stay inside.
-    Root translation: the capture volume, default x, y in [-5, 5] m, z in
-    [0.3, 2.0] m (``capture_volume=`` overrides it).
-
-Parts and shapes
-----------------
-15 truncated elliptical cones (``PART_NAMES``). Each part hangs off one joint:
+Parts
+-----
+15 truncated elliptical cones (``PART_NAMES``; their dimensions:
+:mod:`hmcpso_dist.anthropometry`). Each part hangs off one joint:
 ``part_start`` is that joint's centre, ``part_end = part_start + length *
 axis``. ``part_rotation`` columns are (section axis a, section axis b, axis).
-a is the semi-axis in the sagittal plane (antero-posterior depth of the
-vertical parts, thickness of the feet), b the medio-lateral one (width).
-``part_radii[p] = [[a_prox, b_prox], [a_dist, b_dist]]`` metres. The pelvis is
-a short wide cone from the pelvis centre downwards (the lower trunk, A9); the
-torso runs from the pelvis centre to the thorax (base of the neck); the head
-from the thorax to the top of the head; each foot points anterior from the
-ankle. Lengths are fractions of the subject height (Winter 2009; the head cone
-is HumanEva's fixed 316 mm neck at 1.75 m), hands 90 mm and feet 200 mm at
-1.75 m (A9), all scaled with height; radii are HumanEva-like adult values at
-1.75 m scaled with height. ``segment_overrides`` replaces any of them.
-
-The hip joint centres sit ``hip_drop`` (0.03 H) below the pelvis centre and
-``hip_width`` (0.104 H) apart; the shoulder joint centres ``shoulder_drop``
-(0.015 H) below the thorax and ``shoulder_width`` (0.2 H) apart, reached
-through the clavicle joints at the thorax. So the neutral pose's root height
-is ``hip_drop + thigh + calf + ankle_height`` (0.56 H) and the top of the head
-is at H.
 
 Inter-penetration (§1 [PB] ``Valid()``): the parts of ``PENETRATION_PAIRS``
 (L/R forearm-torso, calf-calf as [PB], plus thigh-thigh) become chains of at
@@ -105,11 +71,30 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Mapping, Sequence
+from typing import Mapping
 
 import numpy as np
 
+from hmcpso_dist.anthropometry import PART_NAMES, REFERENCE_HEIGHT, segment_dimensions
 from hmcpso_dist.errors import HmcpsoError
+
+# Re-exported: these lived here before the layouts moved out, and users import them from here.
+from hmcpso_dist.layouts import (
+    DEFAULT_CAPTURE_VOLUME,
+    DOF_NAMES_31,
+    DOF_NAMES_34,
+    HIERARCHY_STAGES,
+    LAYOUT_31,
+    LAYOUT_34,
+    SOFT_PARENT_DIMS,
+    SOFT_SIGMA_ANGLE,
+    SOFT_SIGMA_TRANSLATION,
+    BodyLayout,
+    convert_poses,
+    hierarchy_stages,
+    layout_by_name,
+    soft_parent_dims,
+)
 
 __all__ = [
     "DOF_NAMES_34",
@@ -137,36 +122,10 @@ __all__ = [
     "BodyModel",
 ]
 
+
 # ---------------------------------------------------------------------------
-# Names (docs/method.md §1, eq-8 order)
+# The tree (docs/method.md §1)
 # ---------------------------------------------------------------------------
-
-DOF_NAMES_34: tuple[str, ...] = (
-    "root_tx", "root_ty", "root_tz", "pelvis_x", "pelvis_y", "pelvis_z",
-    "torso_x", "torso_y", "torso_z",
-    "l_clavicle_x", "l_clavicle_y", "l_shoulder_x", "l_shoulder_y", "l_shoulder_z", "l_elbow_y", "l_wrist_y",
-    "r_clavicle_x", "r_clavicle_y", "r_shoulder_x", "r_shoulder_y", "r_shoulder_z", "r_elbow_y", "r_wrist_y",
-    "head_x",
-    "l_hip_x", "l_hip_y", "l_hip_z", "l_knee_y", "l_ankle_y",
-    "r_hip_x", "r_hip_y", "r_hip_z", "r_knee_y", "r_ankle_y",
-)  # fmt: skip
-
-# [PB] BodyGeometry.cpp 31-vector (A12).
-DOF_NAMES_31: tuple[str, ...] = (
-    "pelvis_x", "pelvis_y", "pelvis_z", "root_tx", "root_ty", "root_tz",
-    "l_hip_x", "l_hip_y", "l_hip_z", "l_knee_y",
-    "r_hip_x", "r_hip_y", "r_hip_z", "r_knee_y",
-    "l_clavicle_x", "l_clavicle_y", "l_shoulder_x", "l_shoulder_y", "l_shoulder_z", "l_elbow_y",
-    "r_clavicle_x", "r_clavicle_y", "r_shoulder_x", "r_shoulder_y", "r_shoulder_z", "r_elbow_y",
-    "torso_y", "torso_z",
-    "head_x", "head_y", "head_z",
-)  # fmt: skip
-
-PART_NAMES: tuple[str, ...] = (
-    "pelvis", "torso", "head",
-    "l_upper_arm", "l_forearm", "l_hand", "r_upper_arm", "r_forearm", "r_hand",
-    "l_thigh", "l_calf", "l_foot", "r_thigh", "r_calf", "r_foot",
-)  # fmt: skip
 
 MARKER_NAMES: tuple[str, ...] = (
     "Pelvis", "Thorax", "Head", "RShoulder", "RElbow", "RWrist", "LShoulder", "LElbow", "LWrist",
@@ -221,277 +180,6 @@ _MARKER_SOURCE = {
     "LHip": "l_hip", "LKnee": "l_knee", "LAnkle": "l_ankle",
 }  # fmt: skip
 
-# ---------------------------------------------------------------------------
-# Joint limits (§1)
-# ---------------------------------------------------------------------------
-
-DEFAULT_CAPTURE_VOLUME: tuple[tuple[float, float, float], tuple[float, float, float]] = (
-    (-5.0, -5.0, 0.3),
-    (5.0, 5.0, 2.0),
-)
-
-# Degrees. Left side only; the right side is mirrored in _limits_deg().
-_LIMITS_DEG: dict[str, tuple[float, float]] = {
-    "pelvis_x": (-60.0, 60.0), "pelvis_y": (-60.0, 60.0), "pelvis_z": (-360.0, 360.0),
-    "torso_x": (-30.0, 30.0), "torso_y": (-45.0, 45.0), "torso_z": (-30.0, 30.0),
-    "head_x": (-60.0, 60.0), "head_y": (-60.0, 60.0), "head_z": (-60.0, 60.0),
-    "l_clavicle_x": (-20.0, 20.0), "l_clavicle_y": (-20.0, 20.0),
-    "l_shoulder_x": (-35.0, 180.0), "l_shoulder_y": (-60.0, 180.0), "l_shoulder_z": (-80.0, 90.0),
-    "l_elbow_y": (0.0, 150.0), "l_wrist_y": (-70.0, 70.0),
-    "l_hip_x": (-25.0, 45.0), "l_hip_y": (-20.0, 120.0), "l_hip_z": (-40.0, 45.0),
-    "l_knee_y": (0.0, 135.0), "l_ankle_y": (-50.0, 20.0),
-}  # fmt: skip
-
-
-def _limit_rad(name: str) -> tuple[float, float]:
-    if name.startswith("r_"):
-        lo, hi = _LIMITS_DEG["l_" + name[2:]]
-        if not name.endswith("_y"):  # x and z rotations flip with the side (y points left)
-            lo, hi = -hi, -lo
-    else:
-        lo, hi = _LIMITS_DEG[name]
-    return math.radians(lo), math.radians(hi)
-
-
-# ---------------------------------------------------------------------------
-# Layouts
-# ---------------------------------------------------------------------------
-
-
-@dataclass(frozen=True, eq=False)
-class BodyLayout:
-    """One pose-vector layout: DOF names in order and their limits.
-
-    Attributes
-    ----------
-    name : str
-        ``"34dof"`` or ``"31dof"`` (capture.toml's ``model``).
-    dof_names : tuple[str, ...]
-        One name per DOF, in vector order.
-    lower, upper : np.ndarray, (n_dof,) float64
-        Joint limits (rad for angles, m for the root translation); read-only.
-    is_translation : np.ndarray, (n_dof,) bool
-        True for ``root_tx``, ``root_ty``, ``root_tz``; read-only.
-    """
-
-    name: str
-    dof_names: tuple[str, ...]
-    lower: np.ndarray
-    upper: np.ndarray
-    is_translation: np.ndarray
-
-    def __post_init__(self):
-        names = tuple(self.dof_names)
-        n = len(names)
-        lower = np.array(self.lower, dtype=np.float64).reshape(-1)
-        upper = np.array(self.upper, dtype=np.float64).reshape(-1)
-        trans = np.array(self.is_translation, dtype=bool).reshape(-1)
-        if len(set(names)) != n or lower.shape != (n,) or upper.shape != (n,) or trans.shape != (n,):
-            raise ValueError(f"layout {self.name}: names, lower, upper and is_translation must be {n} unique entries")
-        if not (np.all(np.isfinite(lower)) and np.all(np.isfinite(upper)) and np.all(lower <= upper)):
-            raise ValueError(f"layout {self.name}: limits must be finite with lower <= upper")
-        for array in (lower, upper, trans):
-            array.setflags(write=False)
-        object.__setattr__(self, "dof_names", names)
-        object.__setattr__(self, "lower", lower)
-        object.__setattr__(self, "upper", upper)
-        object.__setattr__(self, "is_translation", trans)
-        object.__setattr__(self, "_index", {name: i for i, name in enumerate(names)})
-
-    @property
-    def n_dof(self) -> int:
-        """Number of DOFs."""
-        return len(self.dof_names)
-
-    def index(self, name: str) -> int:
-        """Position of DOF ``name`` in the pose vector (KeyError if absent)."""
-        try:
-            return self._index[name]
-        except KeyError:
-            raise KeyError(f"layout {self.name} has no DOF {name!r}") from None
-
-    def indices(self, names: Sequence[str]) -> tuple[int, ...]:
-        """Positions of several DOFs."""
-        return tuple(self.index(name) for name in names)
-
-    def __contains__(self, name: object) -> bool:
-        return name in self._index
-
-    def with_translation_bounds(self, lower: Sequence[float], upper: Sequence[float]) -> "BodyLayout":
-        """A copy whose root translation limits are the box ``lower``..``upper`` (3 each, m)."""
-        lo, hi = self.lower.copy(), self.upper.copy()
-        dims = self.indices(("root_tx", "root_ty", "root_tz"))
-        lo[list(dims)] = np.asarray(lower, dtype=np.float64).reshape(3)
-        hi[list(dims)] = np.asarray(upper, dtype=np.float64).reshape(3)
-        return BodyLayout(self.name, self.dof_names, lo, hi, self.is_translation)
-
-    def __eq__(self, other: object) -> bool:
-        if not isinstance(other, BodyLayout):
-            return NotImplemented
-        return (
-            self.name == other.name
-            and self.dof_names == other.dof_names
-            and np.array_equal(self.lower, other.lower)
-            and np.array_equal(self.upper, other.upper)
-        )
-
-    def __hash__(self) -> int:
-        return hash((self.name, self.dof_names))
-
-
-def _make_layout(name: str, dof_names: tuple[str, ...], volume=DEFAULT_CAPTURE_VOLUME) -> BodyLayout:
-    lower, upper, trans = [], [], []
-    for dof in dof_names:
-        if dof.startswith("root_t"):
-            axis = "xyz".index(dof[-1])
-            lower.append(volume[0][axis])
-            upper.append(volume[1][axis])
-            trans.append(True)
-        else:
-            lo, hi = _limit_rad(dof)
-            lower.append(lo)
-            upper.append(hi)
-            trans.append(False)
-    return BodyLayout(name, dof_names, np.array(lower), np.array(upper), np.array(trans))
-
-
-LAYOUT_34 = _make_layout("34dof", DOF_NAMES_34)
-LAYOUT_31 = _make_layout("31dof", DOF_NAMES_31)
-
-
-def layout_by_name(name: str | BodyLayout) -> BodyLayout:
-    """``"34dof"`` / ``"31dof"`` (also ``"34"``, ``"31"``) -> the layout; a layout passes through."""
-    if isinstance(name, BodyLayout):
-        return name
-    key = str(name).lower().removesuffix("dof")
-    if key == "34":
-        return LAYOUT_34
-    if key == "31":
-        return LAYOUT_31
-    raise HmcpsoError(f"unknown body model {name!r} (expected '34dof' or '31dof')")
-
-
-def convert_poses(poses: np.ndarray, source: BodyLayout, target: BodyLayout) -> np.ndarray:
-    """Re-order poses from one layout into another by DOF name.
-
-    DOFs the target lacks are dropped; DOFs the source lacks are 0.
-
-    Parameters
-    ----------
-    poses : np.ndarray, (n, source.n_dof) or (source.n_dof,)
-    source, target : BodyLayout
-
-    Returns
-    -------
-    np.ndarray, (n, target.n_dof) or (target.n_dof,), float64
-    """
-    poses = np.asarray(poses, dtype=np.float64)
-    if poses.shape[-1] != source.n_dof:
-        raise ValueError(f"poses have {poses.shape[-1]} DOFs, layout {source.name} has {source.n_dof}")
-    out = np.zeros(poses.shape[:-1] + (target.n_dof,))
-    pairs = [(target.index(n), source.index(n)) for n in target.dof_names if n in source]
-    if pairs:
-        dst, src = (list(x) for x in zip(*pairs))
-        out[..., dst] = poses[..., src]
-    return out
-
-
-# ---------------------------------------------------------------------------
-# Hierarchy (§9)
-# ---------------------------------------------------------------------------
-
-_STAGE_PREFIXES = (
-    ("root_t", "pelvis_"),
-    ("torso_", "head_"),
-    ("l_clavicle_", "l_shoulder_", "l_elbow_", "l_wrist_"),
-    ("r_clavicle_", "r_shoulder_", "r_elbow_", "r_wrist_"),
-    ("l_hip_", "l_knee_", "l_ankle_"),
-    ("r_hip_", "r_knee_", "r_ankle_"),
-)
-# §9 PROPOSAL: step 2 lets the root vary, steps 3-6 the torso.
-_SOFT_PARENT_STAGE = (None, 0, 1, 1, 1, 1)
-_TORSO_PREFIX = ("torso_",)
-
-#: σ_soft of §9: the spread of the soft parent dims (m for translation, rad for angles).
-SOFT_SIGMA_TRANSLATION = 0.010
-SOFT_SIGMA_ANGLE = 0.02
-
-
-def hierarchy_stages(layout: BodyLayout = LAYOUT_34) -> tuple[tuple[int, ...], ...]:
-    """The 6 hierarchical steps of §9 as DOF indices of ``layout``.
-
-    Root (translation + pelvis), torso + head, L arm, R arm, L leg, R leg;
-    each tuple ascending.
-    """
-    return tuple(
-        tuple(i for i, name in enumerate(layout.dof_names) if name.startswith(prefixes)) for prefixes in _STAGE_PREFIXES
-    )
-
-
-def soft_parent_dims(layout: BodyLayout = LAYOUT_34) -> tuple[tuple[int, ...], ...]:
-    """Per stage, the parent dims that may vary a little (§9 soft partitioning).
-
-    Stage 1: none; stage 2: the root dims; stages 3-6: the torso dims.
-    """
-    stages = hierarchy_stages(layout)
-    torso = tuple(i for i, name in enumerate(layout.dof_names) if name.startswith(_TORSO_PREFIX))
-    out = []
-    for parent in _SOFT_PARENT_STAGE:
-        if parent is None:
-            out.append(())
-        elif parent == 0:
-            out.append(stages[0])
-        else:
-            out.append(torso)
-    return tuple(out)
-
-
-HIERARCHY_STAGES: tuple[tuple[int, ...], ...] = hierarchy_stages(LAYOUT_34)
-SOFT_PARENT_DIMS: tuple[tuple[int, ...], ...] = soft_parent_dims(LAYOUT_34)
-
-# ---------------------------------------------------------------------------
-# Anthropometry (§1, A9)
-# ---------------------------------------------------------------------------
-
-_REFERENCE_HEIGHT = 1.75
-# Lengths as fractions of the height (Winter 2009): ankle height 0.039, knee
-# 0.285, hip 0.530, thorax (base of neck ~ acromion) 0.819, top of head 1.0.
-_LENGTH_FRACTION = {
-    "pelvis": 0.060,
-    "torso": 0.259,
-    "head": 0.181,  # thorax -> head top; 316.75 mm at 1.75 m ([HE] neck 316.1 mm)
-    "upper_arm": 0.186,
-    "forearm": 0.146,
-    "hand": 0.090 / _REFERENCE_HEIGHT,  # A9: 90 mm
-    "thigh": 0.245,
-    "calf": 0.246,
-    "foot": 0.200 / _REFERENCE_HEIGHT,  # A9: 200 mm
-}
-_ANKLE_HEIGHT_FRACTION = 0.039
-_HIP_WIDTH_FRACTION = 0.104  # between the hip joint centres (0.18 m at 1.75 m)
-_HIP_DROP_FRACTION = 0.030  # hip joint centres below the pelvis centre
-_SHOULDER_WIDTH_FRACTION = 0.200  # between the shoulder joint centres (0.35 m)
-_SHOULDER_DROP_FRACTION = 0.015  # shoulder joint centres below the thorax
-# [[a_prox, b_prox], [a_dist, b_dist]] m at 1.75 m; a sagittal, b medio-lateral.
-_RADII = {
-    "pelvis": ((0.095, 0.150), (0.090, 0.145)),
-    "torso": ((0.095, 0.135), (0.110, 0.160)),
-    "head": ((0.060, 0.055), (0.095, 0.080)),
-    "upper_arm": ((0.050, 0.048), (0.040, 0.040)),
-    "forearm": ((0.040, 0.040), (0.030, 0.028)),
-    "hand": ((0.045, 0.020), (0.040, 0.015)),  # palms facing the thighs
-    "thigh": ((0.085, 0.075), (0.055, 0.050)),
-    "calf": ((0.055, 0.050), (0.035, 0.030)),
-    "foot": ((0.055, 0.035), (0.025, 0.048)),  # a = thickness, b = width
-}
-# Extra keys a segment override may carry besides "length" and "radii".
-_EXTRA_KEYS = {
-    "pelvis": ("hip_width", "hip_drop", "hip_forward"),
-    "torso": ("shoulder_width", "shoulder_drop", "shoulder_forward"),
-    "l_foot": ("ankle_height",),
-    "r_foot": ("ankle_height",),
-}
-
 #: Part pairs checked for inter-penetration (§1 [PB] Valid(), plus thigh-thigh).
 PENETRATION_PAIRS: tuple[tuple[str, str], ...] = (
     ("l_forearm", "torso"),
@@ -500,44 +188,6 @@ PENETRATION_PAIRS: tuple[tuple[str, str], ...] = (
     ("l_thigh", "r_thigh"),
 )
 _MAX_SPHERES = 20
-
-
-def _kind(part: str) -> str:
-    return part[2:] if part[:2] in ("l_", "r_") else part
-
-
-def _radii_array(value, where: str) -> np.ndarray:
-    try:
-        r = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise HmcpsoError(f"{where}: radii must be numbers (m)") from None
-    if r.shape == ():
-        r = np.full((2, 2), float(r))
-    elif r.shape == (2,):
-        r = np.tile(r, (2, 1))
-    if r.shape != (2, 2) or not np.all(np.isfinite(r)) or np.any(r <= 0):
-        raise HmcpsoError(f"{where}: radii must be positive metres, one value, (a, b) or [[a, b], [a, b]]")
-    return r
-
-
-def _positive(value, where: str, allow_zero: bool = False) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise HmcpsoError(f"{where}: must be a number (m)") from None
-    if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
-        raise HmcpsoError(f"{where}: must be a positive length in metres, got {value!r}")
-    return v
-
-
-def _signed(value, where: str, bound: float = 0.3) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise HmcpsoError(f"{where}: must be a number (m)") from None
-    if not math.isfinite(v) or abs(v) > bound:
-        raise HmcpsoError(f"{where}: must be an offset within +-{bound} m, got {value!r}")
-    return v
 
 
 def joint_offsets(lengths, hip_width: float, hip_drop: float, hip_forward: float, shoulder_width: float,
@@ -550,7 +200,7 @@ def joint_offsets(lengths, hip_width: float, hip_drop: float, hip_forward: float
         Part lengths, ``PART_NAMES`` order, m.
     hip_width, hip_drop, hip_forward, shoulder_width, shoulder_drop, shoulder_forward : float
         Where the hip and shoulder joint centres sit in the pelvis and torso, m
-        (module docstring).
+        (:mod:`hmcpso_dist.anthropometry`).
 
     Returns
     -------
@@ -742,7 +392,7 @@ class BodyModel:
 
     def __init__(
         self,
-        height: float = _REFERENCE_HEIGHT,
+        height: float = REFERENCE_HEIGHT,
         layout: BodyLayout | str = LAYOUT_34,
         segment_overrides: Mapping[str, Mapping[str, object]] | None = None,
         capture_volume=None,
@@ -771,48 +421,16 @@ class BodyModel:
     # -- construction -----------------------------------------------------
 
     def _set_shapes(self, overrides: Mapping[str, Mapping[str, object]]) -> None:
-        h, scale = self.height, self.height / _REFERENCE_HEIGHT
-        lengths = np.array([_LENGTH_FRACTION[_kind(p)] * h for p in PART_NAMES])
-        radii = np.array([_RADII[_kind(p)] for p in PART_NAMES], dtype=np.float64) * scale
-        self.hip_width = _HIP_WIDTH_FRACTION * h
-        self.hip_drop = _HIP_DROP_FRACTION * h
-        self.shoulder_width = _SHOULDER_WIDTH_FRACTION * h
-        self.shoulder_drop = _SHOULDER_DROP_FRACTION * h
-        # Where the joints sit in the flesh front to back: 0 puts the hip and
-        # shoulder centres on the axes of the pelvis and torso cones.
-        self.hip_forward = 0.0
-        self.shoulder_forward = 0.0
-        ankle = {"l_foot": _ANKLE_HEIGHT_FRACTION * h, "r_foot": _ANKLE_HEIGHT_FRACTION * h}
-        if not isinstance(overrides, Mapping):
-            raise HmcpsoError("segment_overrides must map part names to {length, radii}")
-        for part, spec in overrides.items():
-            where = f"segment_overrides[{part!r}]"
-            if part not in PART_NAMES:
-                raise HmcpsoError(f"{where}: unknown segment (known: {', '.join(PART_NAMES)})")
-            if not isinstance(spec, Mapping):
-                raise HmcpsoError(f"{where}: must be a table of length / radii")
-            allowed = ("length", "radii") + _EXTRA_KEYS.get(part, ())
-            for key, value in spec.items():
-                if key not in allowed:
-                    raise HmcpsoError(f"{where}: unknown key {key!r} (allowed: {', '.join(allowed)})")
-                if key == "length":
-                    lengths[PART_NAMES.index(part)] = _positive(value, f"{where}.length")
-                elif key == "radii":
-                    radii[PART_NAMES.index(part)] = _radii_array(value, f"{where}.radii")
-                elif key == "ankle_height":
-                    ankle[part] = _positive(value, f"{where}.{key}")
-                elif key.endswith("_forward"):
-                    setattr(self, key, _signed(value, f"{where}.{key}"))
-                else:
-                    setattr(self, key, _positive(value, f"{where}.{key}", allow_zero=key.endswith("drop")))
-        self.part_lengths = lengths
-        self.part_radii = radii
-        self.ankle_height = np.array([ankle["l_foot"], ankle["r_foot"]])
-        for array in (self.part_lengths, self.part_radii, self.ankle_height):
-            array.setflags(write=False)
-
-    def _length(self, part: str) -> float:
-        return float(self.part_lengths[PART_NAMES.index(part)])
+        dims = segment_dimensions(self.height, overrides)
+        self.part_lengths = dims.part_lengths
+        self.part_radii = dims.part_radii
+        self.ankle_height = dims.ankle_height
+        self.hip_width = dims.hip_width
+        self.hip_drop = dims.hip_drop
+        self.hip_forward = dims.hip_forward
+        self.shoulder_width = dims.shoulder_width
+        self.shoulder_drop = dims.shoulder_drop
+        self.shoulder_forward = dims.shoulder_forward
 
     def _build_tables(self) -> None:
         layout = self.layout
@@ -827,7 +445,6 @@ class BodyModel:
                 if dof is not None and dof in layout:
                     slot_dof[j, k] = layout.index(dof)
             slot_sign[j, 2] = y_sign
-
 
         # Inter-penetration sphere chains (§1 [PB] IntersectingCylinders): spheres
         # inscribed in the cone, so a reported overlap is a real one. Spacing <= the

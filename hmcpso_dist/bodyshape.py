@@ -30,7 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hmcpso_dist.body import PART_NAMES, BodyModel
+from hmcpso_dist.anthropometry import PART_NAMES
+from hmcpso_dist.body import BodyModel
 from hmcpso_dist.errors import HmcpsoError
 
 __all__ = [

@@ -23,8 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hmcpso_dist.body import JOINT_NAMES, PART_NAMES, BodyModel
-from hmcpso_dist.export import atomic_write_text
+from hmcpso_dist.anthropometry import PART_NAMES
+from hmcpso_dist.body import JOINT_NAMES, BodyModel
+from hmcpso_dist.atomic_files import atomic_write_text
 
 __all__ = ["END_SITES", "bvh_text", "write_bvh", "end_site_positions"]
 

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hmcpso_dist.export import atomic_write_text
+from hmcpso_dist.atomic_files import atomic_write_text
 
 MOTIONS = ("walk", "jog", "balance")
 
@@ -153,7 +153,7 @@ def run_job(job: Job, capture_path: str, out_dir: str) -> dict:
 
 
 def _truth_poses(capture):
-    from hmcpso_dist.export import read_poses_csv
+    from hmcpso_dist.pose_csv import read_poses_csv
 
     return read_poses_csv(capture.truth_poses)
 

@@ -133,7 +133,7 @@ def read_result(path: str | Path) -> ResultRun:
     ResultError
         One line naming the missing or unreadable file.
     """
-    from hmcpso_dist.export import read_poses_csv
+    from hmcpso_dist.pose_csv import read_poses_csv
 
     path = Path(path)
     for name in ("run.json", "body.toml", "poses.csv"):
@@ -219,7 +219,7 @@ def heldout_check(result: str | Path, capture, *, frames: range | None = None, l
         A report already there (without ``force``), too few cameras, frames the
         result lacks, an unusable result folder.
     """
-    from hmcpso_dist.export import atomic_write_text
+    from hmcpso_dist.atomic_files import atomic_write_text
     from hmcpso_dist.trackers.loop import track
 
     result = Path(result)
@@ -315,7 +315,7 @@ def _score(capture, run: ResultRun, frames: range, retracks: dict[int, np.ndarra
 
 
 def _layout(capture):
-    from hmcpso_dist.body import layout_by_name
+    from hmcpso_dist.layouts import layout_by_name
 
     return layout_by_name(capture.model_name)
 

@@ -15,7 +15,7 @@ offset)``:
   joint centre;
 * ``segment`` a tuple of joints: the mean of their centres (``Hip``, the
   midpoint of the hip joints);
-* ``segment`` a part (``body.PART_NAMES``) with ``offset`` ``(t, u, v)`` in the
+* ``segment`` a part (``anthropometry.PART_NAMES``) with ``offset`` ``(t, u, v)`` in the
   part's frame: ``t`` along the cone axis as a fraction of the part length
   (0 proximal end, 1 distal end; below 0 behind the proximal end), ``u`` and
   ``v`` along the section axes a and b as fractions of the cone's semi-axes at
@@ -49,7 +49,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from hmcpso_dist.body import JOINT_NAMES, MARKER_NAMES, PART_NAMES, BodyModel, Kinematics
+from hmcpso_dist.anthropometry import PART_NAMES
+from hmcpso_dist.body import JOINT_NAMES, MARKER_NAMES, BodyModel, Kinematics
 from hmcpso_dist.errors import HmcpsoError
 
 __all__ = ["MARKER_TABLE", "MARKER_SETS", "DEFAULT_MARKER_SET", "marker_names", "marker_positions",

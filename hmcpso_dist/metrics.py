@@ -22,7 +22,7 @@ from typing import Sequence
 import numpy as np
 
 from hmcpso_dist.errors import ResultError
-from hmcpso_dist.export import TrcData, read_trc
+from hmcpso_dist.trc import TrcData, read_trc
 
 __all__ = [
     "ErrorTable",

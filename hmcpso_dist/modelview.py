@@ -17,7 +17,8 @@ from collections.abc import Sequence
 import cv2
 import numpy as np
 
-from hmcpso_dist.body import PART_NAMES, BodyModel
+from hmcpso_dist.anthropometry import PART_NAMES
+from hmcpso_dist.body import BodyModel
 from hmcpso_dist.camera import Camera
 from hmcpso_dist.synth.render import OUTFITS, PersonMesh, rasterize_person
 

@@ -179,7 +179,7 @@ def ik_marker_errors(model_file, motion_file, trc_file, ik_setup) -> tuple[list[
     """
     import opensim
 
-    from hmcpso_dist.export import read_trc
+    from hmcpso_dist.trc import read_trc
 
     osim = opensim.Model(str(model_file))
     state = osim.initSystem()

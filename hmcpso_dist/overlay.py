@@ -147,7 +147,7 @@ def write_overlay(result, capture, out: str | os.PathLike, *, frames: Sequence[i
         ``out`` exists (without ``force``) or has another suffix, a frame the
         result lacks, or a video OpenCV cannot write.
     """
-    from hmcpso_dist.body import layout_by_name
+    from hmcpso_dist.layouts import layout_by_name
     from hmcpso_dist.modelview import ModelView, silhouette_iou
 
     out = Path(out)

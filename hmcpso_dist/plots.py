@@ -13,7 +13,7 @@ from collections.abc import Mapping, Sequence
 import cv2
 import numpy as np
 
-from hmcpso_dist.export import atomic_write_bytes
+from hmcpso_dist.atomic_files import atomic_write_bytes
 
 _COLOURS = [(180, 119, 31), (14, 127, 255), (44, 160, 44), (40, 39, 214), (189, 103, 148), (75, 86, 140),
             (194, 119, 227), (127, 127, 127)]  # BGR, the usual categorical palette

@@ -18,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hmcpso_dist.body import LAYOUT_31, LAYOUT_34, BodyModel
+from hmcpso_dist.body import BodyModel
+from hmcpso_dist.layouts import LAYOUT_31, LAYOUT_34
 from hmcpso_dist.errors import HmcpsoError, ResultError
 
 __all__ = ["EXPORT_FORMATS", "LoadedResult", "load_result", "body_markers", "write_markers_csv", "write_c3d",
@@ -67,7 +68,7 @@ def _body_spec(path: Path, run_info: dict):
 
 
 def _fps(path: Path, frames: np.ndarray, times: np.ndarray) -> float:
-    from hmcpso_dist.export import read_trc
+    from hmcpso_dist.trc import read_trc
 
     if (path / "joints.trc").is_file():
         return float(read_trc(path / "joints.trc").fps)
@@ -94,7 +95,7 @@ def load_result(path: str | os.PathLike) -> LoadedResult:
     ResultError
         A missing or unreadable file (one line naming it).
     """
-    from hmcpso_dist.export import read_poses_csv
+    from hmcpso_dist.pose_csv import read_poses_csv
 
     path = Path(path)
     if not (path / "poses.csv").is_file():
@@ -127,12 +128,12 @@ def body_markers(result: LoadedResult):
 
     Returns
     -------
-    hmcpso_dist.export.TrcData
+    hmcpso_dist.trc.TrcData
         ``positions`` ``(n_frames, 15, 3)``; ``Frame#`` numbered as the result's
         ``joints.trc`` (from 0 when it has none).
     """
     from hmcpso_dist.body import MARKER_NAMES
-    from hmcpso_dist.export import TrcData, read_trc
+    from hmcpso_dist.trc import TrcData, read_trc
     from hmcpso_dist.markers import marker_positions
 
     trc = result.path / "joints.trc"
@@ -160,7 +161,7 @@ def write_markers_csv(path: str | os.PathLike, names, positions: np.ndarray, fra
     -------
     Path
     """
-    from hmcpso_dist.export import atomic_write_text
+    from hmcpso_dist.atomic_files import atomic_write_text
 
     header = ["frame", "time"] + [f"{n}_{axis}" for n in names for axis in "xyz"]
     lines = [",".join(header)]
@@ -194,7 +195,7 @@ def write_c3d(path: str | os.PathLike, names, positions: np.ndarray, frames: np.
         import c3d
     except ImportError:
         raise HmcpsoError(C3D_HINT) from None
-    from hmcpso_dist.export import atomic_write_bytes
+    from hmcpso_dist.atomic_files import atomic_write_bytes
     import io
 
     writer = c3d.Writer(point_rate=float(fps), analog_rate=0.0, point_scale=-1.0, point_units="mm  ")
@@ -224,14 +225,14 @@ def export_result(result: LoadedResult, fmt: str, out: Path, marker_set: str, tr
     marker_set : str
         ``markers.MARKER_SETS`` key (trc, csv, c3d).
     trc_style : str
-        ``export.TRC_STYLES`` key (trc).
+        ``trc.TRC_STYLES`` key (trc).
 
     Returns
     -------
     Path
     """
     from hmcpso_dist.bvh_export import write_bvh
-    from hmcpso_dist.export import write_trc
+    from hmcpso_dist.trc import write_trc
     from hmcpso_dist.markers import marker_names, marker_positions
 
     if fmt == "bvh":

@@ -39,7 +39,9 @@ from hmcpso_dist import __version__
 from hmcpso_dist.body import BodyModel
 from hmcpso_dist.errors import ResultError
 from hmcpso_dist.bodyshape import BodySpec
-from hmcpso_dist.export import DEFAULT_TRC_STYLE, atomic_write_text, write_poses_csv, write_trc
+from hmcpso_dist.atomic_files import atomic_write_text
+from hmcpso_dist.pose_csv import write_poses_csv
+from hmcpso_dist.trc import DEFAULT_TRC_STYLE, write_trc
 from hmcpso_dist.markers import DEFAULT_MARKER_SET, marker_names, marker_positions
 
 JOURNAL = "journal"
@@ -255,7 +257,7 @@ class ResultFolder:
         :meth:`iter_journal` by default is read one record at a time).
         ``run_info["markers"]`` names the marker set of joints.trc
         (``markers.MARKER_SETS``) and ``run_info["trc_style"]`` its frame
-        numbering (``export.TRC_STYLES``); both default to Pose2Sim's.
+        numbering (``trc.TRC_STYLES``); both default to Pose2Sim's.
         """
         summary = FramesSummary()
         frame_list, pose_list = [], []

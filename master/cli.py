@@ -92,9 +92,9 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
     interrupt_on_sigterm()
     config = make_config(algorithm, seed, particles, subswarms, iterations, fitness_kind)
 
-    from hmcpso_dist.body import layout_by_name
     from hmcpso_dist.capture import Capture
     from hmcpso_dist.commands.track import say
+    from hmcpso_dist.layouts import layout_by_name
     from hmcpso_dist.trackers.loop import FrameSource, ProgressLine, track
     from hmcpso_dist.trackers.shape_fit import ShapeFitSettings, resolve_body
     from master.local import LocalWorkers, auto_split, available_cores

@@ -48,9 +48,9 @@ def _serve(connection, capture_path: str, body: dict, fitness_kind: str) -> None
     import os
 
     os.nice(MAPS_NICENESS)
-    from hmcpso_dist.body import layout_by_name
     from hmcpso_dist.bodyshape import BodySpec
     from hmcpso_dist.capture import Capture
+    from hmcpso_dist.layouts import layout_by_name
     from hmcpso_dist.trackers.loop import FrameSource
 
     try:

@@ -53,8 +53,8 @@ class RunSettings:
     """
 
     def __init__(self, run_id: str, config):
-        from hmcpso_dist.body import layout_by_name
         from hmcpso_dist.bodyshape import BodySpec
+        from hmcpso_dist.layouts import layout_by_name
         from hmcpso_dist.trackers.config import TrackerConfig
 
         self.id = run_id

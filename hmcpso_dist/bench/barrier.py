@@ -98,8 +98,8 @@ def frame_plans(capture, config, seed: int):
     The schedule is driven once with ``run_stage`` in this process, so each
     plan starts from the pose the previous stage found, as in a real frame.
     """
-    from hmcpso_dist.body import layout_by_name
     from hmcpso_dist.bodyshape import BodySpec
+    from hmcpso_dist.layouts import layout_by_name
     from hmcpso_dist.trackers import schedules
     from hmcpso_dist.trackers.initial import truncated_pose
     from hmcpso_dist.trackers.loop import FrameSource

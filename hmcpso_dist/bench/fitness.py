@@ -69,9 +69,9 @@ def measure(repeat: int, backend: str = "auto", density: float = 1.0, workdir: P
 
     from hmcpso_dist.body import BodyModel
     from hmcpso_dist.capture import Capture
-    from hmcpso_dist.export import read_poses_csv
     from hmcpso_dist.fitness import Fitness, FitnessMaps
     from hmcpso_dist.maps import MapBuilder, time_build
+    from hmcpso_dist.pose_csv import read_poses_csv
     from hmcpso_dist.synth import make_capture
 
     cv2.setNumThreads(1)

@@ -14,7 +14,8 @@ import click
 import numpy as np
 
 from hmcpso_dist.bench.report import emit
-from hmcpso_dist.body import LAYOUT_34, BodyModel, layout_by_name
+from hmcpso_dist.body import BodyModel
+from hmcpso_dist.layouts import LAYOUT_34, layout_by_name
 
 BATCH_SIZES = (5, 20)
 

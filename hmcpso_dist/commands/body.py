@@ -26,7 +26,7 @@ def command(capture_path, out, seed, frames_text, force):
     hand first if you know it better.
     """
     from hmcpso_dist.capture import Capture
-    from hmcpso_dist.export import atomic_write_text
+    from hmcpso_dist.atomic_files import atomic_write_text
     from hmcpso_dist.trackers.shape_fit import fit_shape, start_body
 
     out = Path(out)

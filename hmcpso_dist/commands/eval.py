@@ -28,7 +28,7 @@ def evaluate_result(result: Path, truth: Path, joints=None, plot: bool = True):
     -------
     hmcpso_dist.metrics.ErrorTable
     """
-    from hmcpso_dist.export import atomic_write_text
+    from hmcpso_dist.atomic_files import atomic_write_text
     from hmcpso_dist.metrics import error_table
     from hmcpso_dist.plots import line_plot
     from hmcpso_dist.result_export import body_markers, load_result

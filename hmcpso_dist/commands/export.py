@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from hmcpso_dist.errors import ResultError
-from hmcpso_dist.export import DEFAULT_TRC_STYLE, TRC_STYLES
+from hmcpso_dist.trc import DEFAULT_TRC_STYLE, TRC_STYLES
 from hmcpso_dist.markers import DEFAULT_MARKER_SET, MARKER_SETS
 
 _FORMATS = ("bvh", "trc", "csv", "c3d")

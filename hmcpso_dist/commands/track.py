@@ -55,8 +55,8 @@ def tracker_options(function):
 
 def output_options(function):
     """The result-file settings of `hmcpso track`: marker set and TRC frame numbering."""
-    from hmcpso_dist.export import DEFAULT_TRC_STYLE, TRC_STYLES
     from hmcpso_dist.markers import DEFAULT_MARKER_SET, MARKER_SETS
+    from hmcpso_dist.trc import DEFAULT_TRC_STYLE, TRC_STYLES
 
     function = click.option("--trc-style", type=click.Choice(list(TRC_STYLES)), default=DEFAULT_TRC_STYLE,
                             show_default=True,

@@ -27,8 +27,10 @@ from typing import Callable
 
 import numpy as np
 
-from hmcpso_dist.body import JOINT_NAMES, LAYOUT_34, MARKER_NAMES, PART_NAMES, BodyModel, Kinematics
+from hmcpso_dist.anthropometry import PART_NAMES
+from hmcpso_dist.body import JOINT_NAMES, MARKER_NAMES, BodyModel, Kinematics
 from hmcpso_dist.errors import HmcpsoError
+from hmcpso_dist.layouts import LAYOUT_34
 
 MOTIONS = ("walk", "jog", "balance")
 

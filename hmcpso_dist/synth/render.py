@@ -32,7 +32,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from hmcpso_dist.body import PART_NAMES, BodyModel, Kinematics
+from hmcpso_dist.anthropometry import PART_NAMES
+from hmcpso_dist.body import BodyModel, Kinematics
 from hmcpso_dist.camera import Camera
 
 __all__ = ["N_AROUND", "N_ALONG", "OUTFITS", "Outfit", "PersonMesh", "Layer", "ShadowLayer",

@@ -21,7 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from hmcpso_dist.bodyshape import BodySpec
-from hmcpso_dist.body import BodyModel, layout_by_name
+from hmcpso_dist.body import BodyModel
+from hmcpso_dist.layouts import layout_by_name
 from hmcpso_dist.capture import Capture
 from hmcpso_dist.results import FrameRecord, ResultFolder
 from hmcpso_dist.trackers import particle_filters, schedules

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from hmcpso_dist import swarm
-from hmcpso_dist.body import BodyLayout
+from hmcpso_dist.layouts import BodyLayout
 from hmcpso_dist.swarm import Bounds
 from hmcpso_dist.trackers.config import TrackerConfig
 from hmcpso_dist.trackers.schedules import FrameOutcome

@@ -41,7 +41,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from hmcpso_dist import swarm
-from hmcpso_dist.body import BodyModel, layout_by_name
+from hmcpso_dist.body import BodyModel
 from hmcpso_dist.bodyshape import (
     SHAPE_NAMES,
     SHAPE_PARAMETERS,
@@ -52,6 +52,7 @@ from hmcpso_dist.bodyshape import (
     shape_overrides,
 )
 from hmcpso_dist.errors import HmcpsoError
+from hmcpso_dist.layouts import layout_by_name
 from hmcpso_dist.likelihood.reference import WORST_COST
 
 __all__ = ["ShapeFitSettings", "ShapeFit", "KeyFrames", "fit_shape", "follow_window", "choose_key_frames",
@@ -214,7 +215,7 @@ def fitted_body(start: BodySpec, shape: np.ndarray, source: str = "calibrated") 
 
 
 def _part_index(part: str) -> int:
-    from hmcpso_dist.body import PART_NAMES
+    from hmcpso_dist.anthropometry import PART_NAMES
 
     return PART_NAMES.index(part)
 

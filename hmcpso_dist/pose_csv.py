@@ -94,14 +94,8 @@ def read_poses_csv(
     """
     path = Path(path)
     lines = read_text_lines(path)
-    if not lines:
-        raise ResultError(f"{path}: empty file (expected the header frame,time,<dof names>)")
-    header = [cell.strip() for cell in lines[0].split(",")]
-    if len(header) < 2 or header[0] != "frame" or header[1] != "time":
-        raise ResultError(f"{path}: line 1: the header must start with 'frame,time'")
+    header = _read_header(path, lines)
     names = header[2:]
-    if any(not name for name in names):
-        raise ResultError(f"{path}: line 1: an empty column name")
     frames: list[int] = []
     times: list[float] = []
     rows: list[list[float]] = []
@@ -127,3 +121,15 @@ def read_poses_csv(
         np.asarray(times, dtype=np.float64),
         poses,
     )
+
+
+def _read_header(path: Path, lines: list[str]) -> list[str]:
+    # Line 1: frame, time, then one non-empty name per DOF.
+    if not lines:
+        raise ResultError(f"{path}: empty file (expected the header frame,time,<dof names>)")
+    header = [cell.strip() for cell in lines[0].split(",")]
+    if len(header) < 2 or header[0] != "frame" or header[1] != "time":
+        raise ResultError(f"{path}: line 1: the header must start with 'frame,time'")
+    if any(not name for name in header[2:]):
+        raise ResultError(f"{path}: line 1: an empty column name")
+    return header

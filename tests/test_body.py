@@ -379,6 +379,16 @@ def test_segment_overrides_take_effect():
             BodyModel(segment_overrides=bad)
 
 
+def test_names_that_moved_out_still_import_from_body():
+    # layouts.py and anthropometry.py were split out of body.py (#14); code that
+    # imports their names from hmcpso_dist.body gets the very same objects.
+    from hmcpso_dist import anthropometry, body, layouts
+
+    for name in layouts.__all__:
+        assert name in body.__all__ and getattr(body, name) is getattr(layouts, name), name
+    assert "PART_NAMES" in body.__all__ and body.PART_NAMES is anthropometry.PART_NAMES
+
+
 # -- the benchmark -----------------------------------------------------------------
 
 

@@ -1,4 +1,4 @@
-"""export.py: atomic writes, TRC (ours and Pose2Sim's), pose CSV round trips."""
+"""export.py's names (atomic_files, trc, pose_csv): atomic writes, TRC (ours and Pose2Sim's), pose CSV round trips."""
 
 from __future__ import annotations
 
@@ -283,3 +283,13 @@ def test_writers_refuse_wrong_shapes(tmp_path: Path) -> None:
     with pytest.raises(ValueError):
         write_poses_csv(tmp_path / "x.csv", ["a"], np.zeros((3, 2)), [0, 1, 2], 30)
     assert not any(tmp_path.iterdir())
+
+
+def test_export_keeps_the_names_of_the_modules_it_was_split_into() -> None:
+    # export.py was split into atomic_files, trc and pose_csv (#14); its old
+    # import path gives the very same objects.
+    from hmcpso_dist import atomic_files, export, pose_csv, trc
+
+    for module in (atomic_files, trc, pose_csv):
+        for name in module.__all__:
+            assert name in export.__all__ and getattr(export, name) is getattr(module, name), name

@@ -311,6 +311,8 @@ def hierarchy_stages(layout: BodyLayout = LAYOUT_34) -> tuple[tuple[int, ...], .
     Parameters
     ----------
     layout : BodyLayout
+        Any layout: a step takes the DOFs whose names start with its joints'
+        prefixes, so a DOF the layout lacks is simply not in it.
 
     Returns
     -------
@@ -329,12 +331,12 @@ def soft_parent_dims(layout: BodyLayout = LAYOUT_34) -> tuple[tuple[int, ...], .
     Parameters
     ----------
     layout : BodyLayout
+        The layout the indices refer to (stages as :func:`hierarchy_stages`).
 
     Returns
     -------
     tuple of 6 tuples of int
-        DOF indices of ``layout``. Stage 1: none; stage 2: the root dims;
-        stages 3-6: the torso dims.
+        Stage 1: none; stage 2: the root dims; stages 3-6: the torso dims.
     """
     stages = hierarchy_stages(layout)
     torso = tuple(i for i, name in enumerate(layout.dof_names) if name.startswith(_TORSO_PREFIX))

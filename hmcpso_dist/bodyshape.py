@@ -202,7 +202,7 @@ class ShapeTables:
 
     Building a :class:`BodyModel` validates every dimension and costs ~10 ms;
     a calibration scores thousands of shapes. This computes the same
-    :class:`~hmcpso_dist.body.KinematicTables` offsets, lengths and radii with
+    :class:`~hmcpso_dist.kinematic_tables.KinematicTables` offsets, lengths and radii with
     array arithmetic (~0.1 ms). Two simplifications, both for the search only:
     the penetration sphere chains keep the template's sphere count (their
     radii follow the shape), and the caller keeps one sample plan per search;

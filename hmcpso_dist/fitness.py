@@ -23,7 +23,7 @@ The outline geometry and the sample plan are documented in
 :mod:`hmcpso_dist.likelihood.reference` (pure numpy). The default backend is
 the compiled kernel :mod:`hmcpso_dist.likelihood.kernel` (numba), proven equal
 to the reference by the tests; it is used when numba imports, and reads the body's public
-:class:`~hmcpso_dist.body.KinematicTables`; else the numpy reference runs,
+:class:`~hmcpso_dist.kinematic_tables.KinematicTables`; else the numpy reference runs,
 with the same results.
 """
 
@@ -77,7 +77,7 @@ def numba_available() -> bool:
 def _kernel_tables(model) -> BodyTables | None:
     """The model's public kinematic tables when the compiled kernel can run them, else None.
 
-    The kernel reads ``model.tables`` (:class:`~hmcpso_dist.body.KinematicTables`),
+    The kernel reads ``model.tables`` (:class:`~hmcpso_dist.kinematic_tables.KinematicTables`),
     the same arrays ``BodyModel.forward`` computes from; that the two agree is a
     test (tests/test_fitness.py), not a run-time check.
     """

@@ -380,13 +380,15 @@ def test_segment_overrides_take_effect():
 
 
 def test_names_that_moved_out_still_import_from_body():
-    # layouts.py and anthropometry.py were split out of body.py (#14); code that
-    # imports their names from hmcpso_dist.body gets the very same objects.
-    from hmcpso_dist import anthropometry, body, layouts
+    # layouts.py, anthropometry.py and kinematic_tables.py were split out of
+    # body.py (#14); code that imports their names from hmcpso_dist.body gets
+    # the very same objects.
+    from hmcpso_dist import anthropometry, body, kinematic_tables, layouts
 
     for name in layouts.__all__:
         assert name in body.__all__ and getattr(body, name) is getattr(layouts, name), name
     assert "PART_NAMES" in body.__all__ and body.PART_NAMES is anthropometry.PART_NAMES
+    assert "KinematicTables" in body.__all__ and body.KinematicTables is kinematic_tables.KinematicTables
 
 
 # -- the benchmark -----------------------------------------------------------------

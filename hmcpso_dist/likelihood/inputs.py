@@ -10,7 +10,7 @@ that they see the same pixels, the same cameras and the same body.
 - :func:`camera_constants` packs each camera's projection constants in the order
   :meth:`hmcpso_dist.camera.Camera.project` applies them.
 - :class:`BodyTables` is the body's own public
-  :class:`~hmcpso_dist.body.KinematicTables` (the kinematic tree as plain
+  :class:`~hmcpso_dist.kinematic_tables.KinematicTables` (the kinematic tree as plain
   arrays, docs/method.md §1), which ``BodyModel.forward`` and the compiled
   kernel both read; a test proves they agree.
 """
@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hmcpso_dist.body import KinematicTables
+from hmcpso_dist.kinematic_tables import KinematicTables
 
 __all__ = [
     "FG_SAMPLES", "as_levels", "FitnessMaps", "BodyTables", "camera_constants", "camera_centres",

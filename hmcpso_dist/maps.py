@@ -49,43 +49,13 @@ from hmcpso_dist.imaging.learned import learn_backgrounds, sample_indices
 from hmcpso_dist.imaging.shadows import ShadowParams, shadow_mask
 from hmcpso_dist.imaging.silhouette import FILL_HOLES_LEARNED, RefineParams, refine_silhouette
 from hmcpso_dist.imaging.volume import CaptureVolume, volume_mask
+# The fitness defines the bidirectional term's foreground sample; the builder draws it once per frame.
+from hmcpso_dist.likelihood.inputs import FG_SAMPLES, subsample_points
 
-__all__ = ["FG_SAMPLES", "FRAME_MAPS_VERSION", "FrameMaps", "MapParams", "MapBuilder", "subsample_points",
-           "time_build"]
+__all__ = ["FG_SAMPLES", "FRAME_MAPS_VERSION", "FrameMaps", "MapParams", "MapBuilder", "subsample_points"]
 
-#: Observed foreground pixels kept per camera for the bidirectional silhouette term (§5 BiS).
-FG_SAMPLES = 256
 #: ``description["version"]`` of :meth:`FrameMaps.to_buffers`.
 FRAME_MAPS_VERSION = 1
-
-
-def subsample_points(silhouette: np.ndarray, count: int = FG_SAMPLES) -> tuple[np.ndarray, int]:
-    """Up to ``count`` foreground pixels, evenly spread in raster order, and the foreground size.
-
-    Pixel ``floor((i + 0.5) N / count)`` of the ``N`` foreground pixels in
-    row-major order (all of them when ``N <= count``): deterministic, and the
-    same pick as :func:`hmcpso_dist.likelihood.inputs.subsample_foreground`.
-
-    Parameters
-    ----------
-    silhouette : np.ndarray, (h, w)
-        Foreground where >= 128 (uint8 levels) or True.
-    count : int
-
-    Returns
-    -------
-    points : np.ndarray, (min(count, N), 2) int32
-        ``(u, v)`` = (column, row), sorted by v then u.
-    n : int
-        ``N``, the foreground pixel count.
-    """
-    s = np.asarray(silhouette)
-    rows, cols = np.nonzero(s if s.dtype == bool else s >= 128)
-    n = int(rows.size)
-    if n > count:
-        pick = ((np.arange(count) + 0.5) * (n / count)).astype(np.int64)
-        rows, cols = rows[pick], cols[pick]
-    return np.stack([cols, rows], axis=1).astype(np.int32), n
 
 
 # --------------------------------------------------------------------------- FrameMaps
@@ -549,17 +519,3 @@ def _at(mask: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     if mask.shape == shape:
         return mask
     return cv2.resize(mask.astype(np.uint8), shape[::-1], interpolation=cv2.INTER_NEAREST) > 0
-
-
-def time_build(builder: MapBuilder, images: Sequence[np.ndarray], repeat: int = 5, frame_index: int = 0) -> float:
-    """Median wall time of ``builder.build(frame_index, images)``, ms (the ``maps_ms_per_frame`` figure).
-
-    One untimed build first (caches, first-touch allocations).
-    """
-    builder.build(frame_index, images)
-    times = []
-    for _ in range(max(1, int(repeat))):
-        t = time.perf_counter()
-        builder.build(frame_index, images)
-        times.append(1e3 * (time.perf_counter() - t))
-    return float(np.median(times))

@@ -28,7 +28,9 @@ from hmcpso_dist.imaging.learned import learn_backgrounds, sample_indices
 from hmcpso_dist.imaging.shadows import ShadowParams, shadow_mask
 from hmcpso_dist.imaging.silhouette import RefineParams, fill_small_holes, refine_silhouette
 from hmcpso_dist.imaging.volume import CaptureVolume, volume_mask
-from hmcpso_dist.maps import FrameMaps, MapBuilder, MapParams, subsample_points, time_build
+from hmcpso_dist.bench.fitness import time_build
+from hmcpso_dist.likelihood.inputs import FitnessMaps
+from hmcpso_dist.maps import FrameMaps, MapBuilder, MapParams, subsample_points
 
 W, H = 320, 240
 
@@ -381,20 +383,35 @@ def test_frame_maps_round_trip_and_protocol(scene):
 def test_foreground_subsample_is_the_fitness_pick(scene):
     from hmcpso_dist.likelihood.inputs import subsample_foreground
 
-    cam, *_ = scene
+    cam, _, _, _, frame, plate = scene
     sil = person_mask(cam).astype(np.uint8) * 255
     pts, n = subsample_points(sil, 256)
     assert n == int((sil > 0).sum()) and pts.shape == (256, 2)
     np.testing.assert_array_equal(pts, subsample_foreground(sil, 256))
+    # the rule itself: pixel floor((i + 0.5) N / count) of the N foreground pixels in raster order
+    raster = np.argwhere(sil)[:, ::-1]
+    np.testing.assert_array_equal(pts, raster[((np.arange(256) + 0.5) * n / 256).astype(int)])
     few = np.zeros_like(sil)
     few[5, 7] = few[9, 2] = 255
     np.testing.assert_array_equal(subsample_points(few)[0], [[7, 5], [2, 9]])
+    # the builder's pick, sent with the maps, is the one the fitness draws from the same silhouettes
+    maps = MapBuilder.from_plates([cam], [plate], volume=VOLUME).build(0, [frame])
+    assert maps.fg_counts[0] > 0
+    np.testing.assert_array_equal(FitnessMaps.from_frame_maps(maps).fg_points,
+                                  FitnessMaps.from_arrays(maps.silhouettes, maps.edges).fg_points)
 
 
-def test_time_build_and_wrong_inputs(scene):
+def test_time_build_is_the_wall_time_of_whole_builds_in_ms(scene):
     cam, _, _, _, frame, plate = scene
     builder = MapBuilder.from_plates([cam], [plate], volume=VOLUME)
-    assert time_build(builder, [frame], repeat=2) > 0
+    # one timed build encloses the builder's own timing of that build (its "total", ms)
+    assert time_build(builder, [frame], repeat=1) >= builder.last_timings["total"] > 0
+
+
+def test_build_timings_and_wrong_inputs(scene):
+    cam, _, _, _, frame, plate = scene
+    builder = MapBuilder.from_plates([cam], [plate], volume=VOLUME)
+    builder.build(0, [frame])
     assert set(builder.last_timings) >= {"background", "shadows", "refine", "edges", "total"}
     with pytest.raises(ValueError):
         builder.build(0, [frame, frame])

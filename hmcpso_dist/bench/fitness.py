@@ -9,7 +9,7 @@ walk, written to a temporary folder and read back like a real capture).
 Figures (``--json`` keys):
 
 - ``maps_ms_per_frame``: ``MapBuilder.build`` for the frame's 4 images
-  (``hmcpso_dist.maps.time_build``);
+  (:func:`time_build`);
 - ``fitness_maps_ms_per_frame``: ``FitnessMaps.from_frame_maps``, the fitness's
   one packing of those maps per frame;
 - ``fitness_s_e_us_per_eval_batch5`` / ``_batch20``: S+E (eq 9);
@@ -56,6 +56,35 @@ def _median_time(call, repeat: int, min_seconds: float = 0.02) -> float:
     return statistics.median(samples)
 
 
+def time_build(builder, images, repeat: int = 5, frame_index: int = 0) -> float:
+    """Median wall time of ``builder.build(frame_index, images)``, ms (the ``maps_ms_per_frame`` figure).
+
+    One untimed build first (caches, first-touch allocations); then one build per
+    timed run, so that each run covers a whole :meth:`~hmcpso_dist.maps.MapBuilder.build`.
+
+    Parameters
+    ----------
+    builder : hmcpso_dist.maps.MapBuilder
+    images : sequence of np.ndarray, (h_c, w_c, 3) uint8 BGR
+        One per camera.
+    repeat : int
+        Timed builds (at least one).
+    frame_index : int
+
+    Returns
+    -------
+    float
+        Milliseconds.
+    """
+    builder.build(frame_index, images)
+    times = []
+    for _ in range(max(1, int(repeat))):
+        start = time.perf_counter()
+        builder.build(frame_index, images)
+        times.append(1e3 * (time.perf_counter() - start))
+    return float(np.median(times))
+
+
 def swarm_like_poses(truth: np.ndarray, is_translation: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
     """(n, n_dof) poses around ``truth``: N(0, 2 cm) on translations, N(0, 0.05 rad) on angles."""
     rng = np.random.default_rng(seed)
@@ -71,7 +100,7 @@ def measure(repeat: int, backend: str = "auto", density: float = 1.0, workdir: P
     from hmcpso_dist.capture import Capture
     from hmcpso_dist.export import read_poses_csv
     from hmcpso_dist.fitness import Fitness, FitnessMaps
-    from hmcpso_dist.maps import MapBuilder, time_build
+    from hmcpso_dist.maps import MapBuilder
     from hmcpso_dist.synth import make_capture
 
     cv2.setNumThreads(1)

@@ -26,38 +26,60 @@ from hmcpso_dist.body import KinematicTables
 
 __all__ = [
     "FG_SAMPLES", "as_levels", "FitnessMaps", "BodyTables", "camera_constants", "camera_centres",
-    "subsample_foreground",
+    "subsample_foreground", "subsample_points",
 ]
 
 #: Observed foreground pixels per camera tested by the bidirectional term (§5 BiS).
 FG_SAMPLES = 256
 
 
-def subsample_foreground(silhouette: np.ndarray, count: int = FG_SAMPLES) -> np.ndarray:
-    """``count`` foreground pixels of a silhouette, evenly spread in raster order.
+def subsample_points(silhouette: np.ndarray, count: int = FG_SAMPLES) -> tuple[np.ndarray, int]:
+    """Up to ``count`` foreground pixels, evenly spread in raster order, and the foreground size.
 
     Deterministic (no random numbers): pixel ``floor((i + 0.5) N / count)`` of
     the ``N`` foreground pixels in row-major order, ``i = 0 .. count - 1``; all of
-    them when ``N <= count``.
+    them when ``N <= count``. The one rule for both the map builder
+    (:class:`hmcpso_dist.maps.MapBuilder`, which sends the pick with the maps) and
+    the fitness (:meth:`FitnessMaps.from_arrays`, which draws it when not given).
 
     Parameters
     ----------
     silhouette : np.ndarray, (h, w)
-        Foreground where >= 0.5 (bool, uint8 0/255 or 0/1, or a [0, 1] float map).
+        Foreground where >= 0.5 (bool, uint8 0/255 or 0/1, or a [0, 1] float map; see :func:`as_levels`).
+    count : int
+        Wanted number of points.
+
+    Returns
+    -------
+    points : np.ndarray, (min(count, N), 2) int32
+        Pixel coordinates ``(u, v)`` = (column, row), sorted by v then u.
+    n : int
+        ``N``, the foreground pixel count.
+    """
+    rows, cols = np.nonzero(as_levels(silhouette, "silhouette", zero_one=True) >= 128)
+    n = int(rows.size)
+    if n > count:
+        pick = ((np.arange(count) + 0.5) * (n / count)).astype(np.int64)
+        rows, cols = rows[pick], cols[pick]
+    return np.stack([cols, rows], axis=1).astype(np.int32), n
+
+
+def subsample_foreground(silhouette: np.ndarray, count: int = FG_SAMPLES) -> np.ndarray:
+    """The points of :func:`subsample_points` as the float pixel coordinates :class:`FitnessMaps` holds.
+
+    Parameters
+    ----------
+    silhouette : np.ndarray, (h, w)
+        As for :func:`subsample_points`.
     count : int
         Wanted number of points.
 
     Returns
     -------
     np.ndarray, (min(count, N), 2) float64
-        Pixel coordinates ``(u, v)`` = (column, row) of pixel centres, sorted by v then u.
+        ``(u, v)`` = (column, row) of pixel centres, sorted by v then u.
     """
-    rows, cols = np.nonzero(as_levels(silhouette, "silhouette", zero_one=True) >= 128)
-    n = rows.size
-    if n > count:
-        pick = ((np.arange(count) + 0.5) * (n / count)).astype(np.int64)
-        rows, cols = rows[pick], cols[pick]
-    return np.stack([cols, rows], axis=1).astype(np.float64)
+    return subsample_points(silhouette, count)[0].astype(np.float64)
 
 
 def as_levels(image, what: str, zero_one: bool = False) -> np.ndarray:

@@ -280,13 +280,116 @@ def _uncovered(quad, box, ok, fg_u, fg_v, k0, k1, tol, covered, lines):
 
 
 @njit(cache=True, nogil=True)
+def _all_finite(pose):
+    """True when every entry of ``pose`` (n_dof,) is finite."""
+    for m in range(pose.shape[0]):
+        if not math.isfinite(pose[m]):
+            return False
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _parts_finite(start, end, rot):
+    """True when every part's ``start``, ``end`` (P, 3) and ``rot`` (P, 3, 3) is finite."""
+    finite = True
+    for j in range(start.shape[0]):
+        for r in range(3):
+            if not (math.isfinite(start[j, r]) and math.isfinite(end[j, r])):
+                finite = False
+            for c in range(3):
+                if not math.isfinite(rot[j, r, c]):
+                    finite = False
+    return finite
+
+
+@njit(cache=True, nogil=True)
+def _edge_sums(quad, ok, edge_offsets, edge_t, w, h, off, edge, index):
+    """Eq 10's sums over one camera's edge samples on the quads' long sides.
+
+    Returns ``(sum of (255 - level)^2, number of samples inside the image)``, integers.
+    Two passes per run of samples: pixel indices first (branch-free, so LLVM
+    vectorises it), then the look-ups; measured ~1.8x faster than one loop that
+    tests and looks up each sample in turn.
+    """
+    e_sq = 0
+    e_n = 0
+    for j in range(ok.shape[0]):
+        if not ok[j]:
+            continue
+        k0, k1 = edge_offsets[j], edge_offsets[j + 1]
+        for side in range(2):
+            lo = 0 if side == 0 else 3
+            hi = 1 if side == 0 else 2
+            qx, qy = quad[j, lo, 0], quad[j, lo, 1]
+            dx, dy = quad[j, hi, 0] - qx, quad[j, hi, 1] - qy
+            for k in range(k0, k1):
+                t = edge_t[k]
+                fu = np.floor(qx + t * dx + 0.5)  # nearest pixel; outside the image: skipped
+                fv = np.floor(qy + t * dy + 0.5)
+                inside = (fu >= 0.0) & (fu <= w - 1.0) & (fv >= 0.0) & (fv <= h - 1.0)
+                index[k - k0] = int(fv * w + fu) + off if inside else -1
+            for k in range(k1 - k0):
+                if index[k] >= 0:
+                    d = 255 - np.int64(edge[index[k]])
+                    e_sq += d * d
+                    e_n += 1
+    return e_sq, e_n
+
+
+@njit(cache=True, nogil=True)
+def _interior_sums(quad, ok, grid_u, grid_u_offsets, grid_v, grid_v_offsets, w, h, off, silhouette, index, ends):
+    """Eq 13's sums over one camera's interior samples (each quad's (u, v) grid), same two passes.
+
+    Returns ``(sum of (255 - level)^2, sum of (255 - level), number inside the image)``, integers.
+    """
+    cs_sq = 0
+    cs_lin = 0
+    cs_n = 0
+    for j in range(ok.shape[0]):
+        if not ok[j]:
+            continue
+        u0, n_u = grid_u_offsets[j], grid_u_offsets[j + 1] - grid_u_offsets[j]
+        v0, n_v = grid_v_offsets[j], grid_v_offsets[j + 1] - grid_v_offsets[j]
+        for iv in range(n_v):  # the ends of each line of constant v
+            v = grid_v[v0 + iv]
+            ends[iv, 0] = quad[j, 3, 0] + v * (quad[j, 0, 0] - quad[j, 3, 0])
+            ends[iv, 1] = quad[j, 3, 1] + v * (quad[j, 0, 1] - quad[j, 3, 1])
+            ends[iv, 2] = quad[j, 2, 0] + v * (quad[j, 1, 0] - quad[j, 2, 0])
+            ends[iv, 3] = quad[j, 2, 1] + v * (quad[j, 1, 1] - quad[j, 2, 1])
+        for iu in range(n_u):
+            u = grid_u[u0 + iu]
+            for iv in range(n_v):
+                ax, ay = ends[iv, 0], ends[iv, 1]
+                fu = np.floor(ax + u * (ends[iv, 2] - ax) + 0.5)
+                fv = np.floor(ay + u * (ends[iv, 3] - ay) + 0.5)
+                inside = (fu >= 0.0) & (fu <= w - 1.0) & (fv >= 0.0) & (fv <= h - 1.0)
+                index[iu * n_v + iv] = int(fv * w + fu) + off if inside else -1
+        for k in range(n_u * n_v):
+            if index[k] >= 0:
+                d = 255 - np.int64(silhouette[index[k]])
+                cs_sq += d * d
+                cs_lin += d
+                cs_n += 1
+    return cs_sq, cs_lin, cs_n
+
+
+@njit(cache=True, nogil=True)
+def _longest_run(offsets):
+    """The longest run ``offsets[j + 1] - offsets[j]`` of a CSR offsets array (at least 1)."""
+    longest = 1
+    for j in range(offsets.shape[0] - 1):
+        longest = max(longest, offsets[j + 1] - offsets[j])
+    return longest
+
+
+@njit(cache=True, nogil=True)
 def score_batch(poses, slot_dof, slot_sign, offsets, parent, trans_dof, part_joint, part_frame, part_length,
                 chain_parts, chain_t, pair_a, pair_b, pair_reach2,
                 radii, cams, centres, sizes, pixel_offsets, silhouette, edge, fg_u, fg_v, fg_offsets,
                 edge_offsets, edge_t, grid_offsets, grid_u, grid_u_offsets, grid_v, grid_v_offsets,
                 bidirectional, worst, min_depth, parallel_tol, cover_tol, costs, terms, valid):
     """Score ``poses`` (n, n_dof) into ``costs`` (n,), ``terms`` (n, 4), ``valid`` (n,) (see ``reference.score``)."""
-    n, n_dof = poses.shape
+    n = poses.shape[0]
     n_p = part_joint.shape[0]
     n_j = parent.shape[0]
     n_c = cams.shape[0]
@@ -299,39 +402,20 @@ def score_batch(poses, slot_dof, slot_sign, offsets, parent, trans_dof, part_joi
     box = np.empty((n_p, 4))
     ok = np.empty(n_p, dtype=np.bool_)
     lines = np.empty((4, 3))
-    most = 0
-    for c in range(n_c):
-        most = max(most, fg_offsets[c + 1] - fg_offsets[c])
-    covered = np.empty(most, dtype=np.uint8)
-    longest = 1
-    for j in range(n_p):
-        longest = max(longest, edge_offsets[j + 1] - edge_offsets[j], grid_offsets[j + 1] - grid_offsets[j])
-    index = np.empty(longest, dtype=np.int64)
-    widest = 1
-    for j in range(n_p):
-        widest = max(widest, grid_v_offsets[j + 1] - grid_v_offsets[j])
-    ends = np.empty((widest, 4))
+    covered = np.empty(_longest_run(fg_offsets), dtype=np.uint8)
+    index = np.empty(max(_longest_run(edge_offsets), _longest_run(grid_offsets)), dtype=np.int64)
+    ends = np.empty((_longest_run(grid_v_offsets), 4))
     for i in range(n):
         costs[i] = worst
         valid[i] = False
         for m in range(4):
             terms[i, m] = 1.0
-        finite = True
-        for m in range(n_dof):
-            if not math.isfinite(poses[i, m]):
-                finite = False
-        if not finite:
+        if not _all_finite(poses[i]):
             continue
         _forward_one(poses[i], slot_dof, slot_sign, offsets, parent, trans_dof, part_joint, part_frame, part_length,
                      gR, gt, start, end, rot)
-        for j in range(n_p):
-            for r in range(3):
-                if not (math.isfinite(start[j, r]) and math.isfinite(end[j, r])):
-                    finite = False
-                for c in range(3):
-                    if not math.isfinite(rot[j, r, c]):
-                        finite = False
-        if not finite or _penetrates_one(start, end, chain_parts, chain_t, pair_a, pair_b, pair_reach2):
+        if not _parts_finite(start, end, rot) \
+                or _penetrates_one(start, end, chain_parts, chain_t, pair_a, pair_b, pair_reach2):
             continue
         e_sq = 0  # integer sums of (255 - level) and its square: exact, so any order gives one answer
         e_n = 0
@@ -343,58 +427,11 @@ def score_batch(poses, slot_dof, slot_sign, offsets, parent, trans_dof, part_joi
             _quads(start, end, rot, radii, cams, centres, c, min_depth, parallel_tol, quad, box, ok)
             w, h = float(sizes[c, 0]), float(sizes[c, 1])
             off = pixel_offsets[c]
-            # Two passes per run of samples: pixel indices first (branch-free, so LLVM
-            # vectorises it), then the look-ups; measured ~1.8x faster than one loop
-            # that tests and looks up each sample in turn.
-            for j in range(n_p):
-                if not ok[j]:
-                    continue
-                k0, k1 = edge_offsets[j], edge_offsets[j + 1]
-                for side in range(2):
-                    lo = 0 if side == 0 else 3
-                    hi = 1 if side == 0 else 2
-                    qx, qy = quad[j, lo, 0], quad[j, lo, 1]
-                    dx, dy = quad[j, hi, 0] - qx, quad[j, hi, 1] - qy
-                    for k in range(k0, k1):
-                        t = edge_t[k]
-                        fu = np.floor(qx + t * dx + 0.5)  # nearest pixel; outside the image: skipped
-                        fv = np.floor(qy + t * dy + 0.5)
-                        inside = (fu >= 0.0) & (fu <= w - 1.0) & (fv >= 0.0) & (fv <= h - 1.0)
-                        index[k - k0] = int(fv * w + fu) + off if inside else -1
-                    for k in range(k1 - k0):
-                        if index[k] >= 0:
-                            d = 255 - np.int64(edge[index[k]])
-                            e_sq += d * d
-                            e_n += 1
-            cs_sq = 0
-            cs_lin = 0
-            cs_n = 0
-            for j in range(n_p):
-                if not ok[j]:
-                    continue
-                u0, n_u = grid_u_offsets[j], grid_u_offsets[j + 1] - grid_u_offsets[j]
-                v0, n_v = grid_v_offsets[j], grid_v_offsets[j + 1] - grid_v_offsets[j]
-                for iv in range(n_v):  # the ends of each line of constant v
-                    v = grid_v[v0 + iv]
-                    ends[iv, 0] = quad[j, 3, 0] + v * (quad[j, 0, 0] - quad[j, 3, 0])
-                    ends[iv, 1] = quad[j, 3, 1] + v * (quad[j, 0, 1] - quad[j, 3, 1])
-                    ends[iv, 2] = quad[j, 2, 0] + v * (quad[j, 1, 0] - quad[j, 2, 0])
-                    ends[iv, 3] = quad[j, 2, 1] + v * (quad[j, 1, 1] - quad[j, 2, 1])
-                for iu in range(n_u):
-                    u = grid_u[u0 + iu]
-                    for iv in range(n_v):
-                        ax, ay = ends[iv, 0], ends[iv, 1]
-                        fu = np.floor(ax + u * (ends[iv, 2] - ax) + 0.5)
-                        fv = np.floor(ay + u * (ends[iv, 3] - ay) + 0.5)
-                        inside = (fu >= 0.0) & (fu <= w - 1.0) & (fv >= 0.0) & (fv <= h - 1.0)
-                        index[iu * n_v + iv] = int(fv * w + fu) + off if inside else -1
-                k0, k1 = 0, n_u * n_v
-                for k in range(k1 - k0):
-                    if index[k] >= 0:
-                        d = 255 - np.int64(silhouette[index[k]])
-                        cs_sq += d * d
-                        cs_lin += d
-                        cs_n += 1
+            c_sq, c_n = _edge_sums(quad, ok, edge_offsets, edge_t, w, h, off, edge, index)
+            e_sq += c_sq
+            e_n += c_n
+            cs_sq, cs_lin, cs_n = _interior_sums(quad, ok, grid_u, grid_u_offsets, grid_v, grid_v_offsets, w, h, off,
+                                                 silhouette, index, ends)
             s_sq += cs_sq
             s_n += cs_n
             a_sum += cs_lin / (255.0 * cs_n) if cs_n > 0 else 1.0

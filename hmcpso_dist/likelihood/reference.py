@@ -136,61 +136,100 @@ def score(model, cameras, centres: np.ndarray, plan: SamplePlan, maps: FitnessMa
     costs = np.full(n, WORST_COST)
     terms = np.ones((n, N_TERMS))
     valid = np.zeros(n, dtype=bool)
-    ok = np.all(np.isfinite(poses), axis=1)
-    if not ok.any():
+    idx, start, end, rot = _scorable_kinematics(model, poses)
+    if idx.size == 0:
         return costs, terms, valid
-    idx = np.nonzero(ok)[0]
+    quads, qvalid = outline_quads(start, end, rot, np.asarray(model.part_radii, dtype=np.float64), cameras, centres)
+    sums = [_camera_sums(plan, maps, c, quads[:, c], qvalid[:, c], kind == "bis_e") for c in range(len(cameras))]
+    e_sq, e_n, s_sq, s_lin, s_n, b = (np.stack(column, axis=1) for column in zip(*sums))
+    scored, cost, pose_terms = _costs(e_sq, e_n, s_sq, s_lin, s_n, b, kind)
+    where = idx[scored]
+    costs[where] = cost[scored]
+    terms[where] = pose_terms[scored]
+    valid[where] = True
+    return costs, terms, valid
+
+
+def _scorable_kinematics(model, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The poses that can be scored (finite, with finite kinematics, not inter-penetrating, §1) and their parts.
+
+    Returns
+    -------
+    idx : np.ndarray, (m,) int64
+        Their rows in ``poses`` (n, n_dof).
+    start, end : np.ndarray, (m, n_parts, 3), or None when no pose is finite
+    rot : np.ndarray, (m, n_parts, 3, 3), or None when no pose is finite
+    """
+    idx = np.nonzero(np.all(np.isfinite(poses), axis=1))[0]
+    if idx.size == 0:
+        return idx, None, None, None
     with np.errstate(all="ignore"):
         kin = model.forward(poses[idx])
         fine = (np.all(np.isfinite(kin.part_start), axis=(1, 2)) & np.all(np.isfinite(kin.part_end), axis=(1, 2))
                 & np.all(np.isfinite(kin.part_rotation), axis=(1, 2, 3)))
         fine &= ~model.penetrates(kinematics=kin)
-    if not fine.any():
-        return costs, terms, valid
-    idx = idx[fine]
-    start, end, rot = kin.part_start[fine], kin.part_end[fine], kin.part_rotation[fine]
-    m = idx.size
-    quads, qvalid = outline_quads(start, end, rot, np.asarray(model.part_radii, dtype=np.float64), cameras, centres)
-    n_cams = len(cameras)
+    return idx[fine], kin.part_start[fine], kin.part_end[fine], kin.part_rotation[fine]
+
+
+def _camera_sums(plan: SamplePlan, maps: FitnessMaps, c: int, q: np.ndarray, qvalid: np.ndarray,
+                 bidirectional: bool) -> tuple[np.ndarray, ...]:
+    """One camera's sums for ``m`` poses: its quads ``q`` (m, P, 4, 2), valid where ``qvalid`` (m, P).
+
+    Integer sums of d = 255 - level and d^2 (the error 1 - value is d / 255): exact.
+
+    Returns
+    -------
+    e_sq, e_n : np.ndarray, (m,) int64
+        Eq 10: sum of d^2 over the edge samples in the image, and their number.
+    s_sq, s_lin, s_n : np.ndarray, (m,) int64
+        Eq 13: sums of d^2 and d over the interior samples in the image, and their number.
+    b : np.ndarray, (m,) float64
+        §5 BiS ``b_c``: the fraction of the observed foreground samples no quad
+        covers (0 when not ``bidirectional`` or the view has none).
+    """
+    w, h = (int(x) for x in maps.sizes[c])
+    off = int(maps.pixel_offsets[c])
     e_part, g_part = plan.edge_part_index(), plan.grid_part_index()
     t = plan.edge_t[:, None]
     u, v = plan.grid_uv[:, 0:1], plan.grid_uv[:, 1:2]
-    # Integer sums of d = 255 - level and d^2 (the error 1 - value is d / 255): exact.
-    e_sq = np.zeros((m, n_cams), dtype=np.int64)
-    e_n = np.zeros((m, n_cams), dtype=np.int64)
-    s_sq = np.zeros((m, n_cams), dtype=np.int64)
-    s_lin = np.zeros((m, n_cams), dtype=np.int64)
-    s_n = np.zeros((m, n_cams), dtype=np.int64)
-    b = np.zeros((m, n_cams))
-    for c in range(n_cams):
-        w, h = (int(x) for x in maps.sizes[c])
-        off = int(maps.pixel_offsets[c])
-        q = quads[:, c]  # (m, P, 4, 2)
-        qe = q[:, e_part]  # (m, Ne, 4, 2)
-        okp = qvalid[:, c][:, e_part]
-        for lo, hi in ((0, 1), (3, 2)):  # the two long sides, proximal -> distal
-            pts = qe[:, :, lo] + t * (qe[:, :, hi] - qe[:, :, lo])
-            d, inside = _lookup(maps.edge, off, w, h, pts[..., 0], pts[..., 1], okp)
-            e_sq[:, c] += np.sum(d * d, axis=1)
-            e_n[:, c] += np.sum(inside, axis=1)
-        qg = q[:, g_part]
-        a_ = qg[:, :, 3] + v * (qg[:, :, 0] - qg[:, :, 3])
-        b_ = qg[:, :, 2] + v * (qg[:, :, 1] - qg[:, :, 2])
-        pts = a_ + u * (b_ - a_)
-        d, inside = _lookup(maps.silhouette, off, w, h, pts[..., 0], pts[..., 1], qvalid[:, c][:, g_part])
-        s_sq[:, c] = np.sum(d * d, axis=1)
-        s_lin[:, c] = np.sum(d, axis=1)
-        s_n[:, c] = np.sum(inside, axis=1)
-        if kind == "bis_e":
-            fg = maps.fg_points[maps.fg_offsets[c] : maps.fg_offsets[c + 1]]  # (k, 2)
-            if fg.shape[0]:
-                covered = _covered(q, qvalid[:, c], fg)  # (m, k)
-                b[:, c] = np.sum(~covered, axis=1) / fg.shape[0]
+    qe = q[:, e_part]  # (m, Ne, 4, 2)
+    okp = qvalid[:, e_part]
+    e_sq = np.zeros(q.shape[0], dtype=np.int64)
+    e_n = np.zeros(q.shape[0], dtype=np.int64)
+    for lo, hi in ((0, 1), (3, 2)):  # the two long sides, proximal -> distal
+        pts = qe[:, :, lo] + t * (qe[:, :, hi] - qe[:, :, lo])
+        d, inside = _lookup(maps.edge, off, w, h, pts[..., 0], pts[..., 1], okp)
+        e_sq += np.sum(d * d, axis=1)
+        e_n += np.sum(inside, axis=1)
+    qg = q[:, g_part]
+    a_ = qg[:, :, 3] + v * (qg[:, :, 0] - qg[:, :, 3])
+    b_ = qg[:, :, 2] + v * (qg[:, :, 1] - qg[:, :, 2])
+    pts = a_ + u * (b_ - a_)
+    d, inside = _lookup(maps.silhouette, off, w, h, pts[..., 0], pts[..., 1], qvalid[:, g_part])
+    b = np.zeros(q.shape[0])
+    fg = maps.fg_points[maps.fg_offsets[c] : maps.fg_offsets[c + 1]]  # (k, 2)
+    if bidirectional and fg.shape[0]:
+        b = np.sum(~_covered(q, qvalid, fg), axis=1) / fg.shape[0]
+    return e_sq, e_n, np.sum(d * d, axis=1), np.sum(d, axis=1), np.sum(inside, axis=1), b
+
+
+def _costs(e_sq, e_n, s_sq, s_lin, s_n, b, kind: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Eq 9 (S+E) or §5 BiS+E costs from the per-camera sums, each (m, n_cams).
+
+    Returns
+    -------
+    scored : np.ndarray, (m,) bool
+        Some edge sample in view (and, for S+E, some interior sample).
+    cost : np.ndarray, (m,) float64
+    terms : np.ndarray, (m, N_TERMS) float64
+        f_e, f_s (1.0 without interior samples), mean_c a_c, mean_c b_c.
+    """
+    n_cams = e_sq.shape[1]
     ne = e_n.sum(axis=1)
     ns = s_n.sum(axis=1)
     # Camera means summed camera by camera, in order, as the kernel does.
-    bs_model = np.zeros(m)
-    bs_obs = np.zeros(m)
+    bs_model = np.zeros(e_sq.shape[0])
+    bs_obs = np.zeros(e_sq.shape[0])
     with np.errstate(invalid="ignore", divide="ignore"):
         f_e = e_sq.sum(axis=1) / (65025.0 * ne)
         f_s = s_sq.sum(axis=1) / (65025.0 * ns)
@@ -205,11 +244,7 @@ def score(model, cameras, centres: np.ndarray, plan: SamplePlan, maps: FitnessMa
     else:
         scored = (ne > 0) & (ns > 0)
         cost = f_e + f_s
-    where = idx[scored]
-    costs[where] = cost[scored]
-    terms[where] = np.stack([f_e, np.where(ns > 0, f_s, 1.0), bs_model, bs_obs], axis=1)[scored]
-    valid[where] = True
-    return costs, terms, valid
+    return scored, cost, np.stack([f_e, np.where(ns > 0, f_s, 1.0), bs_model, bs_obs], axis=1)
 
 
 def _covered(quads: np.ndarray, valid: np.ndarray, points: np.ndarray) -> np.ndarray:

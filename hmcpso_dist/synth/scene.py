@@ -257,6 +257,44 @@ def render_plate(camera: Camera, scene: Scene, supersample: int = 2) -> Plate:
     w, h = camera.size
     s = int(supersample)
     W, H = w * s, h * s
+    origin = camera.center
+    xy, rays, inv = _pixel_rays(camera, s)
+    t_hit, surface, normal_axis = _hit_room(rays, inv, origin, scene)
+    _hit_furniture(camera, scene, s, inv, t_hit, surface, normal_axis)
+    p = [np.float32(origin[i]) + rays[i] * t_hit for i in range(3)]
+    albedo = _albedo(scene, p, surface)
+
+    # Lambert: the normal is -sign(ray) along the hit face's axis.
+    n_rays = W * H
+    sign = np.choose(normal_axis, rays) > 0  # (n_rays,) the ray's component along that axis
+    normals = np.zeros((n_rays, 3), np.float32)
+    normals[np.arange(n_rays), normal_axis] = np.where(sign, -1.0, 1.0)
+    factor = (255.0 * scene.exposure) * scene.shade(normals).astype(np.float32)
+    radiance = (albedo * factor[:, None]).reshape(H, W, 3)
+    radiance = cv2.resize(radiance, (w, h), interpolation=cv2.INTER_AREA)
+    floor = cv2.resize((surface == 0).astype(np.float32).reshape(H, W), (w, h), interpolation=cv2.INTER_AREA) > 0.5
+
+    # Natural vignetting: a fifth of cos^4 of the angle off axis, ~10 % at the corners.
+    r2 = cv2.resize((xy**2).sum(axis=1).astype(np.float32).reshape(H, W), (w, h), interpolation=cv2.INTER_AREA)
+    cos2 = 1.0 / (1.0 + r2)
+    vignette = (0.8 + 0.2 * cos2**2).astype(np.float32)[..., None]
+    return Plate(radiance=np.ascontiguousarray(radiance), floor=floor, vignette=vignette)
+
+
+def _pixel_rays(camera: Camera, s: int) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:
+    """World rays through every supersample of ``camera``'s pixels, ``s`` x ``s`` per pixel.
+
+    Returns
+    -------
+    xy : np.ndarray, (n_rays, 2) float
+        Undistorted normalised image coordinates, row-major over the
+        (h * s, w * s) supersampled image.
+    rays : list of 3 np.ndarray, (n_rays,) float32
+        World direction components ``R^T (x, y, 1)`` (none of magnitude < 1e-9).
+    inv : list of 3 np.ndarray, (n_rays,) float32
+        Their reciprocals.
+    """
+    w, h = camera.size
     offsets = (np.arange(s) + 0.5) / s - 0.5
     us = (np.arange(w)[:, None] + offsets[None, :]).reshape(-1)
     vs = (np.arange(h)[:, None] + offsets[None, :]).reshape(-1)
@@ -269,15 +307,26 @@ def render_plate(camera: Camera, scene: Scene, supersample: int = 2) -> Plate:
     for r in rays:
         r[np.abs(r) < 1e-9] = 1e-9  # keeps every 1/r finite
     inv = [np.float32(1.0) / r for r in rays]
-    origin = camera.center
-    hx, hy = scene.half_size
-    n_rays = W * H
+    return xy, rays, inv
 
-    # Room box from inside: the exit distance along each axis; the nearest wins.
-    # Surface ids: 0 floor, 1 ceiling, 2 wall x-, 3 wall x+, 4 wall y-, 5 wall y+, 6+ furniture.
+
+def _hit_room(rays: list[np.ndarray], inv: list[np.ndarray], origin: np.ndarray,
+              scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where each ray leaves the room box (seen from inside): the exit along each axis, the nearest wins.
+
+    Returns
+    -------
+    t_hit : np.ndarray, (n_rays,) float32
+        Distance along the ray (in units of its direction).
+    surface : np.ndarray, (n_rays,) int16
+        0 floor, 1 ceiling, 2 wall x-, 3 wall x+, 4 wall y-, 5 wall y+ (6+ is furniture, later).
+    normal_axis : np.ndarray, (n_rays,) int8
+        The world axis of the hit face's normal.
+    """
+    hx, hy = scene.half_size
     bounds = ((-hx, hx), (-hy, hy), (0.0, scene.ceiling))
-    t_hit = np.full(n_rays, np.inf, np.float32)
-    surface = np.zeros(n_rays, np.int16)
+    t_hit = np.full(rays[0].size, np.inf, np.float32)
+    surface = np.zeros(rays[0].size, np.int16)
     for i, (lo_b, hi_b) in enumerate(bounds):
         positive = rays[i] > 0
         t_i = (np.where(positive, np.float32(hi_b - origin[i]), np.float32(lo_b - origin[i]))) * inv[i]
@@ -286,24 +335,43 @@ def render_plate(camera: Camera, scene: Scene, supersample: int = 2) -> Plate:
         ids = (1 if i == 2 else 3 + 2 * i) * positive + (0 if i == 2 else 2 + 2 * i) * ~positive
         surface = np.where(nearer, ids.astype(np.int16), surface)
     normal_axis = np.where(surface <= 1, 2, (surface - 2) // 2).astype(np.int8)
+    return t_hit, surface, normal_axis
 
+
+def _box_candidates(camera: Camera, lo, hi, s: int) -> np.ndarray | None:
+    """The rays (flat supersample indices) that can hit the box ``lo``-``hi``; None when none can.
+
+    Only the rays inside the box's image bounding rectangle (plus a margin) can
+    hit it; all of them when part of the box is behind the camera.
+    """
+    w, h = camera.size
+    W, H = w * s, h * s
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    uv, depth = camera.project(corners)
+    if np.all(depth <= 0):
+        return None
+    if not np.all(depth > 0):
+        return np.arange(W * H)
+    margin = 0.05 * np.array([w, h]) + 2
+    u0, v0 = np.floor((uv.min(axis=0) - margin + 0.5) * s).astype(int)
+    u1, v1 = np.ceil((uv.max(axis=0) + margin + 0.5) * s).astype(int)
+    u0, u1, v0, v1 = max(u0, 0), min(u1, W), max(v0, 0), min(v1, H)
+    if u0 >= u1 or v0 >= v1:
+        return None
+    return (np.arange(v0, v1)[:, None] * W + np.arange(u0, u1)[None, :]).reshape(-1)
+
+
+def _hit_furniture(camera: Camera, scene: Scene, s: int, inv: list[np.ndarray], t_hit: np.ndarray,
+                   surface: np.ndarray, normal_axis: np.ndarray) -> None:
+    """Let the furniture boxes (slab test) take the rays they hit nearer than the room; in place.
+
+    ``t_hit``, ``surface`` (6 + box number) and ``normal_axis`` (n_rays,) as :func:`_hit_room` returns them.
+    """
+    origin = camera.center
     for b, (lo, hi, _colour, _pattern) in enumerate(scene.boxes):
-        # Only the rays inside the box's image bounding rectangle can hit it (all of
-        # them when part of the box is behind the camera).
-        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-        uv, depth = camera.project(corners)
-        if np.all(depth <= 0):
+        idx = _box_candidates(camera, lo, hi, s)
+        if idx is None:
             continue
-        if np.all(depth > 0):
-            margin = 0.05 * np.array([w, h]) + 2
-            u0, v0 = np.floor((uv.min(axis=0) - margin + 0.5) * s).astype(int)
-            u1, v1 = np.ceil((uv.max(axis=0) + margin + 0.5) * s).astype(int)
-            u0, u1, v0, v1 = max(u0, 0), min(u1, W), max(v0, 0), min(v1, H)
-            if u0 >= u1 or v0 >= v1:
-                continue
-            idx = (np.arange(v0, v1)[:, None] * W + np.arange(u0, u1)[None, :]).reshape(-1)
-        else:
-            idx = np.arange(n_rays)
         t_near = np.full(idx.size, -np.inf, np.float32)
         t_far = np.full(idx.size, np.inf, np.float32)
         near_axis = np.zeros(idx.size, np.int8)
@@ -322,9 +390,11 @@ def render_plate(camera: Camera, scene: Scene, supersample: int = 2) -> Plate:
         surface[hit_idx] = 6 + b
         normal_axis[hit_idx] = near_axis[hit]
 
-    p = [np.float32(origin[i]) + rays[i] * t_hit for i in range(3)]
-    albedo = np.zeros((n_rays, 3), np.float32)
 
+def _albedo(scene: Scene, p: list[np.ndarray], surface: np.ndarray) -> np.ndarray:
+    """(n_rays, 3) float32 BGR albedo at the hit points ``p`` (3 arrays (n_rays,), world metres) of ``surface``."""
+    hx, hy = scene.half_size
+    albedo = np.zeros((surface.size, 3), np.float32)
     sel = np.flatnonzero(surface == 0)
     if sel.size:
         x, y = p[0][sel], p[1][sel]
@@ -356,18 +426,4 @@ def render_plate(camera: Camera, scene: Scene, supersample: int = 2) -> Plate:
         elif pattern == 2:  # drawers every 25 cm
             factor *= 1 - 0.3 * (np.abs((qz - lo[2]) % 0.25 - 0.125) > 0.118)
         albedo[sel] = colour * factor[:, None]
-
-    # Lambert: the normal is -sign(ray) along the hit face's axis.
-    sign = np.choose(normal_axis, rays) > 0  # (n_rays,) the ray's component along that axis
-    normals = np.zeros((n_rays, 3), np.float32)
-    normals[np.arange(n_rays), normal_axis] = np.where(sign, -1.0, 1.0)
-    factor = (255.0 * scene.exposure) * scene.shade(normals).astype(np.float32)
-    radiance = (albedo * factor[:, None]).reshape(H, W, 3)
-    radiance = cv2.resize(radiance, (w, h), interpolation=cv2.INTER_AREA)
-    floor = cv2.resize((surface == 0).astype(np.float32).reshape(H, W), (w, h), interpolation=cv2.INTER_AREA) > 0.5
-
-    # Natural vignetting: a fifth of cos^4 of the angle off axis, ~10 % at the corners.
-    r2 = cv2.resize((xy**2).sum(axis=1).astype(np.float32).reshape(H, W), (w, h), interpolation=cv2.INTER_AREA)
-    cos2 = 1.0 / (1.0 + r2)
-    vignette = (0.8 + 0.2 * cos2**2).astype(np.float32)[..., None]
-    return Plate(radiance=np.ascontiguousarray(radiance), floor=floor, vignette=vignette)
+    return albedo

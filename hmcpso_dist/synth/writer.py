@@ -320,45 +320,22 @@ def make_capture(
         height = float(body.height)
     seq, label = build_sequence(motion, n_frames, seed, n_cameras, size, fps, height,
                                 noise_sigma=noise_sigma, flicker=flicker, body=body)
-    n_frames, cameras, scene, poses, markers = seq.n_frames, seq.cameras, seq.scene, seq.poses, seq.markers
+    cameras = seq.cameras
     stems = [f"cam{i + 1:02d}" for i in range(len(cameras))]
-
-    staging = out.absolute().with_name(f".{out.absolute().name}.synth-partial")
-    if staging.exists():
-        shutil.rmtree(staging)  # the leftover of an interrupted run
-    staging.mkdir(parents=True)
+    staging = _fresh_staging(out)
     try:
-        if write_masks:
-            for kind in ("masks", "shadows"):
-                for stem in stems:
-                    (staging / kind / stem).mkdir(parents=True)
-
-        def footage(c: int):
-            for k in range(n_frames):
-                view = seq.render(k, c)
-                if write_masks:
-                    atomic_write_bytes(staging / "masks" / stems[c] / f"{k:06d}.png", _png_1bit(view.person))
-                    atomic_write_bytes(staging / "shadows" / stems[c] / f"{k:06d}.png", _png_1bit(view.shadow))
-                if progress is not None:
-                    progress(1)
-                yield view.image
-
-        synthetic = {
-            "motion": label, "seed": int(seed), "renderer": RENDERER_VERSION, "n_cameras": len(cameras),
-            "outfit": seq.outfit.name, "noise_sigma": float(noise_sigma), "flicker": float(flicker),
-            "shadow_depth": seq.shadow_depth, "shadow_mask_darkening": SHADOW_MASK_DARKENING,
-            "light_dir": [float(v) for v in scene.light_dir],
-            "body": "average" if body is None else "random" if isinstance(body, str) else str(body.source),
-        }
-        if write_masks:
-            synthetic["masks"] = "gt/masks/camXX/%06d.png"
-            synthetic["shadows"] = "gt/shadows/camXX/%06d.png"
+        for kind in ("masks", "shadows") if write_masks else ():
+            for stem in stems:
+                (staging / kind / stem).mkdir(parents=True)
+        synthetic = _synthetic_table(seq, label, seed, noise_sigma, flicker, body, write_masks)
         capture_dir = staging / "capture"
         write_capture(
-            capture_dir, cameras, [footage(c) for c in range(len(cameras))], fps,
-            background=[seq.background(c) for c in range(len(cameras))],
+            capture_dir, cameras,
+            [_footage(seq, c, staging if write_masks else None, stems[c], progress) for c in range(len(cameras))],
+            fps, background=[seq.background(c) for c in range(len(cameras))],
             subject_height=height, model="34dof", extra_toml={"synthetic": synthetic},
-            truth=GroundTruth(marker_names=MARKER_NAMES, markers=markers, dof_names=DOF_NAMES_34, poses=poses),
+            truth=GroundTruth(marker_names=MARKER_NAMES, markers=seq.markers, dof_names=DOF_NAMES_34,
+                              poses=seq.poses),
             video_format=video_format, overwrite=True,
         )
         true_body = BodySpec.from_model(seq.body, source="gt/body.toml")
@@ -368,12 +345,56 @@ def make_capture(
             for kind in ("masks", "shadows"):
                 os.rename(staging / kind, capture_dir / "gt" / kind)
         _check_replaceable(out, force)  # again: something may have appeared meanwhile
-        if out.exists():
-            old = staging / "old"
-            os.rename(out, old)
-            os.rename(capture_dir, out)
-        else:
-            os.rename(capture_dir, out)
+        _move_into_place(capture_dir, out, staging)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     return out
+
+
+def _fresh_staging(out: Path) -> Path:
+    """An empty staging folder beside ``out``, where the capture is assembled before it is renamed into place."""
+    staging = out.absolute().with_name(f".{out.absolute().name}.synth-partial")
+    if staging.exists():
+        shutil.rmtree(staging)  # the leftover of an interrupted run
+    staging.mkdir(parents=True)
+    return staging
+
+
+def _footage(seq: SyntheticSequence, c: int, mask_root: Path | None, stem: str,
+             progress: Callable[[int], None] | None):
+    """Camera ``c``'s rendered frames, (h, w, 3) uint8 BGR each, one at a time.
+
+    Writes each frame's true person and shadow masks under ``mask_root/masks/STEM``
+    and ``mask_root/shadows/STEM`` as it goes (none when ``mask_root`` is None).
+    """
+    for k in range(seq.n_frames):
+        view = seq.render(k, c)
+        if mask_root is not None:
+            atomic_write_bytes(mask_root / "masks" / stem / f"{k:06d}.png", _png_1bit(view.person))
+            atomic_write_bytes(mask_root / "shadows" / stem / f"{k:06d}.png", _png_1bit(view.shadow))
+        if progress is not None:
+            progress(1)
+        yield view.image
+
+
+def _synthetic_table(seq: SyntheticSequence, label: str, seed: int, noise_sigma: float, flicker: float,
+                     body: BodySpec | str | None, write_masks: bool) -> dict:
+    """The ``[synthetic]`` table of capture.toml: how the capture was made (docs/formats.md)."""
+    synthetic = {
+        "motion": label, "seed": int(seed), "renderer": RENDERER_VERSION, "n_cameras": len(seq.cameras),
+        "outfit": seq.outfit.name, "noise_sigma": float(noise_sigma), "flicker": float(flicker),
+        "shadow_depth": seq.shadow_depth, "shadow_mask_darkening": SHADOW_MASK_DARKENING,
+        "light_dir": [float(v) for v in seq.scene.light_dir],
+        "body": "average" if body is None else "random" if isinstance(body, str) else str(body.source),
+    }
+    if write_masks:
+        synthetic["masks"] = "gt/masks/camXX/%06d.png"
+        synthetic["shadows"] = "gt/shadows/camXX/%06d.png"
+    return synthetic
+
+
+def _move_into_place(capture_dir: Path, out: Path, staging: Path) -> None:
+    """Rename the finished ``capture_dir`` to ``out``; a capture already there goes into ``staging`` (to be removed)."""
+    if out.exists():
+        os.rename(out, staging / "old")
+    os.rename(capture_dir, out)

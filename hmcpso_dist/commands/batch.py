@@ -42,7 +42,8 @@ def list_command(root, out_root, count, force):
     captures = find_captures(root)
     if out_root is not None:
         file, written = write_list(out_root, captures, force=force)
-        click.echo(f"{len(captures)} captures -> {file}" + ("" if written else " (unchanged)"), err=True)
+        if not count:  # with --count the output is the number alone (a job's log is read for it)
+            click.echo(f"{len(captures)} captures -> {file}" + ("" if written else " (unchanged)"), err=True)
     click.echo(str(len(captures)) if count else format_list(captures), nl=count)
 
 

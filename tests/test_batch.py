@@ -8,11 +8,15 @@ from __future__ import annotations
 
 import csv
 import json
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
 
-from batch_support import clean_env, hmcpso, write_broken_capture
+from batch_support import REPO, clean_env, hmcpso, write_broken_capture
 from runtime_support import make_tiny_capture
 
 #: Enough to exercise the runtime on two frames; the poses' quality is not under test here.
@@ -182,3 +186,40 @@ def test_track_again_skips_what_is_done_and_tries_the_failed_again(tracked_batch
     again = hmcpso("batch", "track", out, "--index", "0", "--", *FAST_MASTER)
     assert again.returncode == 2
     assert json.loads((out / "status" / "S1" / "broken.json").read_text())["attempts"] == 2
+
+
+@pytest.mark.slow
+def test_sigterm_is_passed_to_the_master_and_the_next_attempt_resumes(tmp_path):
+    """A scheduler's time limit sends SIGTERM: the master keeps its journal, the capture is
+    recorded as interrupted, and the task run again resumes it to the end."""
+    root = tmp_path / "trials"
+    make_tiny_capture(root / "walk", n_frames=3)
+    out = tmp_path / "tracked"
+    assert hmcpso("batch", "list", root, "--out", out).returncode == 0
+    log = tmp_path / "task.log"
+    with log.open("wb") as handle:
+        task = subprocess.Popen([sys.executable, "-m", "hmcpso_dist.cli", "batch", "track", str(out), "--index", "0",
+                                 "--", *FAST_MASTER], stdout=handle, stderr=subprocess.STDOUT, cwd=REPO,
+                                env=clean_env())
+        try:
+            deadline = time.monotonic() + 90
+            while "sub-swarm 0 on" not in log.read_text(errors="replace") and task.poll() is None:
+                assert time.monotonic() < deadline, log.read_text(errors="replace")
+                time.sleep(0.05)
+            task.send_signal(signal.SIGTERM)
+            assert task.wait(timeout=60) == 143, log.read_text(errors="replace")
+        finally:
+            if task.poll() is None:
+                task.kill()
+    text = log.read_text(errors="replace")
+    assert "terminated (SIGTERM)" in text and "capture 0 walk: interrupted after" in text
+    record = json.loads((out / "status" / "walk.json").read_text())
+    assert (record["status"], record["exit_code"], record["attempts"]) == ("interrupted", 143, 1)
+    assert (out / "walk" / "journal").is_dir() and not (out / "walk" / "run.json").exists()
+
+    resumed = hmcpso("batch", "track", out, "--index", "0", "--", *FAST_MASTER)
+    assert resumed.returncode == 0, resumed.stderr
+    record = json.loads((out / "status" / "walk.json").read_text())
+    assert (record["status"], record["attempts"], record["error"]) == ("done", 2, None)
+    assert json.loads((out / "walk" / "run.json").read_text())["frames_summary"]["count"] == 3
+    assert "--resume" in json.loads((out / "walk" / "run.json").read_text())["command"]

@@ -1,4 +1,5 @@
-# One image for both roles: `hmcpso-master` and `hmcpso-worker` (the default command).
+# One image for every role: `hmcpso-worker` (the default command), `hmcpso-master`, and
+# `hmcpso batch` (deploy/kubernetes-indexed-job.yaml; docs/deploy.md).
 #   docker build -f deploy/Dockerfile -t hmcpso-dist .
 FROM python:3.11-slim
 

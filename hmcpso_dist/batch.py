@@ -188,10 +188,10 @@ def read_list(out_root) -> list[BatchCapture]:
         No list there, or a line that is not ``index<TAB>name<TAB>capture`` in order.
     """
     file = Path(out_root) / LIST_FILE
+    if not file.is_file():
+        raise BatchError(f"{file}: no list of captures; run `hmcpso batch list ROOT --out {out_root}` first")
     try:
         text = file.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise BatchError(f"{file}: no list of captures; run `hmcpso batch list ROOT --out {out_root}` first") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise BatchError(f"{file}: cannot read the list of captures ({exc})") from None
     return _parse_list(file, text)
@@ -403,7 +403,9 @@ def _run_passing_signals(command: list[str]) -> tuple[int, str | None]:
     """
     environ = {k: v for k, v in os.environ.items()
                if k not in ("HMCPSO_CAPTURE", "HMCPSO_OUT", "HMCPSO_FORCE", "HMCPSO_RESUME")}
-    child = subprocess.Popen(command, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, env=environ)
+    # Its own process group: a terminal's Ctrl-C then reaches it once, through us, not twice.
+    child = subprocess.Popen(command, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, env=environ,
+                             process_group=0)
 
     def pass_on(signum, _frame):
         if child.poll() is None:
@@ -452,12 +454,16 @@ def summary_rows(out_root) -> list[dict]:
     for item in read_list(out_root):
         result = out_root / item.name
         record = read_status(out_root, item.name)
-        status = record.status if record else ("done" if is_finished(result) else "pending")
-        if status == "done" and not is_finished(result):
-            status = "pending"  # the result was removed since
+        if is_finished(result):  # the result folder is the truth, whatever a record says
+            status = "done"
+        else:  # a record of "done" without its result: the result was removed since
+            status = record.status if record and record.status != "done" else "pending"
         run = _read_json(result / "run.json") if status == "done" else {}
         frames = run.get("frames_summary", {})
-        error = record.error if record and status != "done" else (record.eval_error if record else None)
+        if status == "done":
+            error = f"evaluation: {record.eval_error}" if record and record.eval_error else None
+        else:
+            error = record.error if record else None
         rows.append({
             "index": item.index, "name": item.name, "status": status,
             "frames": frames.get("count"),

@@ -50,6 +50,8 @@ RESERVED_NAMES = frozenset({LIST_FILE, STATUS_DIR, SUMMARY_CSV, SUMMARY_MD})
 INTERRUPTED_EXIT = (130, 143)
 #: How much of the master's stderr is kept to find its one-line error.
 STDERR_TAIL_BYTES = 16384
+#: Where a master with local workers only listens: loopback, any free port.
+LOCAL_ANY_PORT = "tcp://127.0.0.1:0"
 
 
 class BatchError(HmcpsoError):
@@ -309,7 +311,8 @@ def master_command(item: BatchCapture, result: Path, master_args, force: bool) -
 
     ``master_args`` go to ``hmcpso-master`` as they are; without ``--local`` or
     ``--expect-workers`` among them, ``--local auto`` is added (the master with
-    workers on this task's cores). A result folder that already holds something
+    workers on this task's cores), and with local workers and no ``--bind`` the
+    master listens on any free loopback port. A result folder that already holds something
     (an interrupted run's journal) is resumed, unless ``force`` starts it again.
     """
     master_args = list(master_args)
@@ -317,8 +320,13 @@ def master_command(item: BatchCapture, result: Path, master_args, force: bool) -
         if any(a == taken or a.startswith(taken + "=") for a in master_args):
             raise BatchError(f"{taken}: hmcpso batch track sets it itself (the result goes to OUTROOT/NAME; "
                              "an interrupted run resumes; --force of batch track starts again)")
-    if not any(a.split("=")[0] in ("--local", "--expect-workers") for a in master_args):
+    given = {a.split("=")[0] for a in master_args if a.startswith("--")}
+    if not given & {"--local", "--expect-workers"}:
         master_args = ["--local", "auto", *master_args]
+    if "--bind" not in given and "--expect-workers" not in given:
+        # Local workers only: any free port, since array tasks that share a node would all
+        # want the master's default port.
+        master_args = ["--bind", LOCAL_ANY_PORT, *master_args]
     if force:
         again = ["--force"]
     else:

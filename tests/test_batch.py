@@ -6,9 +6,11 @@ real local worker on a tiny synthetic capture, and a broken capture goes the sam
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -16,9 +18,13 @@ from pathlib import Path
 
 import pytest
 
+from master.cli import DEFAULT_BIND
+
 from batch_support import REPO, clean_env, hmcpso, write_broken_capture
 from runtime_support import make_tiny_capture
 
+#: hmcpso-master's default --bind port.
+MASTER_DEFAULT_PORT = int(DEFAULT_BIND.rsplit(":", 1)[1])
 #: Enough to exercise the runtime on two frames; the poses' quality is not under test here.
 FAST_MASTER = ("--local", "1", "--no-prefetch", "--no-calibrate", "--iterations", "2", "--particles", "6", "--seed", "7")
 
@@ -115,11 +121,16 @@ def tracked_batch(tmp_path_factory):
     listed = hmcpso("batch", "list", root, "--out", out)
     assert listed.returncode == 0, listed.stderr
     assert [r[1] for r in list_rows(out)[1:]] == ["S1/broken", "S1/walk", "S2/walk", "S3/later"]
-    runs = {
-        "S1/broken": hmcpso("batch", "track", out, "--", *FAST_MASTER, environ=clean_env(JOB_COMPLETION_INDEX=0)),
-        "S1/walk": hmcpso("batch", "track", out, "--index", "1", "--", *FAST_MASTER),
-        "S2/walk": hmcpso("batch", "track", out, "--", *FAST_MASTER, environ=clean_env(SLURM_ARRAY_TASK_ID=2)),
-    }
+    with contextlib.ExitStack() as stack:
+        # The master's default port taken, as by another array task on the same node.
+        with contextlib.suppress(OSError):
+            stack.enter_context(socket.create_server(("127.0.0.1", MASTER_DEFAULT_PORT)))
+        runs = {
+            "S1/broken": hmcpso("batch", "track", out, "--", *FAST_MASTER,
+                                environ=clean_env(JOB_COMPLETION_INDEX=0)),
+            "S1/walk": hmcpso("batch", "track", out, "--index", "1", "--", *FAST_MASTER),
+            "S2/walk": hmcpso("batch", "track", out, "--", *FAST_MASTER, environ=clean_env(SLURM_ARRAY_TASK_ID=2)),
+        }
     summary = hmcpso("batch", "summary", out)
     return out, root, runs, summary
 
@@ -135,6 +146,7 @@ def test_track_writes_each_result_and_records_how_it_went(tracked_batch):
         assert run["frames_summary"]["count"] == 2
         assert Path(run["capture"]).resolve() == (root / name).resolve()
         assert run["runtime"] != "in-process"  # a master with its workers
+        assert "tcp://127.0.0.1:0" in run["command"]  # any free port: tasks may share a node
         record = json.loads((out / "status" / f"{name}.json").read_text())
         assert (record["status"], record["attempts"], record["exit_code"], record["error"]) == ("done", 1, 0, None)
     assert (out / "S1" / "walk" / "poses.csv").read_bytes() != (out / "S2" / "walk" / "poses.csv").read_bytes()

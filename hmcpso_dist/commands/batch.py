@@ -62,7 +62,8 @@ def track_command(out_root, index, force, evaluate, master_args):
     Options after -- go to hmcpso-master as they are (tracker settings,
     --local N, or --expect-workers N --bind ... for workers started
     elsewhere); without --local or --expect-workers, --local auto runs the
-    workers on this task's cores. A finished result is skipped; an interrupted
+    workers on this task's cores, and without --bind a master with local
+    workers listens on any free loopback port (tasks may share a node). A finished result is skipped; an interrupted
     one resumes. A failed run is recorded with its error in
     OUTROOT/status/NAME.json and ends with the master's exit status.
     """

@@ -32,6 +32,7 @@ import numpy as np
 
 from hmcpso_dist.body import PART_NAMES, BodyModel
 from hmcpso_dist.errors import HmcpsoError
+from hmcpso_dist.toml_writer import toml_text
 
 __all__ = [
     "ShapeParameter",
@@ -404,9 +405,4 @@ class BodySpec:
 
     def to_toml(self, comment: str = "") -> str:
         """BODY.toml text (``hmcpso track --body`` reads it back)."""
-        from hmcpso_dist.capture import _toml_dumps  # the project's one TOML writer
-
-        head = "".join(f"# {line}\n" for line in comment.splitlines())
-        text = head + _toml_dumps(self.to_dict())
-        tomllib.loads(text)  # our own writer's output must parse
-        return text
+        return toml_text(self.to_dict(), comment)

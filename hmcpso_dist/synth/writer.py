@@ -307,7 +307,8 @@ def make_capture(
     HmcpsoError
         ``out`` exists (without ``force``), or the motion is unknown or unreadable.
     """
-    from hmcpso_dist.capture import GroundTruth, write_capture  # the capture writer pulls in OpenCV video I/O
+    from hmcpso_dist.capture import GroundTruth  # the capture writer pulls in OpenCV video I/O
+    from hmcpso_dist.capture_write import write_capture
 
     out = Path(out)
     n_frames = int(n_frames)

@@ -1,6 +1,8 @@
-"""Calibration files: Pose2Sim / anipose ``Calib.toml`` (read and write), Qualisys ``.qca.txt`` and HumanEva ``.cal`` (import).
+"""Calibration files: ``Calib.toml`` read and written, Qualisys and HumanEva imported.
 
-Each reader turns one format into :class:`~hmcpso_dist.camera.Camera` objects
+``Calib.toml`` is Pose2Sim's and anipose's format, written in Pose2Sim's own
+layout; Qualisys ``.qca.txt`` and HumanEva ``.cal`` files are imported. Each
+reader turns one format into :class:`~hmcpso_dist.camera.Camera` objects
 (docs/formats.md, "calibration/Calib.toml"). Every fault in a file is a
 :class:`~hmcpso_dist.errors.CalibrationError`: one line naming the file and
 what is wrong with it.

@@ -162,18 +162,18 @@ def test_video_files_follow_camera_names_not_calibration_order(tmp_path: Path, f
 def test_names_starting_with_a_number_or_a_word_pair_and_sort(tmp_path: Path, frames5) -> None:
     # "1side" and "front2" give keys that start with a number and with a word:
     # they must still sort (numbers first) and pair each file with its camera.
-    cameras = make_cameras(3, names=["front2", "1side", "Top_3"])
-    path = write_capture(tmp_path / "cap", cameras, frames5, fps=25.0)
-    assert sorted(p.name for p in (path / "videos").iterdir()) == ["01side.avi", "front02.avi", "top03.avi"]
+    path = write_capture(tmp_path / "cap", make_cameras(3, names=["front2", "1side", "Top_3"]), frames5, fps=25.0)
     with Capture.open(path) as capture:
-        assert [p.name for p in capture.footage] == ["front02.avi", "01side.avi", "top03.avi"]
-        for c, image in enumerate(capture.frame(2)):
-            np.testing.assert_array_equal(image, frames5[c, 2])
+        pairs = {camera.name: file.name for camera, file in zip(capture.cameras, capture.footage)}
+        images = np.stack(capture.frame(2))
+    assert pairs == {"front2": "front02.avi", "1side": "01side.avi", "Top_3": "top03.avi"}
+    np.testing.assert_array_equal(images, frames5[:, 2])
     # Unmatched names of both kinds pair in sorted order: the number-first name first.
-    for file, new_name in zip(sorted((path / "videos").iterdir()), ["7view.avi", "view5.avi", "view6.avi"]):
-        file.rename(path / "videos" / new_name)
+    renames = {"01side.avi": "7view.avi", "front02.avi": "view5.avi", "top03.avi": "view6.avi"}
+    for old, new in renames.items():
+        (path / "videos" / old).rename(path / "videos" / new)
     with Capture.open(path) as capture:
-        assert [p.name for p in capture.footage] == ["7view.avi", "view5.avi", "view6.avi"]
+        assert [file.name for file in capture.footage] == ["7view.avi", "view5.avi", "view6.avi"]
         np.testing.assert_array_equal(capture.frame(0)[0], frames5[1, 0])
 
 

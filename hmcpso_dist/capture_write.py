@@ -244,6 +244,7 @@ def _footage_stems(cameras: Sequence[Camera]) -> list[str]:
 
 
 def _check_image(image, camera: Camera, what: str) -> np.ndarray:
+    """``image`` as a contiguous array if it is ``(h, w, 3)`` uint8 at the camera's size, else ValueError."""
     image = np.asarray(image)
     want = (camera.size[1], camera.size[0], 3)
     if image.dtype != np.uint8 or image.shape != want:

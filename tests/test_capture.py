@@ -159,6 +159,24 @@ def test_video_files_follow_camera_names_not_calibration_order(tmp_path: Path, f
         np.testing.assert_array_equal(capture.frame(0)[0], frames5[1, 0])
 
 
+def test_names_starting_with_a_number_or_a_word_pair_and_sort(tmp_path: Path, frames5) -> None:
+    # "1side" and "front2" give keys that start with a number and with a word:
+    # they must still sort (numbers first) and pair each file with its camera.
+    path = write_capture(tmp_path / "cap", make_cameras(3, names=["front2", "1side", "Top_3"]), frames5, fps=25.0)
+    with Capture.open(path) as capture:
+        pairs = {camera.name: file.name for camera, file in zip(capture.cameras, capture.footage)}
+        images = np.stack(capture.frame(2))
+    assert pairs == {"front2": "front02.avi", "1side": "01side.avi", "Top_3": "top03.avi"}
+    np.testing.assert_array_equal(images, frames5[:, 2])
+    # Unmatched names of both kinds pair in sorted order: the number-first name first.
+    renames = {"01side.avi": "7view.avi", "front02.avi": "view5.avi", "top03.avi": "view6.avi"}
+    for old, new in renames.items():
+        (path / "videos" / old).rename(path / "videos" / new)
+    with Capture.open(path) as capture:
+        assert [file.name for file in capture.footage] == ["7view.avi", "view5.avi", "view6.avi"]
+        np.testing.assert_array_equal(capture.frame(0)[0], frames5[1, 0])
+
+
 def test_write_streams_generators_and_refuses_to_overwrite(tmp_path: Path, frames5) -> None:
     cameras = make_cameras(3)
     generators = [(frame for frame in frames5[c]) for c in range(3)]

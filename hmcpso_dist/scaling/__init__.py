@@ -1,0 +1,8 @@
+"""`hmcpso experiment scaling`: worker-count scaling over emulated networks, and its performance model.
+
+``netns`` builds the worker namespaces and their links, ``relay`` delays and
+counts the traffic between them and the master, ``probe`` measures the round
+trip a link really has, ``experiment`` runs the grid, ``model`` predicts frame
+times, ``report`` and ``svg`` write scaling.md, scaling.json and the plots
+(docs/scaling.md).
+"""

@@ -79,8 +79,8 @@ def grid(modes, workers, delays_s) -> list[Point]:
 
 
 def quick_grid() -> list[Point]:
-    """The ``--quick`` points: the fit point (strong, 1 worker, no delay) and three the model predicts."""
-    return [Point("strong", 1, 0.0), Point("strong", 2, 0.0), Point("strong", 2, 1e-3), Point("weak", 2, 0.0)]
+    """The ``--quick`` points: the fit point (strong, 1 worker, no delay) and two the model predicts."""
+    return [Point("strong", 1, 0.0), Point("strong", 2, 0.0), Point("weak", 2, 1e-3)]
 
 
 class _Launched:

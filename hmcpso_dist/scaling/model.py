@@ -1,0 +1,191 @@
+"""A performance model of one frame: evaluation, cores, per-stage synchronisation, round trip, master work, bytes.
+
+One regular frame runs ``S`` hierarchy stages (6) of ``I`` iterations, the
+initial evaluation included. ``K`` sub-swarms of ``p`` particles run on ``W``
+workers; the master runs its own swarm of ``p_m`` particles and checks ``K *
+R`` reports a stage, ``R = 1 + ceil((I - 1) / r)`` at ``report_every = r``
+(docs/architecture.md, "Data flow of one frame"). With ``c`` the seconds of
+one evaluation, a frame's terms are
+
+* busiest worker: ``S * ceil(K / W) * p * I * c`` (a worker beyond ``K`` stands by);
+* master: ``S * (p_m * I * c + K * R * m)``, ``m`` the master's work per report
+  beyond its own evaluations (decoding, checks, bookkeeping);
+* cores: everything's CPU over the ``C`` cores,
+  ``(S * ((K p + p_m) I c + K R m) + maps) / C``, ``maps`` the maps child's CPU per frame;
+* synchronisation: ``S * (sigma + rtt)``: at every stage's end the last report
+  has to come back and the next stage message go out, ``sigma`` being what
+  that costs with no delay;
+* bytes: ``max(B_down / L, W * B_down / M) + B_up / L``, ``B_down`` and ``B_up``
+  a worker's bytes per frame (the maps, sent to every live worker, dominate),
+  ``L`` a worker's link rate and ``M`` the master's: a worker cannot start
+  before its maps have arrived, and the master's link carries every copy.
+
+frame = max(busiest worker, master, cores) + synchronisation + bytes. The
+term that dominates a configuration is its wall. ``c``, ``m``, ``sigma`` and
+``maps`` are this machine's constants, fitted from one measured point (the
+1-worker strong run with the smallest delay, :func:`fit`); every other point
+is predicted and compared (:func:`check`).
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+from dataclasses import asdict, dataclass, replace
+
+
+@dataclass(frozen=True)
+class Machine:
+    """Per-machine constants, seconds."""
+
+    eval_s: float  # c: one evaluation
+    master_report_s: float  # m: the master's work per report beyond its evaluations
+    sync_stage_s: float  # sigma: a stage's end with no delay
+    maps_cpu_s: float  # the maps child's CPU per frame
+
+
+@dataclass(frozen=True)
+class Config:
+    """One configuration to predict."""
+
+    workers: int
+    subswarms: int
+    subswarm_particles: int
+    master_particles: int
+    iterations: int
+    cores: float
+    rtt_s: float
+    bytes_down: float  # per worker and frame
+    bytes_up: float  # per worker and frame
+    link_bit_s: float = math.inf  # each worker's link
+    master_link_bit_s: float = math.inf  # the master's link, shared by every worker
+    stages: int = 6
+    report_every: int = 10
+
+    @property
+    def reports_per_stage(self) -> int:
+        """Reports of one sub-swarm in one stage: the initialisation's, then one every ``report_every``."""
+        return 1 + math.ceil((self.iterations - 1) / self.report_every)
+
+
+#: Names of the terms, as the report prints them.
+WALLS = {"worker": "evaluation on the busiest worker", "master": "the master's own work",
+         "cores": "cores (CPU of all processes over the cores)", "sync": "per-stage synchronisation",
+         "rtt": "round trip", "bytes": "bytes on the links"}
+
+
+def terms(machine: Machine, config: Config) -> dict[str, float]:
+    """The frame's terms in seconds (module docstring): ``worker``, ``master``, ``cores``, ``sync``,
+    ``rtt``, ``bytes``."""
+    c, k, s = machine.eval_s, config.subswarms, config.stages
+    p, pm, i = config.subswarm_particles, config.master_particles, config.iterations
+    reports = k * config.reports_per_stage
+    worker = s * math.ceil(k / config.workers) * p * i * c
+    master = s * (pm * i * c + reports * machine.master_report_s)
+    cpu = s * ((k * p + pm) * i * c + reports * machine.master_report_s) + machine.maps_cpu_s
+    down_bits, up_bits = 8 * config.bytes_down, 8 * config.bytes_up
+    link = max(down_bits / config.link_bit_s, config.workers * down_bits / config.master_link_bit_s)
+    return {"worker": worker, "master": master, "cores": cpu / config.cores, "sync": s * machine.sync_stage_s,
+            "rtt": s * config.rtt_s, "bytes": link + up_bits / config.link_bit_s}
+
+
+def frame_s(machine: Machine, config: Config) -> float:
+    """Predicted seconds per regular frame."""
+    t = terms(machine, config)
+    return max(t["worker"], t["master"], t["cores"]) + t["sync"] + t["rtt"] + t["bytes"]
+
+
+def wall(machine: Machine, config: Config) -> str:
+    """The term that dominates the frame (a key of :data:`WALLS`); strong scaling past its sub-swarms
+    is named for them."""
+    t = terms(machine, config)
+    name = max(t, key=t.get)
+    if name == "worker" and config.workers > config.subswarms:
+        return "subswarms"
+    return name
+
+
+def fit(point: dict, iterations: int, stages: int, report_every: int, cores: float) -> Machine:
+    """This machine's constants from one measured point (a dict of ``experiment.run_point``).
+
+    ``c`` is the workers' evaluation seconds over their evaluations; ``m`` the master's work beyond
+    its own evaluations over its reports; ``maps`` the maps child's CPU; ``sigma`` what is left of the
+    frame time per stage once the other terms are taken out.
+    """
+    split = point["split_mean_later_frames"]
+    k, p = point["subswarms"], 5
+    pm = point["particles"] - k * p
+    c = split["worker_eval_s"] / (stages * k * p * iterations)
+    reports = stages * k * (1 + math.ceil((iterations - 1) / report_every))
+    m = max(0.0, (split["master_work_s"] - stages * pm * iterations * c) / reports)
+    base = Machine(c, m, 0.0, point["maps_cpu_s_per_frame"])
+    config = config_of(point, iterations, stages, report_every, cores, point["delay_s"])
+    sigma = max(0.0, (point["frame_s"] - frame_s(base, config)) / stages)
+    return replace(base, sync_stage_s=sigma)
+
+
+def config_of(point: dict, iterations: int, stages: int, report_every: int, cores: float, rtt_s: float,
+              **links) -> Config:
+    """The model's configuration of a measured point (bytes as measured, median over workers)."""
+    k = point["subswarms"]
+    return Config(workers=point["workers"], subswarms=k, subswarm_particles=5,
+                  master_particles=point["particles"] - 5 * k, iterations=iterations, cores=cores, rtt_s=rtt_s,
+                  bytes_down=statistics.median(point["bytes_down_per_worker_frame"]),
+                  bytes_up=statistics.median(point["bytes_up_per_worker_frame"]), stages=stages,
+                  report_every=report_every, **links)
+
+
+def check(machine: Machine, points: list[dict], iterations: int, stages: int, report_every: int, cores: float,
+          measured_rtt: dict[str, float]) -> list[dict]:
+    """Predicted against measured frame time for every point; ``error`` is (predicted - measured) / measured.
+
+    ``measured_rtt`` maps a delay (``f"{delay_s:g}"``) to the round trip the relay really added, which is
+    what the model is given (not the requested delay)."""
+    rows = []
+    for point in points:
+        config = config_of(point, iterations, stages, report_every, cores, measured_rtt[f"{point['delay_s']:g}"])
+        predicted = frame_s(machine, config)
+        rows.append({"name": point["name"], "measured_s": point["frame_s"], "predicted_s": predicted,
+                     "error": (predicted - point["frame_s"]) / point["frame_s"], "wall": wall(machine, config)})
+    return rows
+
+
+def scaled(mode: str, workers: int, iterations: int, rtt_s: float, rate_bit_s: float, bytes_down: float,
+           bytes_up_per_subswarm: float, stages: int = 6, report_every: int = 10) -> Config:
+    """A cluster configuration: each worker on a core of its own, the master on two (its loop and the
+    maps child), every link and the master's at ``rate_bit_s``. Strong: the paper's 3 x 5 + 5; weak:
+    one sub-swarm of 5 per worker."""
+    k = 3 if mode == "strong" else workers
+    owned = math.ceil(k / workers)
+    return Config(workers=workers, subswarms=k, subswarm_particles=5, master_particles=5, iterations=iterations,
+                  cores=workers + 2, rtt_s=rtt_s, bytes_down=bytes_down,
+                  bytes_up=bytes_up_per_subswarm * owned,
+                  link_bit_s=rate_bit_s, master_link_bit_s=rate_bit_s, stages=stages, report_every=report_every)
+
+
+def efficiency(machine: Machine, mode: str, config: Config, one: Config) -> float:
+    """Strong: ``T(1) / (W T(W))``; weak: ``T(1) / T(W)``, ``one`` being the 1-worker configuration."""
+    ratio = frame_s(machine, one) / frame_s(machine, config)
+    return ratio / config.workers if mode == "strong" else ratio
+
+
+def predictions(machine: Machine, iterations: int, bytes_down: float, bytes_up_per_subswarm: float,
+                workers=(8, 32, 128, 512), rtts_s=(1e-4, 1e-3), rates_bit_s=(1e9, 1e10)) -> list[dict]:
+    """Predicted frame time, efficiency and wall for every mode x workers x round trip x rate."""
+    rows = []
+    for mode in ("strong", "weak"):
+        for rtt in rtts_s:
+            for rate in rates_bit_s:
+                one = scaled(mode, 1, iterations, rtt, rate, bytes_down, bytes_up_per_subswarm)
+                for w in workers:
+                    config = scaled(mode, w, iterations, rtt, rate, bytes_down, bytes_up_per_subswarm)
+                    rows.append({"mode": mode, "workers": w, "rtt_s": rtt, "rate_bit_s": rate,
+                                 "frame_s": frame_s(machine, config),
+                                 "efficiency": efficiency(machine, mode, config, one),
+                                 "wall": wall(machine, config), "terms": terms(machine, config)})
+    return rows
+
+
+def as_dict(machine: Machine) -> dict:
+    """The constants for scaling.json."""
+    return asdict(machine)

@@ -1,0 +1,225 @@
+"""scaling.md, scaling.json and the SVG plots of a scaling experiment, with the model's check and predictions."""
+
+from __future__ import annotations
+
+import filecmp
+import json
+import math
+import statistics
+from pathlib import Path
+
+from hmcpso_dist.export import atomic_write_text
+from hmcpso_dist.scaling import model
+from hmcpso_dist.scaling.svg import line_plot
+
+#: The issue's targets (docs/scaling.md, "Targets").
+TARGET_MODEL_ERROR = 0.15
+TARGET_STRONG_EFFICIENCY_2 = 0.80
+TARGET_WEAK_EFFICIENCY_32 = 0.90
+
+#: Per-frame counters the master does not write yet; until it does, the run means stand in.
+MISSING_COUNTERS = (
+    "per-frame split (eval_s, worker_eval_s, barrier_wait_s, master_work_s): master/runner.py "
+    "DistributedRunner.end_frame computes it as `spent` but keeps only sums; the journal record "
+    "(frame_NNNNNN.json) would need it",
+    "per-worker evaluation seconds per frame: master/runner.py adds every report's meta eval_s into "
+    "RunnerStats.worker_eval_s without the sender; a per-identity sum, written per frame, would do",
+)
+
+
+def efficiencies(points: list[dict]) -> dict[str, float]:
+    """Measured efficiency of each point against the 1-worker point of its mode and delay (strong:
+    ``T1 / (W TW)``, weak: ``T1 / TW``); points without such a baseline are left out."""
+    base = {(p["mode"], p["delay_s"]): p["frame_s"] for p in points if p["workers"] == 1}
+    out = {}
+    for p in points:
+        one = base.get((p["mode"], p["delay_s"]))
+        if one is not None:
+            ratio = one / p["frame_s"]
+            out[p["name"]] = ratio / p["workers"] if p["mode"] == "strong" else ratio
+    return out
+
+
+def _fit_point(points: list[dict]) -> dict:
+    ones = [p for p in points if p["mode"] == "strong" and p["workers"] == 1] or points
+    return min(ones, key=lambda p: (p["delay_s"], p["workers"]))
+
+
+def analyse(results: dict) -> dict:
+    """Add the model (constants, per-point check, predictions), efficiencies and targets to ``results``."""
+    points, settings = results["points"], results["settings"]
+    iterations, stages, every, cores = settings["iterations"], results["stages"], settings["report_every"], \
+        results["cores"]
+    fitted = _fit_point(points)
+    machine = model.fit(fitted, iterations, stages, every, cores)
+    added = {k: v["added_s"] for k, v in results["round_trips"].items()}
+    check = model.check(machine, points, iterations, stages, every, cores, added)
+    for row in check:
+        row["fit"] = row["name"] == fitted["name"]
+    errors = [abs(r["error"]) for r in check if not r["fit"]]
+    down = statistics.median(b for p in points for b in p["bytes_down_per_worker_frame"])
+    up_per_subswarm = statistics.median(sum(p["bytes_up_per_worker_frame"]) / p["subswarms"] for p in points)
+    predicted = model.predictions(machine, iterations, down, up_per_subswarm)
+    eff = efficiencies(points)
+    weak32 = [r for r in predicted if r["mode"] == "weak" and r["workers"] == 32 and r["rtt_s"] == 1e-4
+              and r["rate_bit_s"] == 1e10]
+    strong2 = [eff[p["name"]] for p in points if p["mode"] == "strong" and p["workers"] == 2 and p["name"] in eff]
+    accuracy = {p["subswarms"]: p["accuracy"]["mean_mm"] for p in points
+                if p["mode"] == "weak" and p["accuracy"] and p["delay_s"] == min(q["delay_s"] for q in points)}
+    results["model"] = {
+        "constants": model.as_dict(machine), "fitted_on": fitted["name"], "check": check,
+        "median_error": statistics.median(errors) if errors else math.nan,
+        "bytes_down_per_worker_frame": down, "bytes_up_per_subswarm_frame": up_per_subswarm,
+        "predictions": predicted,
+    }
+    results["efficiency"] = eff
+    results["strong_poses_identical"] = _strong_identical(points)
+    results["targets"] = {
+        "model_median_error": results["model"]["median_error"],
+        "strong_efficiency_2_workers": min(strong2) if strong2 else math.nan,
+        "predicted_weak_efficiency_32": weak32[0]["efficiency"] if weak32 else math.nan,
+        "accuracy_gain_2_to_8_subswarms_mm": (accuracy[2] - accuracy[8]) if {2, 8} <= set(accuracy) else math.nan,
+    }
+    return results
+
+
+def _strong_identical(points: list[dict]) -> bool | None:
+    """Whether every strong point's poses.csv is byte for byte the same (they must be: same swarms, same seed)."""
+    strong = [p["poses_csv"] for p in points if p["mode"] == "strong"]
+    if len(strong) < 2:
+        return None
+    return all(filecmp.cmp(strong[0], other, shallow=False) for other in strong[1:])
+
+
+def _ms(seconds: float) -> str:
+    return "-" if seconds is None or math.isnan(seconds) else f"{seconds * 1e3:.1f}"
+
+
+def _pct(value: float) -> str:
+    return "-" if value is None or math.isnan(value) else f"{value * 100:.0f} %"
+
+
+def _plots(results: dict, out: Path) -> list[str]:
+    points, eff = results["points"], results["efficiency"]
+    names = []
+    for mode in ("strong", "weak"):
+        mine = [p for p in points if p["mode"] == mode]
+        if not mine:
+            continue
+        delays = sorted({p["delay_s"] for p in mine})
+        frame = {f"{d * 1e3:g} ms": [(p["workers"], p["frame_s"]) for p in mine if p["delay_s"] == d] for d in delays}
+        effs = {f"{d * 1e3:g} ms": [(p["workers"], eff[p["name"]]) for p in mine
+                                    if p["delay_s"] == d and p["name"] in eff] for d in delays}
+        for stem, title, label, series in ((f"{mode}_frame_time", f"{mode} scaling: frame time", "s per frame", frame),
+                                           (f"{mode}_efficiency", f"{mode} scaling: efficiency", "efficiency", effs)):
+            atomic_write_text(out / f"{stem}.svg", line_plot(title, "workers", label, series))
+            names.append(f"{stem}.svg")
+    weak = [p for p in points if p["mode"] == "weak" and p["accuracy"]]
+    if weak:
+        delays = sorted({p["delay_s"] for p in weak})
+        series = {f"{d * 1e3:g} ms": [(p["subswarms"], p["accuracy"]["mean_mm"]) for p in weak if p["delay_s"] == d]
+                  for d in delays}
+        atomic_write_text(out / "accuracy.svg", line_plot("accuracy against sub-swarms (weak)", "sub-swarms",
+                                                          "mean error, mm (eq 15)", series))
+        names.append("accuracy.svg")
+    return names
+
+
+def markdown(results: dict, plots: list[str]) -> str:
+    """scaling.md's text."""
+    s, net, m = results["settings"], results["network"], results["model"]
+    lines = ["# Scaling", "",
+             f"Capture `{results['capture']}`, frames {results['frames'][0]}:{results['frames'][1]}, "
+             f"{s['iterations']} iterations a stage, {results['stages']} stages, report every {s['report_every']}, "
+             f"seed {s['seed']}; {results['cores']} cores. Frame figures are medians over the frames after frame 0 "
+             f"(its initialisation is apart). How to read this page: docs/scaling.md.", ""]
+    if net["namespaces"]:
+        lines.append("Network: each worker in its own network namespace, joined by a veth pair"
+                     + (f" with a tbf rate limit of {s['rate_bit_s'] / 1e9:g} Gbit/s" if s["rate_bit_s"] else "")
+                     + "; the delay is added by the relay (no netem on this kernel).")
+    else:
+        lines.append(f"**Network: {net['fallback']}.** (Not across namespaces.)")
+    lines += ["", "## Round trips", "", "| requested ms | measured ms | undelayed ms | added ms |", "| --- | --- | --- | --- |"]
+    for key, rt in results["round_trips"].items():
+        lines.append(f"| {float(key) * 1e3:g} | {_ms(rt['median_s'])} | {_ms(rt['base_median_s'])} | "
+                     f"{rt['added_s'] * 1e3:.3f} |")
+    lines += ["", "## Measured", "",
+              "Compute and communication apart: `eval` is the workers' fitness seconds per frame (summed over "
+              "workers), `master` the master's own swarm and checks, `wait` the master blocked on reports; "
+              "bytes are per worker and frame (median over workers); CPU is each process's share of a core "
+              "after frame 0.", "",
+              "| point | sub-swarms | frame ms | efficiency | eval ms | master ms | wait ms | down kB | up kB | "
+              "CPU master / maps / workers | error mm |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for p in results["points"]:
+        split, cpu = p["split_mean_later_frames"], p["cpu_share_after_frame0"]
+        down = statistics.median(p["bytes_down_per_worker_frame"]) / 1e3
+        up = statistics.median(p["bytes_up_per_worker_frame"]) / 1e3
+        workers_cpu = ", ".join(f"{c:.2f}" for c in cpu["workers"])
+        error = f"{p['accuracy']['mean_mm']:.1f}" if p["accuracy"] else "-"
+        lines.append(f"| {p['name']} | {p['subswarms']} | {_ms(p['frame_s'])} | "
+                     f"{_pct(results['efficiency'].get(p['name'], math.nan))} | {_ms(split.get('worker_eval_s', math.nan))} | "
+                     f"{_ms(split.get('master_work_s', math.nan))} | {_ms(split.get('barrier_wait_s', math.nan))} | "
+                     f"{down:.1f} | {up:.1f} | {cpu['master']:.2f} / {cpu['maps']:.2f} / {workers_cpu} | {error} |")
+    if results["strong_poses_identical"] is not None:
+        lines += ["", "Strong points' poses.csv byte for byte identical: "
+                  + ("yes" if results["strong_poses_identical"] else "**no**") + "."]
+    lines += ["", "The eval, master and wait seconds are run means over the frames after frame 0 (run.json): "
+              "the master does not journal them per frame yet. Missing counters:", ""]
+    lines += [f"- {c}" for c in MISSING_COUNTERS]
+    lines += [""] + [f"![{name}]({name})" for name in plots]
+    c = m["constants"]
+    lines += ["", "## Model", "", "frame = max(busiest worker, master, cores) + S (sigma + rtt) + bytes "
+              "(`hmcpso_dist/scaling/model.py`). Constants fitted on "
+              f"`{m['fitted_on']}`: c = {c['eval_s'] * 1e6:.1f} us per evaluation, m = "
+              f"{c['master_report_s'] * 1e6:.1f} us per report, sigma = {c['sync_stage_s'] * 1e3:.2f} ms per stage, "
+              f"maps = {c['maps_cpu_s'] * 1e3:.1f} ms CPU per frame. The round trip given to the model is the one "
+              "measured above.", "",
+              "| point | measured ms | predicted ms | error | wall |", "| --- | --- | --- | --- | --- |"]
+    for row in m["check"]:
+        lines.append(f"| {row['name']}{' (fit)' if row['fit'] else ''} | {_ms(row['measured_s'])} | "
+                     f"{_ms(row['predicted_s'])} | {row['error'] * 100:+.0f} % | {_wall_name(row['wall'])} |")
+    lines += ["", f"Median absolute error over the predicted points: {_pct(m['median_error'])}.", "",
+              "## Predictions", "",
+              f"Bytes per worker and frame as measured here: {m['bytes_down_per_worker_frame'] / 1e3:.1f} kB to it, "
+              f"{m['bytes_up_per_subswarm_frame'] / 1e3:.1f} kB from it per sub-swarm. Each worker on a core of its "
+              "own, the master on two, every link at the rate given.", "",
+              "| mode | workers | rtt ms | Gbit/s | frame ms | efficiency | wall |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    for r in m["predictions"]:
+        lines.append(f"| {r['mode']} | {r['workers']} | {r['rtt_s'] * 1e3:g} | {r['rate_bit_s'] / 1e9:g} | "
+                     f"{_ms(r['frame_s'])} | {_pct(r['efficiency'])} | {_wall_name(r['wall'])} |")
+    t = results["targets"]
+    gain = t["accuracy_gain_2_to_8_subswarms_mm"]
+    lines += ["", "## Targets", "", "| target | goal | got |", "| --- | --- | --- |",
+              f"| model median error | <= {TARGET_MODEL_ERROR * 100:.0f} % | {_pct(t['model_median_error'])} |",
+              f"| strong efficiency, 2 workers, here | >= {TARGET_STRONG_EFFICIENCY_2 * 100:.0f} % | "
+              f"{_pct(t['strong_efficiency_2_workers'])} |",
+              f"| predicted weak efficiency, 32 workers, 0.1 ms, 10 Gbit/s | >= {TARGET_WEAK_EFFICIENCY_32 * 100:.0f} % | "
+              f"{_pct(t['predicted_weak_efficiency_32'])} |",
+              f"| accuracy gain, 2 -> 8 sub-swarms | measured | "
+              f"{'-' if math.isnan(gain) else f'{gain:.1f} mm'} |", ""]
+    return "\n".join(lines)
+
+
+def _wall_name(key: str) -> str:
+    return "sub-swarms (workers beyond them stand by)" if key == "subswarms" else model.WALLS[key]
+
+
+def _clean(value):
+    """``value`` with NaN and infinities as None, so that scaling.json is strict JSON."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _clean(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_clean(v) for v in value]
+    return value
+
+
+def write(results: dict, out: Path) -> str:
+    """Analyse ``results`` and write scaling.json, scaling.md and the plots into ``out``; the Markdown."""
+    results = analyse(results)
+    plots = _plots(results, out)
+    text = markdown(results, plots)
+    atomic_write_text(out / "scaling.json", json.dumps(_clean(results), indent=1, allow_nan=False) + "\n")
+    atomic_write_text(out / "scaling.md", text)
+    return text

@@ -21,10 +21,10 @@ PING = b"x" * 64  # about a report's header: the round trip of small messages
 
 
 class EchoServer:
-    """Echoes every byte back, on a free loopback port (:attr:`port`)."""
+    """Echoes every byte back, on a free port (:attr:`port`) of ``host`` (loopback by default)."""
 
-    def __init__(self):
-        self.listener = socket.create_server(("127.0.0.1", 0))
+    def __init__(self, host: str = "127.0.0.1"):
+        self.listener = socket.create_server((host, 0))
         self.port = self.listener.getsockname()[1]
         threading.Thread(target=self._serve, daemon=True).start()
 

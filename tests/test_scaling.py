@@ -1,0 +1,178 @@
+"""hmcpso_dist/scaling: the relay's delay and counters, the namespaces, the model's algebra, and
+`hmcpso experiment scaling --quick` end to end over real namespaces (skipped without root)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+
+import pytest
+from click.testing import CliRunner
+
+from hmcpso_dist.commands.experiment import command as experiment_command
+from hmcpso_dist.scaling import model
+from hmcpso_dist.scaling.netns import Links, NetnsUnavailable, unavailable_reason
+from hmcpso_dist.scaling.probe import EchoServer, round_trips
+from hmcpso_dist.scaling.relay import Relay
+from runtime_support import REPO, env, make_tiny_capture
+
+
+@pytest.fixture
+def echo():
+    server = EchoServer()
+    yield server
+    server.close()
+
+
+def _median(values):
+    values = sorted(values)
+    return values[len(values) // 2]
+
+
+def test_the_relay_adds_the_round_trip_it_claims(echo):
+    with Relay(["127.0.0.1"], ("127.0.0.1", echo.port), 0.0) as plain:
+        base = _median(round_trips("127.0.0.1", plain.ports[0], 30))
+    with Relay(["127.0.0.1"], ("127.0.0.1", echo.port), 5e-3) as delayed:
+        held = _median(round_trips("127.0.0.1", delayed.ports[0], 30))
+    added = held - base
+    # 2.5 ms each way; the upper margin is for a thread waking late on a loaded machine
+    assert 4.9e-3 <= added <= 8e-3, f"asked 5 ms, added {added * 1e3:.3f} ms"
+
+
+def test_the_relay_counts_every_byte_each_way_per_link(echo):
+    payload = os.urandom(300_000)
+    with Relay(["127.0.0.1", "127.0.0.1"], ("127.0.0.1", echo.port), 1e-3) as relay:
+        import socket
+
+        with socket.create_connection(("127.0.0.1", relay.ports[1]), timeout=10) as sock:
+            sock.sendall(payload)
+            got = bytearray()
+            while len(got) < len(payload):
+                got += sock.recv(65536)
+        assert bytes(got) == payload
+        assert relay.counters() == [(0, 0), (len(payload), len(payload))]
+
+
+def test_links_make_separate_stacks_and_leave_nothing_behind():
+    reason = unavailable_reason()
+    if reason:
+        pytest.skip(f"no namespaces here: {reason}")
+    try:
+        links = Links(2, rate_bit_s=1e9).build()
+    except NetnsUnavailable as exc:
+        pytest.skip(f"cannot build namespaces here: {exc}")
+    try:
+        names = [links.namespace(i) for i in range(2)]
+        listed = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+        assert all(name in listed for name in names)
+        qdisc = subprocess.run([*links.exec_prefix(1), "tc", "qdisc", "show"], capture_output=True, text=True).stdout
+        assert "tbf" in qdisc and "1Gbit" in qdisc
+        probe = [sys.executable, "-m", "hmcpso_dist.scaling.probe"]
+        servers = [EchoServer(links.root_address(i)) for i in range(2)]
+        try:
+            seen = subprocess.run([*links.exec_prefix(0), *probe, links.root_address(0), str(servers[0].port), "3"],
+                                  capture_output=True, text=True, timeout=30, cwd=REPO, env=env())
+            assert seen.returncode == 0 and json.loads(seen.stdout)["count"] == 3, seen.stderr
+            # worker 0's namespace has no route to worker 1's link: separate stacks
+            other = subprocess.run([*links.exec_prefix(0), *probe, links.root_address(1), str(servers[1].port), "3"],
+                                   capture_output=True, text=True, timeout=30, cwd=REPO, env=env())
+            assert other.returncode != 0 and "unreachable" in other.stderr
+        finally:
+            for server in servers:
+                server.close()
+    finally:
+        links.close()
+    listed = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+    assert not any(name in listed for name in names)
+
+
+MACHINE = model.Machine(eval_s=100e-6, master_report_s=50e-6, sync_stage_s=2e-3, maps_cpu_s=10e-3)
+
+
+def _config(**overrides):
+    base = dict(workers=2, subswarms=3, subswarm_particles=5, master_particles=5, iterations=30, cores=2,
+                rtt_s=1e-3, bytes_down=1e6, bytes_up=1e4, link_bit_s=1e9, master_link_bit_s=1e9)
+    return model.Config(**{**base, **overrides})
+
+
+def test_the_models_terms_by_hand():
+    config = _config()
+    t = model.terms(MACHINE, config)
+    assert config.reports_per_stage == 4  # 1 + ceil(29 / 10), docs/architecture.md
+    assert t["worker"] == pytest.approx(6 * 2 * 5 * 30 * 100e-6)  # 2 of 3 sub-swarms on the busiest worker
+    assert t["master"] == pytest.approx(6 * (5 * 30 * 100e-6 + 12 * 50e-6))
+    assert t["cores"] == pytest.approx((6 * (20 * 30 * 100e-6 + 12 * 50e-6) + 10e-3) / 2)
+    assert t["sync"] == pytest.approx(12e-3) and t["rtt"] == pytest.approx(6e-3)
+    assert t["bytes"] == pytest.approx(2 * 8e6 / 1e9 + 8e4 / 1e9)  # the master's link carries both copies
+    assert model.frame_s(MACHINE, config) == pytest.approx(max(t["worker"], t["master"], t["cores"]) + 18e-3
+                                                           + t["bytes"])
+    assert model.wall(MACHINE, config) == "cores"
+    assert model.wall(MACHINE, _config(workers=8, cores=10, rtt_s=0, bytes_down=0, bytes_up=0,
+                                       subswarm_particles=10)) == "subswarms"  # 5 of the 8 stand by
+    assert model.wall(MACHINE, _config(workers=512, subswarms=512, cores=514, master_link_bit_s=1e9)) == "bytes"
+
+
+def test_the_model_fits_its_constants_back_from_a_point_it_made():
+    config = _config(workers=1, cores=2, rtt_s=0.0, link_bit_s=math.inf, master_link_bit_s=math.inf)
+    t = model.terms(MACHINE, config)
+    point = {"name": "strong-w1-d0ms", "mode": "strong", "workers": 1, "delay_s": 0.0, "subswarms": 3,
+             "particles": 20, "frame_s": model.frame_s(MACHINE, config), "maps_cpu_s_per_frame": 10e-3,
+             "bytes_down_per_worker_frame": [1e6], "bytes_up_per_worker_frame": [1e4],
+             "split_mean_later_frames": {"worker_eval_s": 6 * 15 * 30 * 100e-6, "master_work_s": t["master"]}}
+    fitted = model.fit(point, 30, 6, 10, 2)
+    for name in ("eval_s", "master_report_s", "sync_stage_s", "maps_cpu_s"):
+        assert getattr(fitted, name) == pytest.approx(getattr(MACHINE, name)), name
+    rows = model.check(fitted, [point], 30, 6, 10, 2, {"0": 0.0})
+    assert abs(rows[0]["error"]) < 1e-9
+
+
+def test_weak_scaling_efficiency_falls_with_the_masters_link():
+    fast = [r for r in model.predictions(MACHINE, 30, 1e6, 1e4) if r["mode"] == "weak" and r["rtt_s"] == 1e-4]
+    at = {(r["workers"], r["rate_bit_s"]): r["efficiency"] for r in fast}
+    assert at[(32, 1e10)] > at[(32, 1e9)] and at[(512, 1e10)] < at[(8, 1e10)]
+
+
+def test_bad_worker_counts_are_one_line_errors(tmp_path):
+    capture = tmp_path / "cap"
+    capture.mkdir()
+    result = CliRunner().invoke(experiment_command, ["scaling", str(capture), "--out", str(tmp_path / "o"),
+                                                     "--workers", "1,x"])
+    assert result.exit_code == 2 and "expected numbers separated by commas" in result.output
+
+
+@pytest.mark.netns
+@pytest.mark.slow
+def test_quick_scaling_end_to_end(tmp_path):
+    reason = unavailable_reason()
+    if reason:
+        pytest.skip(f"the quick experiment runs over namespaces: {reason}")
+    capture = make_tiny_capture(tmp_path / "cap", n_frames=3, size=(80, 60))
+    out = tmp_path / "out"
+    run = subprocess.Popen([sys.executable, "-m", "hmcpso_dist.cli", "experiment", "scaling", str(capture), "--out",
+                            str(out), "--quick"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
+                           env=env())
+    try:
+        _, stderr = run.communicate(timeout=600)
+    finally:
+        run.kill()
+    ours = f"hsc{run.pid % 100000}r"  # scaling.netns's names
+    listed = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+    assert not [line for line in listed.splitlines() if line.startswith(ours)], listed
+    assert run.returncode == 0, stderr[-3000:]
+    assert "falling back" not in stderr
+    results = json.loads((out / "scaling.json").read_text())
+    assert results["network"]["namespaces"] is True
+    assert [p["name"] for p in results["points"]] == ["strong-w1-d0ms", "strong-w2-d0ms", "weak-w2-d1ms"]
+    assert results["round_trips"]["0.001"]["added_s"] >= 0.9e-3
+    for point in results["points"]:
+        assert len(point["frames"]) == 3
+        assert all(b > 0 for frame in point["frames"] for b in frame["bytes_down"] + frame["bytes_up"])
+        assert point["accuracy"]["mean_mm"] > 0
+    assert results["strong_poses_identical"] is True
+    assert len(results["model"]["check"]) == 3 and results["model"]["predictions"]
+    text = (out / "scaling.md").read_text()
+    assert "## Model" in text and "## Predictions" in text and "## Targets" in text
+    assert (out / "strong_frame_time.svg").read_text().startswith("<svg")

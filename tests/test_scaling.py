@@ -102,14 +102,17 @@ def test_the_models_terms_by_hand():
     config = _config()
     t = model.terms(MACHINE, config)
     assert config.reports_per_stage == 4  # 1 + ceil(29 / 10), docs/architecture.md
-    assert t["worker"] == pytest.approx(6 * 2 * 5 * 30 * 100e-6)  # 2 of 3 sub-swarms on the busiest worker
+    assert config.last_interval == 9  # iterations 21-29
+    # 2 of 3 sub-swarms on the busiest worker, then the master's last span and its 3 last reports
+    assert t["worker"] == pytest.approx(6 * (2 * 5 * 30 * 100e-6 + 5 * 9 * 100e-6 + 3 * 50e-6))
     assert t["master"] == pytest.approx(6 * (5 * 30 * 100e-6 + 12 * 50e-6))
     assert t["cores"] == pytest.approx((6 * (20 * 30 * 100e-6 + 12 * 50e-6) + 10e-3) / 2)
     assert t["sync"] == pytest.approx(12e-3) and t["rtt"] == pytest.approx(6e-3)
     assert t["bytes"] == pytest.approx(2 * 8e6 / 1e9 + 8e4 / 1e9)  # the master's link carries both copies
     assert model.frame_s(MACHINE, config) == pytest.approx(max(t["worker"], t["master"], t["cores"]) + 18e-3
                                                            + t["bytes"])
-    assert model.wall(MACHINE, config) == "cores"
+    assert model.wall(MACHINE, config) == "worker"
+    assert model.wall(MACHINE, _config(cores=1)) == "cores"
     assert model.wall(MACHINE, _config(workers=8, cores=10, rtt_s=0, bytes_down=0, bytes_up=0,
                                        subswarm_particles=10)) == "subswarms"  # 5 of the 8 stand by
     assert model.wall(MACHINE, _config(workers=512, subswarms=512, cores=514, master_link_bit_s=1e9)) == "bytes"

@@ -12,7 +12,8 @@ delay and counts each link's bytes; without root both stay on loopback
 a user runs them (``python -m master.cli``, ``ip netns exec NS python -m
 workers.cli``), with CURVE keys. Per frame the results hold the journal's
 search and maps seconds, the bytes each link carried and the CPU seconds of
-every process (sampled from ``/proc`` as each journal record appears); per
+every process and the time it waited for a core (``scaling.sched``, sampled as each journal
+record appears); per
 run, the master's split (run.json's ``timing_mean_later_frames``), each
 process's CPU share and, where the capture has ground truth, the eq-15 error.
 """
@@ -29,11 +30,11 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from hmcpso_dist.bench.frame import tree_cpu_s
 from hmcpso_dist.errors import HmcpsoError
 from hmcpso_dist.scaling.netns import Links, NetnsUnavailable, unavailable_reason
 from hmcpso_dist.scaling.probe import EchoServer
 from hmcpso_dist.scaling.relay import Relay
+from hmcpso_dist.scaling.sched import children, cpu_and_wait_s
 
 SUBSWARM_PARTICLES = 5  # the paper's swarm size (3 x 5 + 5)
 STRONG_SUBSWARMS = 3
@@ -103,16 +104,6 @@ class _Launched:
                 self.popen.kill()
                 self.popen.wait()
         self.handle.close()
-
-
-def _own_cpu_s(pid: int) -> float:
-    """User + system CPU seconds of ``pid`` alone (0 when gone)."""
-    try:
-        with open(f"/proc/{pid}/stat") as handle:
-            fields = handle.read().rsplit(")", 1)[1].split()
-    except (OSError, IndexError):
-        return 0.0
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def measure_round_trip(delay_s: float, links: Links | None, count: int = 50) -> dict:
@@ -192,10 +183,13 @@ def _follow(master: _Launched, workers: list[_Launched], relay: Relay, journal: 
     worker_pids = [w.popen.pid for w in workers]
 
     def sample() -> dict:
-        master_cpu = _own_cpu_s(master.popen.pid)
+        master_cpu, master_wait = cpu_and_wait_s(master.popen.pid)
+        maps = [cpu_and_wait_s(pid) for pid in children(master.popen.pid)]  # the maps child
+        per_worker = [cpu_and_wait_s(pid) for pid in worker_pids]
         return {"t": time.monotonic(), "links": relay.counters(), "master_cpu_s": master_cpu,
-                "maps_cpu_s": tree_cpu_s(master.popen.pid) - master_cpu,
-                "worker_cpu_s": [_own_cpu_s(pid) for pid in worker_pids]}
+                "master_runq_s": master_wait, "maps_cpu_s": sum(c for c, _ in maps),
+                "maps_runq_s": sum(w for _, w in maps), "worker_cpu_s": [c for c, _ in per_worker],
+                "worker_runq_s": [w for _, w in per_worker]}
 
     samples = [sample()]
     seen = 0
@@ -208,6 +202,13 @@ def _follow(master: _Launched, workers: list[_Launched], relay: Relay, journal: 
         time.sleep(0.01)  # a frame is tens of milliseconds at least; this loop shares the cores
     if master.popen.poll() is None:
         raise HmcpsoError(f"hmcpso-master did not finish within {RUN_TIMEOUT_S:.0f} s; see {master.log}")
+    done = len(list(journal.glob("frame_*.json"))) if journal.is_dir() else 0
+    if done > seen:  # the master wrote its last records and exited between two looks: bytes only
+        late = sample()
+        nan = float("nan")
+        late.update({key: nan for key in ("master_cpu_s", "master_runq_s", "maps_cpu_s", "maps_runq_s")})
+        late.update({key: [nan] * len(workers) for key in ("worker_cpu_s", "worker_runq_s")})
+        samples.append(late)
     return samples
 
 
@@ -224,16 +225,12 @@ def _figures(capture: Path, result: Path, point: Point, samples: list[dict]) -> 
             "initialised": record["initialised"],
             "bytes_up": [a[0] - b[0] for a, b in zip(after["links"], before["links"])],
             "bytes_down": [a[1] - b[1] for a, b in zip(after["links"], before["links"])],
-            "master_cpu_s": after["master_cpu_s"] - before["master_cpu_s"],
-            "maps_cpu_s": after["maps_cpu_s"] - before["maps_cpu_s"],
-            "worker_cpu_s": [a - b for a, b in zip(after["worker_cpu_s"], before["worker_cpu_s"])],
+            **{key: after[key] - before[key] for key in ("master_cpu_s", "master_runq_s", "maps_cpu_s",
+                                                          "maps_runq_s")},
+            **{key: [a - b for a, b in zip(after[key], before[key])] for key in ("worker_cpu_s", "worker_runq_s")},
         })
     later = [f for f in frames if not f["initialised"]] or frames[1:]
-    span = samples[-1]["t"] - samples[1]["t"] if len(samples) > 2 else float("nan")
-    total = {key: samples[-1][key] - samples[1][key] for key in ("master_cpu_s", "maps_cpu_s")} if span == span else {}
-    cpu_share = {"master": total.get("master_cpu_s", float("nan")) / span,
-                 "maps": total.get("maps_cpu_s", float("nan")) / span,
-                 "workers": [(a - b) / span for a, b in zip(samples[-1]["worker_cpu_s"], samples[1]["worker_cpu_s"])]}
+    cpu_share = _cpu_share(samples)
     figures = {
         **asdict(point), "name": point.name, "subswarms": point.subswarms, "particles": point.particles,
         "frames": frames,
@@ -242,6 +239,8 @@ def _figures(capture: Path, result: Path, point: Point, samples: list[dict]) -> 
         "bytes_up_per_worker_frame": _median_per_worker(later, "bytes_up"),
         "bytes_down_per_worker_frame": _median_per_worker(later, "bytes_down"),
         "worker_cpu_s_per_frame": _median_per_worker(later, "worker_cpu_s"),
+        "worker_runq_s_per_frame": _median_per_worker(later, "worker_runq_s"),
+        "master_runq_s_per_frame": statistics.median(f["master_runq_s"] for f in later) if later else float("nan"),
         "maps_cpu_s_per_frame": statistics.median(f["maps_cpu_s"] for f in later) if later else float("nan"),
         "cpu_share_after_frame0": cpu_share,
         "split_mean_later_frames": info.get("distributed", {}).get("timing_mean_later_frames", {}),
@@ -249,6 +248,18 @@ def _figures(capture: Path, result: Path, point: Point, samples: list[dict]) -> 
     }
     figures["accuracy"] = _accuracy(capture, result)
     return figures
+
+
+def _cpu_share(samples: list[dict]) -> dict:
+    """Each process's CPU seconds over the wall seconds from frame 0's record to the last: the share of
+    a core it got (NaN with fewer than two records)."""
+    if len(samples) < 3:
+        return {"master": float("nan"), "maps": float("nan"), "workers": []}
+    first, last = samples[1], samples[-1]
+    span = last["t"] - first["t"]
+    return {"master": (last["master_cpu_s"] - first["master_cpu_s"]) / span,
+            "maps": (last["maps_cpu_s"] - first["maps_cpu_s"]) / span,
+            "workers": [(a - b) / span for a, b in zip(last["worker_cpu_s"], first["worker_cpu_s"])]}
 
 
 def _median_per_worker(frames: list[dict], key: str) -> list[float]:

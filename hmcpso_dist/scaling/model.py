@@ -7,7 +7,11 @@ R`` reports a stage, ``R = 1 + ceil((I - 1) / r)`` at ``report_every = r``
 (docs/architecture.md, "Data flow of one frame"). With ``c`` the seconds of
 one evaluation, a frame's terms are
 
-* busiest worker: ``S * ceil(K / W) * p * I * c`` (a worker beyond ``K`` stands by);
+* busiest worker: ``S * (ceil(K / W) * p * I * c + tail)`` (a worker beyond ``K`` stands by), where
+  ``tail = p_m * l * c + K * m`` is the master's last span, which can only start once the
+  slowest sub-swarm's last report is in: ``l = ((I - 2) mod r) + 1`` iterations (a worker runs
+  its sub-swarms by turns, one report interval each, so the master's earlier spans overlap
+  the workers' work; workers/host.py);
 * master: ``S * (p_m * I * c + K * R * m)``, ``m`` the master's work per report
   beyond its own evaluations (decoding, checks, bookkeeping);
 * cores: everything's CPU over the ``C`` cores,
@@ -63,13 +67,18 @@ class Config:
     report_every: int = 10
 
     @property
+    def last_interval(self) -> int:
+        """Iterations in a stage's last report interval (those after the initialisation, by ``report_every``)."""
+        return (self.iterations - 2) % self.report_every + 1
+
+    @property
     def reports_per_stage(self) -> int:
         """Reports of one sub-swarm in one stage: the initialisation's, then one every ``report_every``."""
         return 1 + math.ceil((self.iterations - 1) / self.report_every)
 
 
 #: Names of the terms, as the report prints them.
-WALLS = {"worker": "evaluation on the busiest worker", "master": "the master's own work",
+WALLS = {"worker": "evaluation on the busiest worker (then the master's last span)", "master": "the master's own work",
          "cores": "cores (CPU of all processes over the cores)", "sync": "per-stage synchronisation",
          "rtt": "round trip", "bytes": "bytes on the links"}
 
@@ -80,7 +89,8 @@ def terms(machine: Machine, config: Config) -> dict[str, float]:
     c, k, s = machine.eval_s, config.subswarms, config.stages
     p, pm, i = config.subswarm_particles, config.master_particles, config.iterations
     reports = k * config.reports_per_stage
-    worker = s * math.ceil(k / config.workers) * p * i * c
+    tail = pm * config.last_interval * c + k * machine.master_report_s
+    worker = s * (math.ceil(k / config.workers) * p * i * c + tail)
     master = s * (pm * i * c + reports * machine.master_report_s)
     cpu = s * ((k * p + pm) * i * c + reports * machine.master_report_s) + machine.maps_cpu_s
     down_bits, up_bits = 8 * config.bytes_down, 8 * config.bytes_up

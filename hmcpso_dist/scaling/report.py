@@ -147,19 +147,21 @@ def markdown(results: dict, plots: list[str]) -> str:
               "Compute and communication apart: `eval` is the workers' fitness seconds per frame (summed over "
               "workers), `master` the master's own swarm and checks, `wait` the master blocked on reports; "
               "bytes are per worker and frame (median over workers); CPU is each process's share of a core "
-              "after frame 0.", "",
+              "after frame 0; core wait is the time a process was runnable but had no core, per frame.", "",
               "| point | sub-swarms | frame ms | efficiency | eval ms | master ms | wait ms | down kB | up kB | "
-              "CPU master / maps / workers | error mm |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+              "CPU master / maps / workers | core wait ms master / workers | error mm |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for p in results["points"]:
         split, cpu = p["split_mean_later_frames"], p["cpu_share_after_frame0"]
         down = statistics.median(p["bytes_down_per_worker_frame"]) / 1e3
         up = statistics.median(p["bytes_up_per_worker_frame"]) / 1e3
         workers_cpu = ", ".join(f"{c:.2f}" for c in cpu["workers"])
+        waits = f"{_ms(p['master_runq_s_per_frame'])} / " + ", ".join(_ms(w) for w in p["worker_runq_s_per_frame"])
         error = f"{p['accuracy']['mean_mm']:.1f}" if p["accuracy"] else "-"
         lines.append(f"| {p['name']} | {p['subswarms']} | {_ms(p['frame_s'])} | "
                      f"{_pct(results['efficiency'].get(p['name'], math.nan))} | {_ms(split.get('worker_eval_s', math.nan))} | "
                      f"{_ms(split.get('master_work_s', math.nan))} | {_ms(split.get('barrier_wait_s', math.nan))} | "
-                     f"{down:.1f} | {up:.1f} | {cpu['master']:.2f} / {cpu['maps']:.2f} / {workers_cpu} | {error} |")
+                     f"{down:.1f} | {up:.1f} | {cpu['master']:.2f} / {cpu['maps']:.2f} / {workers_cpu} | {waits} | {error} |")
     if results["strong_poses_identical"] is not None:
         lines += ["", "Strong points' poses.csv byte for byte identical: "
                   + ("yes" if results["strong_poses_identical"] else "**no**") + "."]

@@ -8,6 +8,7 @@ import math
 import os
 import subprocess
 import sys
+import time
 
 import pytest
 from click.testing import CliRunner
@@ -54,6 +55,8 @@ def test_the_relay_counts_every_byte_each_way_per_link(echo):
                 got += sock.recv(65536)
         assert bytes(got) == payload
         assert relay.counters() == [(0, 0), (len(payload), len(payload))]
+        assert relay.between([time.time() + 1]) == [[(0, 0)], [(len(payload), len(payload))]]
+        assert relay.between([time.time() - 60]) == [[(0, 0)], [(0, 0)]]  # all of it came later
 
 
 def test_links_make_separate_stacks_and_leave_nothing_behind():

@@ -165,7 +165,9 @@ def run_point(capture: Path, frames: range, out: Path, keys: Path, point: Point,
             workers.append(_Launched([*prefix, sys.executable, "-m", "workers.cli", "--master",
                                       f"tcp://{addresses[i]}:{relay.ports[i]}", "--name", f"w{i}", "--keys",
                                       str(keys), "--key-name", f"w{i}"], logs / f"{point.name}-w{i}.log"))
-        samples = _follow(master, workers, relay, result / "journal")
+        samples = _follow(master, workers, result / "journal")
+        edges = sorted(p.stat().st_mtime_ns / 1e9 for p in (result / "journal").glob("frame_*.json"))
+        link_bytes = relay.between(edges)
     finally:
         for process in [master, *workers]:
             process.stop()
@@ -174,19 +176,24 @@ def run_point(capture: Path, frames: range, out: Path, keys: Path, point: Point,
     if master.popen.returncode != 0:
         raise HmcpsoError(f"hmcpso-master failed at {point.name} (exit {master.popen.returncode}); "
                           f"see {master.log}")
-    return _figures(capture, result, point, samples)
+    return _figures(capture, result, point, samples, link_bytes)
 
 
-def _follow(master: _Launched, workers: list[_Launched], relay: Relay, journal: Path) -> list[dict]:
-    """One sample per journal record as it appears (bytes so far per link, CPU so far per process); the
-    first sample is taken when the workers start."""
+def _follow(master: _Launched, workers: list[_Launched], journal: Path) -> list[dict]:
+    """One sample per journal record as it appears (CPU and core wait so far per process); the first
+    sample is taken when the workers start."""
     worker_pids = [w.popen.pid for w in workers]
+    maps_seen: dict[int, tuple[float, float]] = {}  # a child's last figures stay once it has exited
 
     def sample() -> dict:
         master_cpu, master_wait = cpu_and_wait_s(master.popen.pid)
-        maps = [cpu_and_wait_s(pid) for pid in children(master.popen.pid)]  # the maps child
+        for pid in children(master.popen.pid):  # the maps child
+            figures = cpu_and_wait_s(pid)
+            if figures[0] > 0:  # (0, 0): it exited between the listing and the reading
+                maps_seen[pid] = figures
+        maps = list(maps_seen.values())
         per_worker = [cpu_and_wait_s(pid) for pid in worker_pids]
-        return {"t": time.monotonic(), "links": relay.counters(), "master_cpu_s": master_cpu,
+        return {"t": time.monotonic(), "master_cpu_s": master_cpu,
                 "master_runq_s": master_wait, "maps_cpu_s": sum(c for c, _ in maps),
                 "maps_runq_s": sum(w for _, w in maps), "worker_cpu_s": [c for c, _ in per_worker],
                 "worker_runq_s": [w for _, w in per_worker]}
@@ -203,7 +210,7 @@ def _follow(master: _Launched, workers: list[_Launched], relay: Relay, journal: 
     if master.popen.poll() is None:
         raise HmcpsoError(f"hmcpso-master did not finish within {RUN_TIMEOUT_S:.0f} s; see {master.log}")
     done = len(list(journal.glob("frame_*.json"))) if journal.is_dir() else 0
-    if done > seen:  # the master wrote its last records and exited between two looks: bytes only
+    if done > seen:  # the master wrote its last records and exited between two looks: no CPU figures
         late = sample()
         nan = float("nan")
         late.update({key: nan for key in ("master_cpu_s", "master_runq_s", "maps_cpu_s", "maps_runq_s")})
@@ -212,7 +219,9 @@ def _follow(master: _Launched, workers: list[_Launched], relay: Relay, journal: 
     return samples
 
 
-def _figures(capture: Path, result: Path, point: Point, samples: list[dict]) -> dict:
+def _figures(capture: Path, result: Path, point: Point, samples: list[dict],
+             link_bytes: list[list[tuple[int, int]]]) -> dict:
+    """The point's figures; ``link_bytes``: per link, ``(up, down)`` per frame (``Relay.between``)."""
     records = sorted((json.loads(p.read_text()) for p in (result / "journal").glob("frame_*.json")),
                      key=lambda r: r["frame"])
     info = json.loads((result / "run.json").read_text())
@@ -223,8 +232,8 @@ def _figures(capture: Path, result: Path, point: Point, samples: list[dict]) -> 
             "frame": record["frame"], "search_s": record["wall_s"], "maps_s": record["maps_s"],
             "wall_s": record["wall_s"] + record["maps_s"], "evaluations": record["evaluations"],
             "initialised": record["initialised"],
-            "bytes_up": [a[0] - b[0] for a, b in zip(after["links"], before["links"])],
-            "bytes_down": [a[1] - b[1] for a, b in zip(after["links"], before["links"])],
+            "bytes_up": [link[k][0] for link in link_bytes],
+            "bytes_down": [link[k][1] for link in link_bytes],
             **{key: after[key] - before[key] for key in ("master_cpu_s", "master_runq_s", "maps_cpu_s",
                                                           "maps_runq_s")},
             **{key: [a - b for a, b in zip(after[key], before[key])] for key in ("worker_cpu_s", "worker_runq_s")},

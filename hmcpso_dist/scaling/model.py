@@ -147,7 +147,9 @@ def config_of(point: dict, iterations: int, stages: int, report_every: int, core
 
 def check(machine: Machine, points: list[dict], iterations: int, stages: int, report_every: int, cores: float,
           measured_rtt: dict[str, float]) -> list[dict]:
-    """Predicted against measured frame time for every point; ``error`` is (predicted - measured) / measured.
+    """Predicted against measured frame time for every point; ``error`` is (predicted - measured) / measured,
+    ``core_wait_share`` the largest time any process of the point waited for a core, over the frame time
+    (the model knows nothing of other work on the machine: a large share explains a large error).
 
     ``measured_rtt`` maps a delay (``f"{delay_s:g}"``) to the round trip the relay really added, which is
     what the model is given (not the requested delay)."""
@@ -155,7 +157,9 @@ def check(machine: Machine, points: list[dict], iterations: int, stages: int, re
     for point in points:
         config = config_of(point, iterations, stages, report_every, cores, measured_rtt[f"{point['delay_s']:g}"])
         predicted = frame_s(machine, config)
+        waits = [point.get("master_runq_s_per_frame", math.nan), *point.get("worker_runq_s_per_frame", [])]
         rows.append({"name": point["name"], "measured_s": point["frame_s"], "predicted_s": predicted,
+                     "core_wait_share": max(waits) / point["frame_s"],
                      "error": (predicted - point["frame_s"]) / point["frame_s"], "wall": wall(machine, config)})
     return rows
 

@@ -5,7 +5,7 @@ listens on one address per worker link (a veth's root end, or a loopback port
 where there are no namespaces), connects each accepted connection to the
 master, and forwards every chunk it reads after holding it ``delay_s / 2``
 (so the round trip grows by ``delay_s``). Per link it counts the bytes that
-went to the master (``up``) and to the worker (``down``).
+went to the master (``up``) and to the worker (``down``), and when (:meth:`Relay.between`).
 
 Threads, not an event loop: the selectors' timeouts are whole milliseconds
 (``epoll_wait``), too coarse for a 0.1 ms round trip, while a thread's
@@ -16,6 +16,7 @@ it falls due; sockets release the GIL while they wait.
 
 from __future__ import annotations
 
+import bisect
 import collections
 import socket
 import threading
@@ -107,6 +108,9 @@ class Relay:
         self.lock = threading.Lock()
         self.up = [0] * len(listen)  # bytes worker -> master, per link
         self.down = [0] * len(listen)  # bytes master -> worker, per link
+        # per link, (wall time, bytes up, bytes down) of every chunk read: bytes per frame are split at
+        # the journal records' modification times, which a poll of the journal could only approximate
+        self.events: list[list[tuple[float, int, int]]] = [[] for _ in listen]
         self.sockets: list[socket.socket] = []
         self.listeners = []
         for address in listen:
@@ -122,10 +126,29 @@ class Relay:
         with self.lock:
             return list(zip(self.up, self.down))
 
+    def between(self, edges: list[float]) -> list[list[tuple[int, int]]]:
+        """Per link, ``(up, down)`` bytes read in each interval ``(edges[k-1], edges[k]]`` (wall-clock
+        seconds, ``time.time()``; the first interval from the start); bytes after the last edge are left out."""
+        with self.lock:
+            events = [list(link) for link in self.events]
+        out = []
+        for link in events:
+            sums = [[0, 0] for _ in edges]
+            for stamp, up, down in link:
+                k = bisect.bisect_left(edges, stamp)
+                if k < len(edges):
+                    sums[k][0] += up
+                    sums[k][1] += down
+            out.append([tuple(pair) for pair in sums])
+        return out
+
     def _counter(self, totals: list[int], link: int):
+        upward = totals is self.up
+
         def count(n: int) -> None:
             with self.lock:
                 totals[link] += n
+                self.events[link].append((time.time(), n if upward else 0, 0 if upward else n))
         return count
 
     def _accept(self, link: int, listener: socket.socket) -> None:

@@ -176,11 +176,15 @@ def markdown(results: dict, plots: list[str]) -> str:
               f"{c['master_report_s'] * 1e6:.1f} us per report, sigma = {c['sync_stage_s'] * 1e3:.2f} ms per stage, "
               f"maps = {c['maps_cpu_s'] * 1e3:.1f} ms CPU per frame. The round trip given to the model is the one "
               "measured above.", "",
-              "| point | measured ms | predicted ms | error | wall |", "| --- | --- | --- | --- | --- |"]
+              "| point | measured ms | predicted ms | error | core wait / frame | wall |",
+              "| --- | --- | --- | --- | --- | --- |"]
     for row in m["check"]:
         lines.append(f"| {row['name']}{' (fit)' if row['fit'] else ''} | {_ms(row['measured_s'])} | "
-                     f"{_ms(row['predicted_s'])} | {row['error'] * 100:+.0f} % | {_wall_name(row['wall'])} |")
-    lines += ["", f"Median absolute error over the predicted points: {_pct(m['median_error'])}.", "",
+                     f"{_ms(row['predicted_s'])} | {row['error'] * 100:+.0f} % | {_pct(row['core_wait_share'])} | "
+                     f"{_wall_name(row['wall'])} |")
+    lines += ["", f"Median absolute error over the predicted points: {_pct(m['median_error'])}. Core wait / frame "
+              "is the longest time one process of the point was runnable with no free core, over the frame time: "
+              "other work on the machine, which the model does not know of.", "",
               "## Predictions", "",
               f"Bytes per worker and frame as measured here: {m['bytes_down_per_worker_frame'] / 1e3:.1f} kB to it, "
               f"{m['bytes_up_per_subswarm_frame'] / 1e3:.1f} kB from it per sub-swarm. Each worker on a core of its "

@@ -182,3 +182,22 @@ def test_quick_scaling_end_to_end(tmp_path):
     text = (out / "scaling.md").read_text()
     assert "## Model" in text and "## Predictions" in text and "## Targets" in text
     assert (out / "strong_frame_time.svg").read_text().startswith("<svg")
+
+
+@pytest.mark.slow
+def test_without_ip_it_falls_back_to_loopback_and_says_so(tmp_path):
+    capture = make_tiny_capture(tmp_path / "cap", n_frames=2, size=(80, 60))
+    out = tmp_path / "out"
+    empty = tmp_path / "no-tools"
+    empty.mkdir()  # PATH holds no `ip`: the experiment must run on loopback
+    run = subprocess.run([sys.executable, "-m", "hmcpso_dist.cli", "experiment", "scaling", str(capture), "--out",
+                          str(out), "--workers", "1", "--delays", "1", "--modes", "strong", "--iterations", "2"],
+                         capture_output=True, text=True, timeout=600, cwd=REPO, env=env(PATH=str(empty)))
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert "falling back to loopback" in run.stderr and "`ip` (iproute2) is not installed" in run.stderr
+    results = json.loads((out / "scaling.json").read_text())
+    assert results["network"]["namespaces"] is False
+    assert "**Network: loopback" in (out / "scaling.md").read_text()
+    # the relay delays and counts on loopback too
+    assert results["round_trips"]["0.001"]["added_s"] >= 0.9e-3
+    assert all(b > 0 for frame in results["points"][0]["frames"] for b in frame["bytes_down"])

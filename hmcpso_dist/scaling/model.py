@@ -115,8 +115,9 @@ def wall(machine: Machine, config: Config) -> str:
     return name
 
 
-def fit(point: dict, iterations: int, stages: int, report_every: int, cores: float) -> Machine:
-    """This machine's constants from one measured point (a dict of ``experiment.run_point``).
+def fit(point: dict, iterations: int, stages: int, report_every: int, cores: float, rtt_s: float = 0.0) -> Machine:
+    """This machine's constants from one measured point (a dict of ``experiment.run_point``) whose
+    links had the round trip ``rtt_s`` added (measured).
 
     ``c`` is the workers' evaluation seconds over their evaluations; ``m`` the master's work beyond
     its own evaluations over its reports; ``maps`` the maps child's CPU; ``sigma`` what is left of the
@@ -129,7 +130,7 @@ def fit(point: dict, iterations: int, stages: int, report_every: int, cores: flo
     reports = stages * k * (1 + math.ceil((iterations - 1) / report_every))
     m = max(0.0, (split["master_work_s"] - stages * pm * iterations * c) / reports)
     base = Machine(c, m, 0.0, point["maps_cpu_s_per_frame"])
-    config = config_of(point, iterations, stages, report_every, cores, point["delay_s"])
+    config = config_of(point, iterations, stages, report_every, cores, rtt_s)
     sigma = max(0.0, (point["frame_s"] - frame_s(base, config)) / stages)
     return replace(base, sync_stage_s=sigma)
 

@@ -89,6 +89,8 @@ class Links:
     def build(self) -> Links:
         """Make the namespaces, links, addresses and rate limits; on any failure undo what was made."""
         reason = unavailable_reason()
+        if reason is None and self.rate_bit_s and shutil.which("tc") is None:
+            reason = "`tc` (iproute2) is not installed, and a rate limit needs it"
         if reason:
             raise NetnsUnavailable(reason)
         try:

@@ -51,8 +51,8 @@ def analyse(results: dict) -> dict:
     iterations, stages, every, cores = settings["iterations"], results["stages"], settings["report_every"], \
         results["cores"]
     fitted = _fit_point(points)
-    machine = model.fit(fitted, iterations, stages, every, cores)
     added = {k: v["added_s"] for k, v in results["round_trips"].items()}
+    machine = model.fit(fitted, iterations, stages, every, cores, added[f"{fitted['delay_s']:g}"])
     check = model.check(machine, points, iterations, stages, every, cores, added)
     for row in check:
         row["fit"] = row["name"] == fitted["name"]

@@ -107,9 +107,15 @@ class _Launched:
 
 
 def measure_round_trip(delay_s: float, links: Links | None, count: int = 50) -> dict:
-    """The round trip from worker 0's side through a relay of ``delay_s`` to an echo server, seconds
-    (median and min of ``count``), and the same through an undelayed relay: the difference is what the
-    delay really adds."""
+    """The round trip from worker 0's side through a relay of ``delay_s`` to an echo server, and the
+    same through an undelayed relay: the difference is what the delay really adds.
+
+    Returns
+    -------
+    dict
+        ``requested_s``, ``median_s`` (median of ``count`` ping-pongs, delayed), ``base_median_s``
+        (undelayed) and ``added_s``, seconds.
+    """
     echo = EchoServer()
     try:
         figures = {}
@@ -138,13 +144,37 @@ def _wait_for(process: _Launched, pattern: str, timeout: float) -> re.Match:
         if process.popen.poll() is not None:
             break
         time.sleep(0.05)
-    tail = process.text()[-1500:]
-    raise HmcpsoError(f"hmcpso-master ({process.log}) did not print {pattern!r}:\n{tail}")
+    state = f"exited {process.popen.returncode}" if process.popen.poll() is not None else f"silent for {timeout:g} s"
+    raise HmcpsoError(f"hmcpso-master {state} before it listened; see {process.log}")
 
 
 def run_point(capture: Path, frames: range, out: Path, keys: Path, point: Point, settings: Settings,
               links: Links | None) -> dict:
-    """Track ``frames`` of ``capture`` at ``point``; the per-frame and per-run figures (module docstring)."""
+    """Track ``frames`` of ``capture`` at ``point`` with ``hmcpso-master`` and its workers.
+
+    Parameters
+    ----------
+    capture : Path
+    frames : range
+        Frame indices tracked.
+    out : Path
+        The experiment's folder: the run goes to ``out / point.name``, the logs to ``out / "logs"``.
+    keys : Path
+        CURVE keys of ``hmcpso keys generate`` with a worker key ``w<i>`` per worker.
+    point : Point
+    settings : Settings
+    links : Links or None
+        The worker namespaces (worker i in ``links.namespace(i)``); None: loopback.
+
+    Returns
+    -------
+    dict
+        The point (mode, workers, delay_s, subswarms, particles, name); ``frames``, one dict per frame
+        (search, maps and wall seconds, bytes up and down per worker, CPU and core-wait seconds per
+        process); medians over the frames after frame 0 (``frame_s``, bytes per worker, CPU); the
+        master's split (``split_mean_later_frames``); each process's CPU share; ``accuracy`` (eq 15,
+        None without ground truth).
+    """
     result = out / point.name
     logs = out / "logs"
     logs.mkdir(parents=True, exist_ok=True)

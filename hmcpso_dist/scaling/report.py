@@ -51,7 +51,7 @@ def analyse(results: dict) -> dict:
     iterations, stages, every, cores = settings["iterations"], results["stages"], settings["report_every"], \
         results["cores"]
     fitted = _fit_point(points)
-    added = {k: v["added_s"] for k, v in results["round_trips"].items()}
+    added = {k: max(0.0, v["added_s"]) for k, v in results["round_trips"].items()}  # noise can make 0 negative
     machine = model.fit(fitted, iterations, stages, every, cores, added[f"{fitted['delay_s']:g}"])
     check = model.check(machine, points, iterations, stages, every, cores, added)
     for row in check:

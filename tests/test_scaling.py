@@ -8,6 +8,7 @@ import math
 import os
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
@@ -18,6 +19,7 @@ from hmcpso_dist.scaling import model
 from hmcpso_dist.scaling.netns import Links, NetnsUnavailable, unavailable_reason
 from hmcpso_dist.scaling.probe import EchoServer, round_trips
 from hmcpso_dist.scaling.relay import Relay
+from hmcpso_dist.scaling.sched import SchedClock
 from runtime_support import REPO, env, make_tiny_capture
 
 
@@ -90,6 +92,26 @@ def test_links_make_separate_stacks_and_leave_nothing_behind():
         links.close()
     listed = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
     assert not any(name in listed for name in names)
+
+
+def test_a_process_keeps_the_cpu_of_its_exited_threads():
+    clock = SchedClock()
+    done = threading.Event()
+
+    def burn():
+        started = time.process_time()
+        while time.process_time() - started < 0.1 and not done.is_set():
+            pass
+
+    thread = threading.Thread(target=burn)
+    thread.start()
+    time.sleep(0.05)
+    cpu, wait = clock.read(os.getpid())
+    done.set()
+    thread.join()
+    later_cpu, later_wait = clock.read(os.getpid())
+    assert cpu > 0.01 and later_cpu >= cpu and later_wait >= wait
+    assert clock.read(2 ** 22 + 12345) == (0.0, 0.0)  # no such process
 
 
 MACHINE = model.Machine(eval_s=100e-6, master_report_s=50e-6, sync_stage_s=2e-3, maps_cpu_s=10e-3)

@@ -34,7 +34,7 @@ from hmcpso_dist.errors import HmcpsoError
 from hmcpso_dist.scaling.netns import Links, NetnsUnavailable, unavailable_reason
 from hmcpso_dist.scaling.probe import EchoServer
 from hmcpso_dist.scaling.relay import Relay
-from hmcpso_dist.scaling.sched import children, cpu_and_wait_s
+from hmcpso_dist.scaling.sched import SchedClock, children
 
 SUBSWARM_PARTICLES = 5  # the paper's swarm size (3 x 5 + 5)
 STRONG_SUBSWARMS = 3
@@ -213,16 +213,14 @@ def _follow(master: _Launched, workers: list[_Launched], journal: Path) -> list[
     """One sample per journal record as it appears (CPU and core wait so far per process); the first
     sample is taken when the workers start."""
     worker_pids = [w.popen.pid for w in workers]
-    maps_seen: dict[int, tuple[float, float]] = {}  # a child's last figures stay once it has exited
+    clock = SchedClock()
+    maps_pids: set[int] = set()  # the maps child (and any other child), read on after it has exited
 
     def sample() -> dict:
-        master_cpu, master_wait = cpu_and_wait_s(master.popen.pid)
-        for pid in children(master.popen.pid):  # the maps child
-            figures = cpu_and_wait_s(pid)
-            if figures[0] > 0:  # (0, 0): it exited between the listing and the reading
-                maps_seen[pid] = figures
-        maps = list(maps_seen.values())
-        per_worker = [cpu_and_wait_s(pid) for pid in worker_pids]
+        master_cpu, master_wait = clock.read(master.popen.pid)
+        maps_pids.update(children(master.popen.pid))
+        maps = [clock.read(pid) for pid in sorted(maps_pids)]
+        per_worker = [clock.read(pid) for pid in worker_pids]
         return {"t": time.monotonic(), "master_cpu_s": master_cpu,
                 "master_runq_s": master_wait, "maps_cpu_s": sum(c for c, _ in maps),
                 "maps_runq_s": sum(w for _, w in maps), "worker_cpu_s": [c for c, _ in per_worker],
@@ -240,12 +238,8 @@ def _follow(master: _Launched, workers: list[_Launched], journal: Path) -> list[
     if master.popen.poll() is None:
         raise HmcpsoError(f"hmcpso-master did not finish within {RUN_TIMEOUT_S:.0f} s; see {master.log}")
     done = len(list(journal.glob("frame_*.json"))) if journal.is_dir() else 0
-    if done > seen:  # the master wrote its last records and exited between two looks: no CPU figures
-        late = sample()
-        nan = float("nan")
-        late.update({key: nan for key in ("master_cpu_s", "master_runq_s", "maps_cpu_s", "maps_runq_s")})
-        late.update({key: [nan] * len(workers) for key in ("worker_cpu_s", "worker_runq_s")})
-        samples.append(late)
+    if done > seen:  # the master wrote its last records and exited between two looks: its last figures
+        samples.append(sample())
     return samples
 
 

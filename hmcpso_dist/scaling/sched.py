@@ -12,25 +12,32 @@ from __future__ import annotations
 import os
 
 
-def cpu_and_wait_s(pid: int) -> tuple[float, float]:
-    """``(on-CPU seconds, run-queue seconds)`` of every live thread of ``pid``; ``(0, 0)`` when it is gone.
+class SchedClock:
+    """CPU and run-queue seconds of processes, threads that have exited included.
 
-    A thread that has exited is no longer counted, so sample a process while it runs.
+    A thread's counters vanish with it, so the last ones read of every thread are
+    kept: a process's figures never go down between two reads (sample it often
+    enough to have read each thread before it exits; its main thread lives to the end).
     """
-    cpu = wait = 0
-    try:
-        tids = os.listdir(f"/proc/{pid}/task")
-    except OSError:
-        return 0.0, 0.0
-    for tid in tids:
+
+    def __init__(self):
+        self.threads: dict[tuple[int, str], tuple[int, int]] = {}
+
+    def read(self, pid: int) -> tuple[float, float]:
+        """``(on-CPU seconds, run-queue seconds)`` of ``pid`` so far; its last figures once it has exited."""
         try:
-            with open(f"/proc/{pid}/task/{tid}/schedstat") as handle:
-                on_cpu, queued, _ = handle.read().split()
-        except (OSError, ValueError):
-            continue
-        cpu += int(on_cpu)
-        wait += int(queued)
-    return cpu / 1e9, wait / 1e9
+            tids = os.listdir(f"/proc/{pid}/task")
+        except OSError:
+            tids = []
+        for tid in tids:
+            try:
+                with open(f"/proc/{pid}/task/{tid}/schedstat") as handle:
+                    on_cpu, queued, _ = handle.read().split()
+            except (OSError, ValueError):
+                continue
+            self.threads[(pid, tid)] = (int(on_cpu), int(queued))
+        mine = [v for (p, _), v in self.threads.items() if p == pid]
+        return sum(c for c, _ in mine) / 1e9, sum(w for _, w in mine) / 1e9
 
 
 def children(pid: int) -> list[int]:

@@ -223,3 +223,38 @@ def test_without_ip_it_falls_back_to_loopback_and_says_so(tmp_path):
     # the relay delays and counts on loopback too
     assert results["round_trips"]["0.001"]["added_s"] >= 0.9e-3
     assert all(b > 0 for frame in results["points"][0]["frames"] for b in frame["bytes_down"])
+
+
+@pytest.mark.netns
+@pytest.mark.slow
+def test_sigterm_stops_every_process_and_removes_the_namespaces(tmp_path):
+    reason = unavailable_reason()
+    if reason:
+        pytest.skip(f"needs namespaces: {reason}")
+    capture = make_tiny_capture(tmp_path / "cap", n_frames=3, size=(80, 60))
+    log = tmp_path / "stderr"
+    with open(log, "w") as err:
+        run = subprocess.Popen([sys.executable, "-m", "hmcpso_dist.cli", "experiment", "scaling", str(capture),
+                                "--out", str(tmp_path / "out"), "--workers", "2", "--delays", "0",
+                                "--modes", "strong"], stdout=subprocess.DEVNULL, stderr=err, cwd=REPO, env=env())
+    try:
+        deadline = time.monotonic() + 120
+        while "joined" not in _logs(tmp_path / "out") and time.monotonic() < deadline:
+            assert run.poll() is None, log.read_text()
+            time.sleep(0.1)
+        ours = f"hsc{run.pid % 100000}r"
+        assert ours in subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+        run.terminate()
+        assert run.wait(60) == 143, log.read_text()
+    finally:
+        run.kill()
+    assert "terminated (SIGTERM)" in log.read_text()
+    assert ours not in subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+    # the master and the workers are gone (each has the out folder in its command line: --out, --keys)
+    left = subprocess.run(["pgrep", "-f", str(tmp_path / "out")], capture_output=True, text=True).stdout.split()
+    assert left == [], left
+
+
+def _logs(out):
+    logs = out / "logs"
+    return "".join(p.read_text(errors="replace") for p in logs.glob("*-master.log")) if logs.is_dir() else ""

@@ -92,14 +92,11 @@ def scaling(capture, out, workers_text, delays_text, modes, rate_text, frames, i
     Workers run in network namespaces (root needed; otherwise loopback, and the
     report says so), each behind a relay that adds the round trip.
     """
-    import signal
-
+    from hmcpso_dist.cli_support import Terminated, interrupt_on_sigterm
+    from hmcpso_dist.errors import Interrupted
     from hmcpso_dist.scaling import experiment, report
 
-    def stop(signum, frame):  # SIGTERM unwinds like Ctrl-C, so the namespaces are deleted
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, stop)
+    interrupt_on_sigterm()  # SIGTERM unwinds like Ctrl-C, so the processes stop and the namespaces go
     if quick:
         points = experiment.quick_grid()
     else:
@@ -110,5 +107,12 @@ def scaling(capture, out, workers_text, delays_text, modes, rate_text, frames, i
         points = experiment.grid(chosen, counts, [d / 1e3 for d in _numbers(delays_text, "--delays")])
     settings = experiment.Settings(frames=frames or (3 if quick else 10), iterations=iterations or (4 if quick else 30),
                                    seed=seed, rate_bit_s=_rate(rate_text))
-    results = experiment.run_scaling(capture, out, points, settings, progress=lambda line: click.echo(line, err=True))
+    try:
+        results = experiment.run_scaling(capture, out, points, settings,
+                                         progress=lambda line: click.echo(line, err=True))
+    except KeyboardInterrupt as exc:
+        terminated = isinstance(exc, Terminated)
+        raise Interrupted(f"{'terminated (SIGTERM)' if terminated else 'interrupted'}: the finished runs are in "
+                          f"{out}, no report written; the namespaces are removed",
+                          exit_code=143 if terminated else 130) from None
     click.echo(report.write(results, out))

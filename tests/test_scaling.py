@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import socket
 import subprocess
 import sys
 import threading
@@ -48,8 +49,6 @@ def test_the_relay_adds_the_round_trip_it_claims(echo):
 def test_the_relay_counts_every_byte_each_way_per_link(echo):
     payload = os.urandom(300_000)
     with Relay(["127.0.0.1", "127.0.0.1"], ("127.0.0.1", echo.port), 1e-3) as relay:
-        import socket
-
         with socket.create_connection(("127.0.0.1", relay.ports[1]), timeout=10) as sock:
             sock.sendall(payload)
             got = bytearray()
@@ -112,6 +111,47 @@ def test_a_process_keeps_the_cpu_of_its_exited_threads():
     later_cpu, later_wait = clock.read(os.getpid())
     assert cpu > 0.01 and later_cpu >= cpu and later_wait >= wait
     assert clock.read(2 ** 22 + 12345) == (0.0, 0.0)  # no such process
+
+
+SEND = """
+import socket, sys, time
+with socket.create_connection((sys.argv[1], int(sys.argv[2])), timeout=30) as sock:
+    started = time.perf_counter()
+    sock.sendall(bytes(1_000_000))
+    sock.shutdown(socket.SHUT_WR)
+    sock.recv(1)  # the far end closes once it has read everything
+    print(time.perf_counter() - started)
+"""
+
+
+def test_a_rate_limit_holds_a_link_to_its_rate():
+    reason = unavailable_reason()
+    if reason:
+        pytest.skip(f"no namespaces here: {reason}")
+    try:
+        links = Links(1, rate_bit_s=20e6).build()
+    except NetnsUnavailable as exc:
+        pytest.skip(f"cannot build namespaces here: {exc}")
+    try:
+        sink = socket.create_server((links.root_address(0), 0))
+
+        def drain():
+            conn, _ = sink.accept()
+            with conn:
+                while conn.recv(65536):
+                    pass
+
+        reader = threading.Thread(target=drain, daemon=True)
+        reader.start()
+        sent = subprocess.run([*links.exec_prefix(0), sys.executable, "-c", SEND, links.root_address(0),
+                               str(sink.getsockname()[1])], capture_output=True, text=True, timeout=60)
+        assert sent.returncode == 0, sent.stderr
+        seconds = float(sent.stdout)
+        # 8 Mbit at 20 Mbit/s: 0.4 s, less the first burst (tbf_args: 64 KiB); unlimited veth takes ~10 ms
+        assert seconds >= 0.3, f"1 MB took {seconds:.3f} s on a 20 Mbit/s link"
+        sink.close()
+    finally:
+        links.close()
 
 
 MACHINE = model.Machine(eval_s=100e-6, master_report_s=50e-6, sync_stage_s=2e-3, maps_cpu_s=10e-3)

@@ -93,6 +93,7 @@ class Links:
             reason = "`tc` (iproute2) is not installed, and a rate limit needs it"
         if reason:
             raise NetnsUnavailable(reason)
+        self.net = self._free_net()
         try:
             for i in range(self.count):
                 ns = self.namespace(i)
@@ -113,6 +114,17 @@ class Links:
             self.close()
             raise NetnsUnavailable(str(exc)) from None
         return self
+
+    def _free_net(self) -> str:
+        """``self.net``, or another random ``10.215.B`` if an interface here already has an address in it
+        (another experiment running beside this one)."""
+        used = subprocess.run(["ip", "-o", "addr", "show"], capture_output=True, text=True, timeout=10).stdout
+        net = self.net
+        for _ in range(50):
+            if f" {net}." not in used:
+                return net
+            net = f"10.215.{random.randrange(1, 255)}"
+        raise NetnsUnavailable("no free 10.215.B.0/24 for the worker links")
 
     def close(self) -> None:
         """Delete every namespace made (its veth pair and qdiscs go with it)."""

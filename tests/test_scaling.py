@@ -60,14 +60,18 @@ def test_the_relay_counts_every_byte_each_way_per_link(echo):
         assert relay.between([time.time() - 60]) == [[(0, 0)], [(0, 0)]]  # all of it came later
 
 
-def test_links_make_separate_stacks_and_leave_nothing_behind():
+def _links_or_skip(count: int, rate_bit_s: float | None) -> Links:
     reason = unavailable_reason()
     if reason:
         pytest.skip(f"no namespaces here: {reason}")
     try:
-        links = Links(2, rate_bit_s=1e9).build()
+        return Links(count, rate_bit_s=rate_bit_s).build()
     except NetnsUnavailable as exc:
         pytest.skip(f"cannot build namespaces here: {exc}")
+
+
+def test_links_make_separate_stacks_and_leave_nothing_behind():
+    links = _links_or_skip(2, 1e9)
     try:
         names = [links.namespace(i) for i in range(2)]
         listed = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
@@ -125,13 +129,7 @@ with socket.create_connection((sys.argv[1], int(sys.argv[2])), timeout=30) as so
 
 
 def test_a_rate_limit_holds_a_link_to_its_rate():
-    reason = unavailable_reason()
-    if reason:
-        pytest.skip(f"no namespaces here: {reason}")
-    try:
-        links = Links(1, rate_bit_s=20e6).build()
-    except NetnsUnavailable as exc:
-        pytest.skip(f"cannot build namespaces here: {exc}")
+    links = _links_or_skip(1, 20e6)
     try:
         sink = socket.create_server((links.root_address(0), 0))
 
@@ -211,17 +209,27 @@ def test_bad_worker_counts_are_one_line_errors(tmp_path):
     assert result.exit_code == 2 and "expected numbers separated by commas" in result.output
 
 
-@pytest.mark.netns
-@pytest.mark.slow
-def test_quick_scaling_end_to_end(tmp_path):
+@pytest.fixture
+def netns_capture(tmp_path):
+    """A 3-frame tiny capture for runs over namespaces (skipped where they cannot be made)."""
     reason = unavailable_reason()
     if reason:
-        pytest.skip(f"the quick experiment runs over namespaces: {reason}")
-    capture = make_tiny_capture(tmp_path / "cap", n_frames=3, size=(80, 60))
+        pytest.skip(f"the experiment runs over namespaces: {reason}")
+    return make_tiny_capture(tmp_path / "cap", n_frames=3, size=(80, 60))
+
+
+def _scaling(capture, out, *args) -> list[str]:
+    """The command line of `hmcpso experiment scaling CAPTURE --out OUT ARGS`, as a user runs it."""
+    return [sys.executable, "-m", "hmcpso_dist.cli", "experiment", "scaling", str(capture), "--out", str(out), *args]
+
+
+@pytest.mark.netns
+@pytest.mark.slow
+def test_quick_scaling_end_to_end(netns_capture, tmp_path):
+    capture = netns_capture
     out = tmp_path / "out"
-    run = subprocess.Popen([sys.executable, "-m", "hmcpso_dist.cli", "experiment", "scaling", str(capture), "--out",
-                            str(out), "--quick"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
-                           env=env())
+    run = subprocess.Popen(_scaling(capture, out, "--quick"), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           text=True, cwd=REPO, env=env())
     try:
         _, stderr = run.communicate(timeout=600)
     finally:
@@ -252,9 +260,8 @@ def test_without_ip_it_falls_back_to_loopback_and_says_so(tmp_path):
     out = tmp_path / "out"
     empty = tmp_path / "no-tools"
     empty.mkdir()  # PATH holds no `ip`: the experiment must run on loopback
-    run = subprocess.run([sys.executable, "-m", "hmcpso_dist.cli", "experiment", "scaling", str(capture), "--out",
-                          str(out), "--workers", "1", "--delays", "1", "--modes", "strong", "--iterations", "2"],
-                         capture_output=True, text=True, timeout=600, cwd=REPO, env=env(PATH=str(empty)))
+    run = subprocess.run(_scaling(capture, out, "--workers", "1", "--delays", "1", "--modes", "strong",
+                                  "--iterations", "2"), capture_output=True, text=True, timeout=600, cwd=REPO, env=env(PATH=str(empty)))
     assert run.returncode == 0, run.stderr[-3000:]
     assert "falling back to loopback" in run.stderr and "`ip` (iproute2) is not installed" in run.stderr
     results = json.loads((out / "scaling.json").read_text())
@@ -267,16 +274,12 @@ def test_without_ip_it_falls_back_to_loopback_and_says_so(tmp_path):
 
 @pytest.mark.netns
 @pytest.mark.slow
-def test_sigterm_stops_every_process_and_removes_the_namespaces(tmp_path):
-    reason = unavailable_reason()
-    if reason:
-        pytest.skip(f"needs namespaces: {reason}")
-    capture = make_tiny_capture(tmp_path / "cap", n_frames=3, size=(80, 60))
+def test_sigterm_stops_every_process_and_removes_the_namespaces(netns_capture, tmp_path):
+    capture = netns_capture
     log = tmp_path / "stderr"
     with open(log, "w") as err:
-        run = subprocess.Popen([sys.executable, "-m", "hmcpso_dist.cli", "experiment", "scaling", str(capture),
-                                "--out", str(tmp_path / "out"), "--workers", "2", "--delays", "0",
-                                "--modes", "strong"], stdout=subprocess.DEVNULL, stderr=err, cwd=REPO, env=env())
+        run = subprocess.Popen(_scaling(capture, tmp_path / "out", "--workers", "2", "--delays", "0", "--modes",
+                                        "strong"), stdout=subprocess.DEVNULL, stderr=err, cwd=REPO, env=env())
     try:
         deadline = time.monotonic() + 120
         while "joined" not in _logs(tmp_path / "out") and time.monotonic() < deadline:

@@ -189,10 +189,16 @@ def markdown(results: dict, plots: list[str]) -> str:
               f"Bytes per worker and frame as measured here: {m['bytes_down_per_worker_frame'] / 1e3:.1f} kB to it, "
               f"{m['bytes_up_per_subswarm_frame'] / 1e3:.1f} kB from it per sub-swarm. Each worker on a core of its "
               "own, the master on two, every link at the rate given.", "",
-              "| mode | workers | rtt ms | Gbit/s | frame ms | efficiency | wall |", "| --- | --- | --- | --- | --- | --- | --- |"]
+              "Compute is max(busiest worker, master, cores); communication is the synchronisation, the round "
+              "trips and the bytes.", "",
+              "| mode | workers | rtt ms | Gbit/s | frame ms | compute ms | communication ms | efficiency | wall |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in m["predictions"]:
+        t = r["terms"]
+        compute, communication = max(t["worker"], t["master"], t["cores"]), t["sync"] + t["rtt"] + t["bytes"]
         lines.append(f"| {r['mode']} | {r['workers']} | {r['rtt_s'] * 1e3:g} | {r['rate_bit_s'] / 1e9:g} | "
-                     f"{_ms(r['frame_s'])} | {_pct(r['efficiency'])} | {_wall_name(r['wall'])} |")
+                     f"{_ms(r['frame_s'])} | {_ms(compute)} | {_ms(communication)} | {_pct(r['efficiency'])} | "
+                     f"{_wall_name(r['wall'])} |")
     t = results["targets"]
     gain = t["accuracy_gain_2_to_8_subswarms_mm"]
     lines += ["", "## Targets", "", "| target | goal | got |", "| --- | --- | --- |",

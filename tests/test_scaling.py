@@ -247,7 +247,7 @@ def test_quick_scaling_end_to_end(netns_capture, tmp_path):
         assert len(point["frames"]) == 3
         assert all(b > 0 for frame in point["frames"] for b in frame["bytes_down"] + frame["bytes_up"])
         assert point["accuracy"]["mean_mm"] > 0
-    assert results["strong_poses_identical"] is True
+    assert results["poses_identical"] is True
     assert len(results["model"]["check"]) == 3 and results["model"]["predictions"]
     text = (out / "scaling.md").read_text()
     assert "## Model" in text and "## Predictions" in text and "## Targets" in text

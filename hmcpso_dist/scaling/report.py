@@ -73,7 +73,7 @@ def analyse(results: dict) -> dict:
         "predictions": predicted,
     }
     results["efficiency"] = eff
-    results["strong_poses_identical"] = _strong_identical(points)
+    results["poses_identical"] = _same_poses(points)
     results["targets"] = {
         "model_median_error": results["model"]["median_error"],
         "strong_efficiency_2_workers": min(strong2) if strong2 else math.nan,
@@ -83,12 +83,17 @@ def analyse(results: dict) -> dict:
     return results
 
 
-def _strong_identical(points: list[dict]) -> bool | None:
-    """Whether every strong point's poses.csv is byte for byte the same (they must be: same swarms, same seed)."""
-    strong = [p["poses_csv"] for p in points if p["mode"] == "strong"]
-    if len(strong) < 2:
+def _same_poses(points: list[dict]) -> bool | None:
+    """Whether the points with the same swarms (strong: all; weak: one worker count) have byte-identical
+    poses.csv whatever their workers and delays (they must: the same swarms and seed, docs/architecture.md,
+    "Determinism"); None when no two points share their swarms."""
+    groups: dict[int, list[str]] = {}
+    for p in points:
+        groups.setdefault(p["subswarms"] if p["mode"] == "weak" else -1, []).append(p["poses_csv"])
+    pairs = [(g[0], other) for g in groups.values() for other in g[1:]]
+    if not pairs:
         return None
-    return all(filecmp.cmp(strong[0], other, shallow=False) for other in strong[1:])
+    return all(filecmp.cmp(a, b, shallow=False) for a, b in pairs)
 
 
 def _ms(seconds: float) -> str:
@@ -147,24 +152,27 @@ def markdown(results: dict, plots: list[str]) -> str:
               "Compute and communication apart: `eval` is the workers' fitness seconds per frame (summed over "
               "workers), `master` the master's own swarm and checks, `wait` the master blocked on reports; "
               "bytes are per worker and frame (median over workers); CPU is each process's share of a core "
-              "after frame 0; core wait is the time a process was runnable but had no core, per frame.", "",
+              "after frame 0; worker CPU is each worker's CPU seconds per frame (its evaluations and its messages); "
+              "core wait is the time a process was runnable but had no core, per frame.", "",
               "| point | sub-swarms | frame ms | efficiency | eval ms | master ms | wait ms | down kB | up kB | "
-              "CPU master / maps / workers | core wait ms master / workers | error mm |",
-              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+              "CPU master / maps / workers | worker CPU ms | core wait ms master / workers | error mm |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for p in results["points"]:
         split, cpu = p["split_mean_later_frames"], p["cpu_share_after_frame0"]
         down = statistics.median(p["bytes_down_per_worker_frame"]) / 1e3
         up = statistics.median(p["bytes_up_per_worker_frame"]) / 1e3
         workers_cpu = ", ".join(f"{c:.2f}" for c in cpu["workers"])
+        worker_ms = ", ".join(_ms(c) for c in p["worker_cpu_s_per_frame"])
         waits = f"{_ms(p['master_runq_s_per_frame'])} / " + ", ".join(_ms(w) for w in p["worker_runq_s_per_frame"])
         error = f"{p['accuracy']['mean_mm']:.1f}" if p["accuracy"] else "-"
         lines.append(f"| {p['name']} | {p['subswarms']} | {_ms(p['frame_s'])} | "
                      f"{_pct(results['efficiency'].get(p['name'], math.nan))} | {_ms(split.get('worker_eval_s', math.nan))} | "
                      f"{_ms(split.get('master_work_s', math.nan))} | {_ms(split.get('barrier_wait_s', math.nan))} | "
-                     f"{down:.1f} | {up:.1f} | {cpu['master']:.2f} / {cpu['maps']:.2f} / {workers_cpu} | {waits} | {error} |")
-    if results["strong_poses_identical"] is not None:
-        lines += ["", "Strong points' poses.csv byte for byte identical: "
-                  + ("yes" if results["strong_poses_identical"] else "**no**") + "."]
+                     f"{down:.1f} | {up:.1f} | {cpu['master']:.2f} / {cpu['maps']:.2f} / {workers_cpu} | {worker_ms} | {waits} | {error} |")
+    if results["poses_identical"] is not None:
+        lines += ["", "poses.csv byte for byte identical between points with the same swarms (every strong "
+                  "point; the weak points of one worker count), whatever the workers and the delay: "
+                  + ("yes" if results["poses_identical"] else "**no**") + "."]
     lines += ["", "The eval, master and wait seconds are run means over the frames after frame 0 (run.json): "
               "the master does not journal them per frame yet. Missing counters:", ""]
     lines += [f"- {c}" for c in MISSING_COUNTERS]

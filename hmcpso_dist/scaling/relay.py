@@ -18,11 +18,14 @@ from __future__ import annotations
 
 import bisect
 import collections
+import ctypes
 import socket
+import sys
 import threading
 import time
 
 CHUNK = 1 << 16
+PR_SET_TIMERSLACK = 29  # linux/prctl.h
 
 
 class _Direction:
@@ -65,6 +68,7 @@ class _Direction:
                 _shut(self.sink)
 
     def _write(self) -> None:
+        _precise_sleeps()
         try:
             while True:
                 with self.ready:
@@ -81,6 +85,17 @@ class _Direction:
             pass
         finally:
             _shut(self.sink)
+
+
+def _precise_sleeps() -> None:
+    """Set this thread's timer slack to 1 ns (Linux ``PR_SET_TIMERSLACK``; by default the kernel may
+    wake a sleeper 50 us late, which on a 0.1 ms round trip is a quarter of it); elsewhere nothing."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_TIMERSLACK, 1, 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
 
 
 def _shut(sock: socket.socket) -> None:

@@ -35,8 +35,8 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from hmcpso_dist.atomic_files import atomic_write_text
 from hmcpso_dist.errors import HmcpsoError
-from hmcpso_dist.export import atomic_write_text
 from hmcpso_dist.results import FINAL_FILES
 
 LIST_FILE = "captures.tsv"

@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 import tomli_w
 
+from hmcpso_dist.atomic_files import atomic_write_text
 from hmcpso_dist.camera import Camera, rodrigues_to_matrix
 from hmcpso_dist.errors import CalibrationError
-from hmcpso_dist.export import atomic_write_text
 from hmcpso_dist.natural_order import natural_key
 
 __all__ = [

@@ -17,13 +17,15 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from hmcpso_dist.atomic_files import atomic_write_bytes, atomic_write_text
 from hmcpso_dist.calibration import write_calib_toml
 from hmcpso_dist.camera import Camera
 from hmcpso_dist.capture import MODELS, GroundTruth
 from hmcpso_dist.errors import CaptureError
-from hmcpso_dist.export import atomic_write_bytes, atomic_write_text, write_poses_csv, write_trc
 from hmcpso_dist.natural_order import natural_tokens
+from hmcpso_dist.pose_csv import write_poses_csv
 from hmcpso_dist.toml_writer import toml_text
+from hmcpso_dist.trc import write_trc
 
 log = logging.getLogger(__name__)
 

@@ -42,11 +42,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hmcpso_dist.body import DOF_NAMES_34, MARKER_NAMES, BodyModel
+from hmcpso_dist.atomic_files import atomic_write_bytes, atomic_write_text
+from hmcpso_dist.body import MARKER_NAMES, BodyModel
 from hmcpso_dist.bodyshape import BodySpec, random_body
 from hmcpso_dist.camera import Camera
 from hmcpso_dist.errors import CaptureError, HmcpsoError
-from hmcpso_dist.export import atomic_write_bytes, atomic_write_text
+from hmcpso_dist.layouts import DOF_NAMES_34
 from hmcpso_dist.synth.render import Outfit, random_outfit
 from hmcpso_dist.synth.rig import make_rig
 from hmcpso_dist.synth.scene import make_scene

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hmcpso_dist.body import BodyLayout, hierarchy_stages, soft_parent_dims
+from hmcpso_dist.layouts import BodyLayout, hierarchy_stages, soft_parent_dims
 from hmcpso_dist.trackers.config import TrackerConfig
 from hmcpso_dist.trackers.initialisation import initialisation, initialisation_budget
 from hmcpso_dist.trackers.plans import (

@@ -196,6 +196,12 @@ class TrackerConfig:
         return self.particles - self.subswarms * self.subswarm_particles
 
     @property
+    def stage_subswarms(self) -> int:
+        """Sub-swarms a stage of this algorithm runs: ``subswarms`` for H-MCPSO and MCPSO, one for
+        PSO and HPSO (and the particle filters, which run no stage)."""
+        return self.subswarms if self.algorithm in ("hmcpso", "mcpso") else 1
+
+    @property
     def evaluations_per_frame(self) -> int:
         """The regular per-frame budget: 6 stages x particles x iterations (3600 in [P])."""
         return 6 * self.particles * self.iterations

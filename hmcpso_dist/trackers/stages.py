@@ -409,6 +409,39 @@ def advance_subswarm_span(plan: StagePlan, swarm_id: int, state: SwarmState, fir
     return _finish_span(pose_fitness, ok, x, v, p, pc, costs, positions)
 
 
+def subswarm_iterations(plan: StagePlan, swarm_id: int, state: SwarmState | None, first: int, last: int,
+                        seed: int, pose_fitness: PoseFitness, init_fitness: swarm.Fitness | None = None) -> Span:
+    """Iterations ``first .. last`` of sub-swarm ``swarm_id`` as one span: its initialisation
+    (:func:`init_state`) when ``first == 0``, else :func:`advance_subswarm_span`.
+
+    Parameters
+    ----------
+    plan : StagePlan
+    swarm_id : int
+    state : SwarmState or None
+        After iteration ``first - 1``; not read when ``first == 0``.
+    first, last : int
+        ``0, 0`` for the initialisation alone, else ``1 <= first <= last < plan.iterations``.
+    seed : int
+    pose_fitness : callable
+        Full poses (n, n_dof) -> costs (n,).
+    init_fitness : callable, optional
+        Stage positions (n, d) -> costs (n,) for the initialisation (default
+        ``stage_fitness(plan, pose_fitness)``; a caller passes a timed one to time it).
+
+    Returns
+    -------
+    Span
+        Of ``last - first + 1`` updates; the initialisation's holds its one best.
+    """
+    if first != 0:
+        return advance_subswarm_span(plan, swarm_id, state, first, last, seed, pose_fitness)
+    if last != 0:
+        raise ValueError(f"the initialisation is iteration 0 alone, not 0..{last}")
+    state, n = init_state(plan, swarm_id, seed, init_fitness or stage_fitness(plan, pose_fitness))
+    return Span(state, np.array([state.best_cost]), np.array([state.best_position]), n)
+
+
 def advance_master_span(plan: StagePlan, state: SwarmState, first: int, slave_costs: np.ndarray,
                         slave_positions: np.ndarray, seed: int, pose_fitness: PoseFitness) -> Span:
     """Updates ``first .. first + m - 1`` of the master swarm, given p^S_g after each of them.

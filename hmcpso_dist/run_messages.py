@@ -1,9 +1,13 @@
-"""The run's own messages: what the master and a worker say about frames, stages and sub-swarms.
+"""The messages master and workers send: joining and leaving, frames, stages, sub-swarm reports.
 
 :mod:`hmcpso_dist.protocol` is the codec (a msgpack header plus raw buffers) and
 the generic validation; this module holds the messages of a tracking run built
-on it, each as a builder and the check (a validation spec) its receiver applies:
+on it, each as a builder and, for the run's own, the check (a validation spec)
+its receiver applies:
 
+* joining and leaving: :func:`hello` (worker -> master), :func:`welcome`,
+  :func:`reject` (master -> worker), :func:`heartbeat` and :func:`bye`
+  (either way);
 * ``welcome``'s cameras: :func:`encode_cameras` / :func:`decode_cameras`, exact
   float64 values in plain msgpack lists;
 * ``frame`` (master -> worker): one frame's maps, zero-copy
@@ -26,11 +30,11 @@ stage's last (see :mod:`master.runner`). No socket, no clock here.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
-from hmcpso_dist import protocol
-from hmcpso_dist.protocol import ArraySpec, Expectations, Message, MessageType
+from hmcpso_dist.protocol import SUPPORTED_VERSIONS, ArraySpec, Expectations, Message, MessageType
 from hmcpso_dist.swarm import STATE_FIELDS, SwarmState
 
 #: Arrays of a take-over ``stage`` holding the state to continue from: ``RESUME_PREFIX + field``
@@ -43,6 +47,36 @@ NO_RESUME = -1
 #: position ``(m, d)`` after each of the ``m`` iterations ``iteration - m + 1 .. iteration`` the
 #: report covers (the master's step reads only these of a sub-swarm).
 TRAIL_COSTS, TRAIL_POSITIONS = "trail_costs", "trail_positions"
+
+
+# --------------------------------------------------------------------------- joining and leaving
+
+
+def hello(name: str, versions: Sequence[int] = SUPPORTED_VERSIONS,
+          meta: Mapping[str, Any] | None = None) -> Message:
+    """Worker -> master on connect: its name and the protocol versions it speaks."""
+    return Message(MessageType.HELLO, meta={"name": name, "versions": list(versions), **(meta or {})})
+
+
+def welcome(run: str, swarm: int | None, config: Mapping[str, Any],
+            meta: Mapping[str, Any] | None = None) -> Message:
+    """Master -> worker: the run id, its sub-swarm index (None for a standby) and the run configuration."""
+    return Message(MessageType.WELCOME, run=run, swarm=swarm, meta={"config": dict(config), **(meta or {})})
+
+
+def reject(reason: str, versions: Sequence[int] = SUPPORTED_VERSIONS) -> Message:
+    """Master -> worker: why it may not join, and the protocol versions the master speaks."""
+    return Message(MessageType.REJECT, meta={"reason": reason, "versions": list(versions)})
+
+
+def heartbeat(meta: Mapping[str, Any] | None = None) -> Message:
+    """Either way: still alive."""
+    return Message(MessageType.HEARTBEAT, meta=dict(meta or {}))
+
+
+def bye(reason: str = "") -> Message:
+    """Either way: leaving, and why."""
+    return Message(MessageType.BYE, meta={"reason": reason})
 
 
 # --------------------------------------------------------------------------- cameras (welcome)
@@ -230,8 +264,9 @@ def report_message(run: str, plan, swarm: int, iteration: int, state: SwarmState
     arrays = state.pack()
     arrays[TRAIL_COSTS] = np.array([cost for cost, _ in trail], dtype=np.float64)
     arrays[TRAIL_POSITIONS] = np.array([position for _, position in trail], dtype=np.float64)
-    return protocol.report(run, plan.frame, plan.stage, iteration, swarm, arrays, state.best_cost, n_evals,
-                           meta={"eval_s": eval_s})
+    return Message(MessageType.REPORT, run=run, frame=plan.frame, stage=plan.stage, iteration=iteration,
+                   swarm=swarm, arrays=arrays, meta={"best_cost": float(state.best_cost), "n_evals": int(n_evals),
+                                                     "eval_s": eval_s})
 
 
 def report_spec(subswarm_particles: int, dimensions: int) -> dict:

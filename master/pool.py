@@ -24,7 +24,7 @@ import time
 from collections import OrderedDict
 from collections.abc import Callable
 
-from hmcpso_dist import protocol
+from hmcpso_dist import protocol, run_messages
 from hmcpso_dist.errors import HmcpsoError
 from hmcpso_dist.protocol import Expectations, Message, MessageType
 from master.failures import FailureLog
@@ -184,7 +184,7 @@ class WorkerPool:
         if info is None:
             self.server.drop("sender", identity, f"{mtype.value} from a peer that has not joined")
             if mtype in (MessageType.REPORT, MessageType.HEARTBEAT) and self._may_answer(identity, now):
-                self.server.send(identity, protocol.bye("not registered with this run: say hello to rejoin"))
+                self.server.send(identity, run_messages.bye("not registered with this run: say hello to rejoin"))
             return
         if incoming.fd is not None and info.fd != incoming.fd:
             info.fd = incoming.fd  # ROUTER_HANDOVER: the worker came back on a new connection
@@ -222,7 +222,7 @@ class WorkerPool:
             self.lose(previous, "said hello again (restarted or reconnected)", "rehello")
         info = self.registry.join(identity, name, incoming.fd, now)
         self.joined += 1
-        if not self.server.send(identity, protocol.welcome(self.run_id, None, self.welcome_config)):
+        if not self.server.send(identity, run_messages.welcome(self.run_id, None, self.welcome_config)):
             self.lose(info, "could not be sent its welcome", "send")
             return
         log.log(logging.INFO if self.joined <= _LOGGED_JOINS else logging.DEBUG,
@@ -245,7 +245,7 @@ class WorkerPool:
         if self.rejected <= _LOGGED_REJECTIONS:
             log.warning("rejected worker %s: it speaks protocol version(s) %s, the master speaks %s",
                         name or show_identity(identity)[:MAX_NAME], theirs, speaks)
-        self.server.send(identity, protocol.reject(f"protocol version {theirs} is not supported; "
+        self.server.send(identity, run_messages.reject(f"protocol version {theirs} is not supported; "
                                                    f"the master speaks {speaks}"))
 
     # ------------------------------------------------------------------ losses
@@ -262,11 +262,11 @@ class WorkerPool:
         """Lose the workers in ``owing`` that have been silent for ``stall_timeout`` s."""
         for info in self.registry.stalled(time.monotonic(), owing, stall_timeout):
             self.lose(info, f"owes a report and sent nothing for {stall_timeout:.0f} s (stalled)", "stalled")
-            self.server.send(info.identity, protocol.bye("declared lost: stalled"))
+            self.server.send(info.identity, run_messages.bye("declared lost: stalled"))
 
     def close(self, reason: str) -> None:
         """Say bye to every worker (they exit) and log the drop counts."""
-        message = protocol.encode(protocol.bye(reason))
+        message = protocol.encode(run_messages.bye(reason))
         for info in self.registry.workers:
             self.server.send(info.identity, message)
         drops = self.server.drop_summary()

@@ -424,7 +424,7 @@ class DistributedRunner:
         info = self.pool.registry.get(identity)
         if info is not None:
             self.pool.lose(info, f"fault: {detail}", "fault")
-            self.server.send(identity, protocol.bye("declared lost: its report was false"))
+            self.server.send(identity, run_messages.bye("declared lost: its report was false"))
 
     def end_frame(self, frame: int) -> tuple[list[str], list[str]]:
         """``(workers used, failures seen)`` during the frame."""

@@ -10,6 +10,7 @@ import pytest
 import zmq
 
 from hmcpso_dist import protocol as P
+from hmcpso_dist import run_messages
 from hmcpso_dist.errors import HmcpsoError
 
 DTYPES = ["<f8", "<f4", "|u1", "<u2", "<i4", "<i8", "|b1"]
@@ -43,7 +44,8 @@ def a_report(n_particles: int = 20, n_dof: int = 40) -> P.Message:
     x = sample("<f8", (n_particles, n_dof), 1)
     state = {"positions": x, "velocities": x * 0.1, "pbest_positions": x + 1,
              "pbest_costs": sample("<f8", (n_particles,), 2), "best_position": x[0]}
-    return P.report("r1", 3, 2, 17, 1, state, best_cost=0.25, n_evals=600)
+    return P.Message("report", run="r1", frame=3, stage=2, iteration=17, swarm=1, arrays=state,
+                     meta={"best_cost": 0.25, "n_evals": 600})
 
 
 def expect_error(frames, kind: str) -> P.ProtocolError:
@@ -135,15 +137,16 @@ def test_zero_copy_through_a_real_socket_pair():
 
 def test_constructors_round_trip():
     cases = [
-        (P.hello("w1", meta={"software": "0.1.0"}), {}, {"name": "w1", "versions": [2], "software": "0.1.0"}),
-        (P.welcome("r1", 2, {"seed": 7, "particles": [20, 10]}), {"run": "r1", "swarm": 2},
+        (run_messages.hello("w1", meta={"software": "0.1.0"}), {},
+         {"name": "w1", "versions": [2], "software": "0.1.0"}),
+        (run_messages.welcome("r1", 2, {"seed": 7, "particles": [20, 10]}), {"run": "r1", "swarm": 2},
          {"config": {"seed": 7, "particles": [20, 10]}}),
-        (P.welcome("r1", None, {}), {"run": "r1"}, {"config": {}}),
-        (P.reject("version 2 not spoken", (1,)), {}, {"reason": "version 2 not spoken", "versions": [1]}),
+        (run_messages.welcome("r1", None, {}), {"run": "r1"}, {"config": {}}),
+        (run_messages.reject("version 2 not spoken", (1,)), {}, {"reason": "version 2 not spoken", "versions": [1]}),
         (a_report(), {"run": "r1", "frame": 3, "stage": 2, "iteration": 17, "swarm": 1},
          {"best_cost": 0.25, "n_evals": 600}),
-        (P.heartbeat(), {}, {}),
-        (P.bye("shutting down"), {}, {"reason": "shutting down"}),
+        (run_messages.heartbeat(), {}, {}),
+        (run_messages.bye("shutting down"), {}, {"reason": "shutting down"}),
     ]
     for message, ids, meta in cases:
         back = P.decode(P.encode(message))
@@ -207,7 +210,7 @@ def test_version_mismatch_carries_supported_versions():
     assert isinstance(error, P.UnsupportedVersion)
     assert error.received == 3 and error.supported == P.SUPPORTED_VERSIONS == (2,)
     assert error.message_type == "report" and "supported: 2" in str(error)
-    answer = P.decode(P.encode(P.reject(str(error), error.supported)))
+    answer = P.decode(P.encode(run_messages.reject(str(error), error.supported)))
     assert answer.meta["versions"] == [2]
 
 
@@ -354,7 +357,7 @@ def mutations(rng: np.random.Generator):
     """Endless hostile multiparts derived from valid ones, each as (label, frames)."""
     valid = [P.encode(a_report(3, 5)), P.encode(P.Message("frame", run="r1", frame=2, arrays={
                  "s0": np.ones((4, 6), np.uint8), "m0": np.zeros((4, 6), bool), "start_pose": np.zeros(34)})),
-             P.encode(P.hello("w", meta={"cfg": {"a": [1, 2.5, None]}})), P.encode(P.heartbeat())]
+             P.encode(run_messages.hello("w", meta={"cfg": {"a": [1, 2.5, None]}})), P.encode(run_messages.heartbeat())]
     valid = [[bytes(f) for f in frames] for frames in valid]
     bad_values = [None, True, -1, 0, 2, 2**40, 2**64 - 1, -(2**63), 1.5, "", "x" * 300, "|O", ">f8", "<f8",
                   [], [2**40], [-1], [1] * 6, {}, {"a": 1}, b"\x00", [[1]]]
@@ -438,7 +441,7 @@ def expectations() -> P.Expectations:
 def test_validate_accepts_a_good_report(expectations):
     message = P.decode(P.encode(a_report()))
     assert P.validate(message, expectations) is message
-    P.validate(P.decode(P.encode(P.heartbeat())), expectations)
+    P.validate(P.decode(P.encode(run_messages.heartbeat())), expectations)
     P.validate(message, expectations.at(iteration={16, 17}))
     P.validate(message, expectations.at(iteration=range(10, 20)))
     with pytest.raises(P.StaleMessage):
@@ -472,7 +475,7 @@ def replaced(message: P.Message, **arrays) -> P.Message:
      "stale", "iteration"),
     (lambda m: P.Message("report", **{**m.ids, "run": "r0"}, arrays=m.arrays, meta=m.meta), "stale", "run"),
     (lambda m: P.Message("report", **{**m.ids, "stage": None}), "schema", "without id"),
-    (lambda m: P.hello("w"), "schema", "not expected"),
+    (lambda m: run_messages.hello("w"), "schema", "not expected"),
 ], ids=lambda v: v if isinstance(v, str) else "")
 def test_validate_refuses(expectations, change, kind, words):
     message = change(P.decode(P.encode(a_report())))

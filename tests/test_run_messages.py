@@ -23,7 +23,7 @@ def awkward_camera(name: str, rng: np.random.Generator, n_dist: int) -> Camera:
 def test_cameras_round_trip_exactly_through_the_welcome():
     rng = np.random.default_rng(5)
     cameras = [awkward_camera("cam_01", rng, 5), awkward_camera("cam 2", rng, 4)]
-    welcome = protocol.welcome("r1", None, {"cameras": run_messages.encode_cameras(cameras)})
+    welcome = run_messages.welcome("r1", None, {"cameras": run_messages.encode_cameras(cameras)})
     received = protocol.decode([bytes(f) for f in protocol.encode(welcome)])
     back = run_messages.decode_cameras(received.meta["config"]["cameras"])
     assert [c.name for c in back] == ["cam_01", "cam 2"]

@@ -15,7 +15,7 @@ import time
 import pytest
 import zmq
 
-from hmcpso_dist import protocol
+from hmcpso_dist import protocol, run_messages
 from test_runtime_hostile import hostile_messages
 from runtime_support import (  # noqa: F401  (procs is a fixture)
     PYTHON,
@@ -66,7 +66,7 @@ def dealer(context: zmq.Context, endpoint: str, identity: bytes, *, reads: bool 
 
 
 def hello(name: str, versions) -> list[bytes]:
-    return protocol.encode(protocol.hello(name, versions=versions))
+    return protocol.encode(run_messages.hello(name, versions=versions))
 
 
 def reply(sock: zmq.Socket, timeout_ms: int = 10_000) -> protocol.Message:
@@ -111,7 +111,7 @@ def test_attacks_1_to_3_end_stall_or_grow_nothing(capture, reference, procs, tmp
 
         # 3. hello+bye pairs: each was a permanent "worker ... lost" entry and two log lines
         churn = [dealer(context, endpoint, f"churn-{i}".encode()) for i in range(20)]
-        bye = protocol.encode(protocol.bye("churn"))
+        bye = protocol.encode(run_messages.bye("churn"))
         for _ in range(150):
             for sock in churn:
                 sock.send_multipart(hello("churn", [1]))
@@ -208,7 +208,7 @@ def test_flood_of_every_kind_changes_nothing(capture, reference, procs, tmp_path
         }
         silent = [dealer(context, endpoint, f"silent-{i}".encode(), reads=False) for i in range(3)]
         churn = [dealer(context, endpoint, f"churn-{i}".encode()) for i in range(10)]
-        bye = protocol.encode(protocol.bye("churn"))
+        bye = protocol.encode(run_messages.bye("churn"))
         welcome_ask = hello("silent", [1])
         rng = random.Random(3)
         for i in range(1300):

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import zmq
 
-from hmcpso_dist import protocol
+from hmcpso_dist import run_messages
 from hmcpso_dist.results import FrameRecord, FramesSummary
 from hmcpso_dist.swarm import Bounds
 from master.checks import COST_RANGE, report_fault, same_cost
@@ -90,8 +90,8 @@ def test_a_send_of_an_oversized_reason_is_a_failed_send_not_an_exception():
     context = zmq.Context()
     server = MasterServer("tcp://127.0.0.1:0", context=context)
     try:
-        assert server.send(b"peer", protocol.reject("x" * 6000)) is False
-        assert server.send(b"nobody", protocol.bye("gone")) is False
+        assert server.send(b"peer", run_messages.reject("x" * 6000)) is False
+        assert server.send(b"nobody", run_messages.bye("gone")) is False
         assert server.send_failure_summary() == {"gone": 1, "outgoing": 1}
     finally:
         server.close()

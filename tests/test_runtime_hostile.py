@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import zmq
 
-from hmcpso_dist import protocol
+from hmcpso_dist import protocol, run_messages
 from runtime_support import (  # noqa: F401  (procs is a fixture)
     free_port,
     make_tiny_capture,
@@ -107,7 +107,7 @@ def test_rogue_flood_changes_nothing_and_is_counted(capture, reference, procs, t
     rogue.setsockopt(zmq.IDENTITY, b"rogue-1")
     rogue.connect(endpoint)
     try:
-        rogue.send_multipart(protocol.encode(protocol.hello("rogue")))  # joins as a standby: validation runs
+        rogue.send_multipart(protocol.encode(run_messages.hello("rogue")))  # joins as a standby: validation runs
         assert rogue.poll(10_000), "no welcome for the rogue"
         welcome = protocol.decode(rogue.recv_multipart())
         assert welcome.type == "welcome"

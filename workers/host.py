@@ -32,7 +32,7 @@ import logging
 import time
 from collections.abc import Iterator
 
-from hmcpso_dist import protocol, run_messages
+from hmcpso_dist import run_messages
 from hmcpso_dist.protocol import Expectations, Message
 from hmcpso_dist.swarm import SwarmState
 from hmcpso_dist.trackers.stages import Span, StagePlan, advance_subswarm_span, init_state, stage_fitness
@@ -121,7 +121,7 @@ class SubswarmHost:
         self.fitness = Fitness(run.model, run.cameras, maps, kind=run.tracker.fitness)
         self.frame = message.frame
         self.expectations = self.expectations.at(frame=message.frame)
-        return [protocol.heartbeat({"frame": message.frame, "setup_s": time.perf_counter() - started})]
+        return [run_messages.heartbeat({"frame": message.frame, "setup_s": time.perf_counter() - started})]
 
     def stage(self, message: Message) -> Iterator[Message]:
         """Run a validated ``stage`` to its end, yielding each report as it is due.

@@ -28,7 +28,7 @@ from __future__ import annotations
 import logging
 import sys
 
-from hmcpso_dist import protocol
+from hmcpso_dist import protocol, run_messages
 from hmcpso_dist.protocol import Message, MessageType
 from workers.host import SubswarmHost
 from workers.link import EXIT_OK, EXIT_REFUSED, EXIT_UNREACHABLE, MasterLink, WorkerExit, make_identity
@@ -113,13 +113,13 @@ class Worker:
     def leave(self, reason: str) -> None:
         """Say bye to the master (on SIGTERM / Ctrl-C)."""
         if self.link.connected:
-            self.link.send(protocol.encode(protocol.bye(reason)))
+            self.link.send(protocol.encode(run_messages.bye(reason)))
 
     def _speaks(self) -> str:
         return ", ".join(str(v) for v in self.versions)
 
     def _hello_frames(self) -> list:
-        return protocol.encode(protocol.hello(self.name, versions=self.versions))
+        return protocol.encode(run_messages.hello(self.name, versions=self.versions))
 
     # ------------------------------------------------------------------ messages
 

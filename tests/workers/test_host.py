@@ -79,7 +79,7 @@ def same_bits(a: np.ndarray, b: np.ndarray) -> bool:
 def loaded_host(frame) -> SubswarmHost:
     """A host after the run's welcome and the frame's maps."""
     host = SubswarmHost()
-    host.welcome(wire(protocol.welcome(RUN, None, frame["config"]), host.expectations))
+    host.welcome(wire(run_messages.welcome(RUN, None, frame["config"]), host.expectations))
     description, arrays = frame["maps"].to_buffers()
     replies = host.frame_maps(wire(run_messages.frame_message(RUN, frame["plan"].frame, description, arrays),
                                    host.expectations))
@@ -153,7 +153,7 @@ def test_a_stage_for_another_frame_or_before_the_maps_is_refused(frame):
     fresh = SubswarmHost()
     with pytest.raises(protocol.StaleMessage):  # no run joined: nothing of a run matches
         wire(message, fresh.expectations)
-    fresh.welcome(wire(protocol.welcome(RUN, None, frame["config"]), fresh.expectations))
+    fresh.welcome(wire(run_messages.welcome(RUN, None, frame["config"]), fresh.expectations))
     with pytest.raises(protocol.StaleMessage):  # a frame whose maps it does not hold
         wire(message, fresh.expectations)
     with pytest.raises(ValueError, match="before the frame's maps"):

@@ -19,6 +19,7 @@ import contextlib
 import logging
 import sys
 import tempfile
+from dataclasses import dataclass
 
 import click
 
@@ -92,16 +93,11 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
     interrupt_on_sigterm()
     config = make_config(algorithm, seed, particles, subswarms, iterations, fitness_kind)
 
-    from hmcpso_dist.body import layout_by_name
     from hmcpso_dist.capture import Capture
     from hmcpso_dist.commands.track import say
-    from hmcpso_dist.trackers.loop import FrameSource, ProgressLine, track
-    from hmcpso_dist.trackers.shape_fit import ShapeFitSettings, resolve_body
-    from master.local import LocalWorkers, auto_split, available_cores
-    from master.prefetch import ProcessFrameSource
-    from master.runner import DEFAULT_REPORT_EVERY, DistributedRunner, subswarm_count
-    from master.server import MasterServer
     from hmcpso_dist.results import ResultFolder
+    from hmcpso_dist.trackers.shape_fit import ShapeFitSettings, resolve_body
+    from master.local import auto_split, available_cores
 
     ResultFolder.check(out, force=force, resume=resume)  # a bad OUT is refused before workers start
     with resume_hint(out), Capture.open(capture_path) as capture, contextlib.ExitStack() as stack:
@@ -111,47 +107,93 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
             capture, config, out, body_path=body_path, calibrate=calibrate, frames=frames, resume=resume,
             progress=say, settings=ShapeFitSettings(window=calibration_frames))
         # With the run's own keys only the workers started here can join: their reports are checked,
-        # but not re-evaluated (master.runner, "A well-formed report can still lie").
+        # but not re-evaluated (master.reevaluation).
         own_workers_only = keys is None and local is not None and not insecure
         master_subswarms = 0
         if local == "auto":
-            local, master_subswarms = auto_split(subswarm_count(config), available_cores())
+            local, master_subswarms = auto_split(config.stage_subswarms, available_cores())
             log.info("--local auto: %d workers for %d cores (the master runs %d sub-swarm(s) too)", local,
                      available_cores(), master_subswarms)
         keys = stack.enter_context(run_keys(keys, own_workers_only))  # after every check of the input
-        server = MasterServer(bind, keys=keys, insecure=insecure, heartbeat_timeout=heartbeat_timeout)
-        workers = runner = source = progress = None
-        info = {"command": sys.argv, "calibration": calibration, "markers": marker_set, "trc_style": trc_style}
-        try:
-            runner = DistributedRunner(server, config, capture.cameras, capture.model_name, body,
-                                       expect_workers=local or expect_workers, join_timeout=join_timeout,
-                                       stall_timeout=stall_timeout, info=info,
-                                       report_every=report_every or DEFAULT_REPORT_EVERY,
-                                       reevaluate=not own_workers_only, master_subswarms=master_subswarms)
-            if local:
-                workers = LocalWorkers(local, server.endpoint, keys=keys, heartbeat_timeout=heartbeat_timeout,
-                                       master_timeout=max(3.0, 2 * heartbeat_timeout), quiet=verbose == 0)
-            model = body.model(layout_by_name(capture.model_name))
-            if prefetch:  # the maps of frame k+1 are built in a child process while frame k is searched
-                source = ProcessFrameSource(capture, model, config.fitness, frames)
-            else:
-                source = FrameSource(capture, model, config.fitness)
-            progress = ProgressLine(extra=runner.status)
-            summary = track(capture, config, out, frames=frames, runner=runner, source=source, force=force,
-                            resume=resume, progress=progress, run_info=info, body=body, start_pose=start_pose)
-        finally:
-            if progress is not None:
-                progress.end()
-            if runner is not None:
-                runner.close()
-            if workers is not None:
-                workers.stop()
-            if source is not None:
-                source.close()
-            server.close()
+        settings = RunnerSettings(local=local, expect_workers=expect_workers, keys=keys, insecure=insecure,
+                                  heartbeat_timeout=heartbeat_timeout, stall_timeout=stall_timeout,
+                                  join_timeout=join_timeout, prefetch=prefetch, report_every=report_every,
+                                  reevaluate=not own_workers_only, master_subswarms=master_subswarms,
+                                  quiet_workers=verbose == 0)
+        run_json = {"command": sys.argv, "calibration": calibration, "markers": marker_set, "trc_style": trc_style}
+        summary, runner, server = track_over_workers(
+            capture, config, out, bind, settings, body=body, start_pose=start_pose, frames=frames, force=force,
+            resume=resume, run_json=run_json)
     drops = server.drop_summary()
     click.echo(f"tracked {summary.n_frames} frames with {algorithm} over workers in {summary.wall_s:.1f} s "
                f"({runner.pool.joined} joined, {runner.pool.lost} lost, {sum(drops.values())} messages dropped) -> {out}")
+
+
+@dataclass(frozen=True)
+class RunnerSettings:
+    """The options of `hmcpso-master` that set up its workers and its runner (see the command's help)."""
+
+    local: int | None
+    expect_workers: int | None
+    keys: str | None
+    insecure: bool
+    heartbeat_timeout: float
+    stall_timeout: float
+    join_timeout: float
+    prefetch: bool
+    report_every: int | None
+    reevaluate: bool
+    master_subswarms: int
+    quiet_workers: bool
+
+
+def track_over_workers(capture, config, out, bind: str, settings: RunnerSettings, *, body, start_pose, frames,
+                       force: bool, resume: bool, run_json: dict):
+    """Bind the server, start the local workers (if any) and the maps source, and ``track()`` with a
+    :class:`~master.runner.DistributedRunner`; everything is closed again, whatever happens.
+
+    Returns
+    -------
+    (TrackSummary, DistributedRunner, MasterServer)
+    """
+    from hmcpso_dist.body import layout_by_name
+    from hmcpso_dist.trackers.loop import FrameSource, ProgressLine, track
+    from master.local import LocalWorkers
+    from master.prefetch import ProcessFrameSource
+    from master.runner import DEFAULT_REPORT_EVERY, DistributedRunner
+    from master.server import MasterServer
+
+    s = settings
+    server = MasterServer(bind, keys=s.keys, insecure=s.insecure, heartbeat_timeout=s.heartbeat_timeout)
+    workers = runner = source = progress = None
+    try:
+        runner = DistributedRunner(server, config, capture.cameras, capture.model_name, body,
+                                   expect_workers=s.local or s.expect_workers, join_timeout=s.join_timeout,
+                                   stall_timeout=s.stall_timeout, run_json=run_json,
+                                   report_every=s.report_every or DEFAULT_REPORT_EVERY,
+                                   reevaluate=s.reevaluate, master_subswarms=s.master_subswarms)
+        if s.local:
+            workers = LocalWorkers(s.local, server.endpoint, keys=s.keys, heartbeat_timeout=s.heartbeat_timeout,
+                                   master_timeout=max(3.0, 2 * s.heartbeat_timeout), quiet=s.quiet_workers)
+        model = body.model(layout_by_name(capture.model_name))
+        if s.prefetch:  # the maps of frame k+1 are built in a child process while frame k is searched
+            source = ProcessFrameSource(capture, model, config.fitness, frames)
+        else:
+            source = FrameSource(capture, model, config.fitness)
+        progress = ProgressLine(extra=runner.status)
+        summary = track(capture, config, out, frames=frames, runner=runner, source=source, force=force,
+                        resume=resume, progress=progress, run_info=run_json, body=body, start_pose=start_pose)
+    finally:
+        if progress is not None:
+            progress.end()
+        if runner is not None:
+            runner.close()
+        if workers is not None:
+            workers.stop()
+        if source is not None:
+            source.close()
+        server.close()
+    return summary, runner, server
 
 
 @contextlib.contextmanager

@@ -143,7 +143,7 @@ class WorkerPool:
 
     # ------------------------------------------------------------------ traffic
 
-    def service(self, timeout_ms: float) -> None:
+    def handle_traffic(self, timeout_ms: float) -> None:
         """Handle whatever arrived, waiting up to ``timeout_ms`` for it: joins, losses, reports."""
         messages, closed = self.server.poll(timeout_ms)
         for fd in closed:
@@ -165,7 +165,7 @@ class WorkerPool:
             if time.monotonic() > deadline:
                 raise HmcpsoError(f"only {len(self.registry)} of {want} workers joined {self.server.endpoint} "
                                   f"within {timeout:.0f} s (--join-timeout)")
-            self.service(POLL_MS)
+            self.handle_traffic(POLL_MS)
 
     def _handle(self, incoming: Incoming, now: float) -> None:
         identity = incoming.identity

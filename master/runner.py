@@ -5,7 +5,7 @@
 * ``begin_frame(frame, maps, fitness)`` decides who owns which sub-swarm this
   frame (:func:`master.registry.assign_frame`) and sends every live worker the
   frame's maps once, zero-copy (``FrameMaps.to_buffers()``);
-* ``run(plan)`` runs one stage: one ``stage`` message (``StagePlan.pack()``) to
+* ``run_stage(plan)`` runs one stage: one ``stage`` message (``StagePlan.pack()``) to
   each owner, naming its sub-swarms, then the owners' reports as they stream
   in. The master computes its own iterations up to ``t`` (one span,
   ``advance_master_span``, with p^S_g of the sub-swarms after each) as soon as
@@ -16,7 +16,9 @@
 * ``end_frame(frame)`` returns the workers used and the failures seen.
 
 The messages themselves are built and specified in
-:mod:`hmcpso_dist.run_messages`.
+:mod:`hmcpso_dist.run_messages`; what the master holds of a running stage is
+:mod:`master.stage_state`'s, the iterations it computes itself
+:mod:`master.own_iterations`', its timings :mod:`master.timings`'.
 
 Streaming (a departure from the first design's step-by-step barrier on the wire, not
 from its results): the ``stage`` message releases every iteration of the stage
@@ -52,19 +54,9 @@ iterations are the next ones, the trail and the evaluation count agree with
 the state. Anything else is counted by kind (``MasterServer.drops``) and
 dropped.
 
-A well-formed report can still lie. The master checks its values
-(:func:`master.checks.report_fault`, through ``report_rejection``: positions
-within the stage's bounds, costs within the fitness's range) and
-re-evaluates, with its own fitness, each sub-swarm best that becomes p^S_g and
-every sub-swarm's final best, requiring the same cost bit for bit (the run is
-deterministic). A lie is a *fault*: the worker is dropped and the stage
-starts again from its plan without it (the last verified state), so the
-outcome is the fault-free one. The re-evaluation costs the master about one
-evaluation in ten of the frame's (the bests change most iterations), so it is
-left out where no stranger can join: ``hmcpso-master --local`` with the run's
-own CURVE keys, whose allow-list holds only the key of the workers it started
-(``reevaluate=False``; run.json says ``reevaluated_reports``). Every other
-check of a report still runs there.
+A well-formed report can still lie: the master re-evaluates the bests it
+reads (:mod:`master.reevaluation`), and a lie is a *fault*: the worker is
+dropped and the stage starts again from its plan without it.
 """
 
 from __future__ import annotations
@@ -74,29 +66,21 @@ import os
 import secrets
 import time
 from collections import Counter
-from dataclasses import dataclass, field
-
-import numpy as np
 
 from hmcpso_dist import protocol, run_messages
 from hmcpso_dist.protocol import Expectations, Message
 from hmcpso_dist.run_messages import TRAIL_COSTS, TRAIL_POSITIONS
-from hmcpso_dist.swarm import STATE_FIELDS, SwarmState, best_of_states, evaluate, sanitize_costs
-from hmcpso_dist.trackers.stages import (
-    StageOutcome,
-    StagePlan,
-    advance_master_span,
-    advance_subswarm_span,
-    init_state,
-    outcome_of,
-    stage_fitness,
-)
+from hmcpso_dist.trackers.stages import StageOutcome, StagePlan, outcome_of, stage_fitness
 from master.barrier import StageBarrier
-from master.checks import report_rejection, same_cost
+from master.checks import report_rejection
 from master.failures import BoundedList
+from master.own_iterations import OwnIterations
 from master.pool import BASE_SPECS, POLL_MS, WorkerPool
+from master.reevaluation import BestReevaluator
 from master.registry import WorkerInfo, assign_frame, takeover_owner
 from master.server import MasterServer
+from master.stage_state import ReportedState, StageState, TrailBest
+from master.timings import FrameTimings, RunnerStats
 
 #: ``report_every`` default. Each report costs both ends about a millisecond of Python and of
 #: ZeroMQ; with the master's swarm computed in spans, 10 (4 reports a sub-swarm and stage, with
@@ -109,94 +93,6 @@ FRAME_FAILURES_KEPT = 10  # failures kept in one frame's record (the rest are co
 #: A worker sent frames it has not answered (nothing from it since) this many times is lost:
 #: a peer that never reads would otherwise hold every frame's maps in its send queue.
 UNANSWERED_FRAMES = 3
-
-
-def subswarm_count(config) -> int:
-    """Sub-swarms of a run: ``config.subswarms`` for H-MCPSO and MCPSO, one for PSO and HPSO."""
-    return config.subswarms if config.algorithm in ("hmcpso", "mcpso") else 1
-
-
-class _Reported:
-    """A sub-swarm state as reported: the validated arrays, with what ``best_of_states`` reads."""
-
-    __slots__ = ("arrays", "iteration", "by")
-
-    def __init__(self, arrays: dict[str, np.ndarray], iteration: int, by: bytes | None = None):
-        self.arrays = arrays
-        self.iteration = iteration
-        self.by = by  # the reporting worker; None: computed by the master itself (trusted)
-
-    @property
-    def best_cost(self) -> float:
-        costs = self.arrays["pbest_costs"]
-        return float(costs[int(costs.argmin())])  # = np.argmin: ties to the lowest index
-
-    @property
-    def best_position(self) -> np.ndarray:
-        return self.arrays["pbest_positions"][int(self.arrays["pbest_costs"].argmin())]
-
-    def state(self) -> SwarmState:
-        return SwarmState.unpack({name: self.arrays[name] for name in STATE_FIELDS})
-
-
-class _Best:
-    """One entry of a report's trail: a sub-swarm's best after one iteration (what
-    ``best_of_states`` reads)."""
-
-    __slots__ = ("best_cost", "best_position", "by")
-
-    def __init__(self, best_cost: float, best_position: np.ndarray, by: bytes | None = None):
-        self.best_cost = best_cost
-        self.best_position = best_position
-        self.by = by
-
-
-def _as_reported(state: SwarmState, iteration: int) -> _Reported:
-    return _Reported(state.pack(), iteration)
-
-
-@dataclass
-class _Stage:
-    plan: StagePlan
-    barrier: StageBarrier
-    expectations: Expectations
-    fitness: object
-    states: list
-    master_state: SwarmState | None = None
-    evaluations: int = 0
-    # the sub-swarms' reports of each iteration the master has yet to compute
-    # (``states`` holds only the latest, which may be further along): t -> [per sub-swarm]
-    pending: dict = field(default_factory=dict)
-    # a worker's report was found false: the stage starts again from its plan without it
-    restart: bool = False
-    # swarm -> (cost, position bytes) of its best last re-evaluated by the master
-    verified: dict = field(default_factory=dict)
-
-    def keep(self, swarm: int, reported: _Reported, trail: list | None = None) -> None:
-        """Hold ``reported`` as the latest state of ``swarm`` and, for the master's step, the
-        sub-swarm's bests by iteration: ``trail`` lists them for the iterations up to
-        ``reported.iteration`` (default: that iteration's alone, read from the state)."""
-        self.states[swarm] = reported
-        if not self.plan.has_master:
-            return
-        trail = trail or [reported]
-        first = reported.iteration - len(trail) + 1
-        for t, best in enumerate(trail, start=first):
-            if t > self.barrier.master_done:
-                self.pending.setdefault(t, [None] * self.plan.n_subswarms)[swarm] = best
-
-
-@dataclass
-class RunnerStats:
-    """Seconds spent by the master, summed over the run (the frame benchmark's split)."""
-
-    wait_s: float = 0.0  # blocked at the barrier, waiting for reports
-    master_s: float = 0.0  # the master's own swarm steps and any sub-swarm it runs itself
-    eval_s: float = 0.0  # of master_s: the fitness evaluations
-    worker_eval_s: float = 0.0  # the workers' evaluations, as they report them
-    stages: int = 0
-    barriers: int = 0
-    counts: Counter = field(default_factory=Counter)
 
 
 class DistributedRunner:
@@ -224,8 +120,8 @@ class DistributedRunner:
         a stage is always reported). Fewer messages cost the master and the
         workers less; a take-over recomputes at most this many iterations. The
         poses do not depend on it.
-    info : dict, optional
-        Updated in place with :meth:`run_info` after every frame (pass the
+    run_json : dict, optional
+        Its ``"distributed"`` entry is set to :meth:`run_record` after every frame (pass the
         ``run_info`` given to ``track()``, which writes it into run.json at the end).
     reevaluate : bool
         Re-evaluate the reported bests the master's swarm and the outcome read
@@ -237,20 +133,20 @@ class DistributedRunner:
 
     def __init__(self, server: MasterServer, config, cameras, model_name: str, body, *,
                  expect_workers: int = 0, join_timeout: float = 60.0, stall_timeout: float = 60.0,
-                 report_every: int = DEFAULT_REPORT_EVERY, info: dict | None = None, reevaluate: bool = True,
+                 report_every: int = DEFAULT_REPORT_EVERY, run_json: dict | None = None, reevaluate: bool = True,
                  master_subswarms: int = 0):
         if report_every < 1:
             raise ValueError("report_every must be >= 1")
         self.report_every = int(report_every)
         self.reevaluate = reevaluate
-        if not 0 <= master_subswarms < max(1, subswarm_count(config)):
+        if not 0 <= master_subswarms < max(1, config.stage_subswarms):
             raise ValueError(f"master_subswarms {master_subswarms} must leave the workers a sub-swarm")
         self.master_subswarms = int(master_subswarms)
         self.server = server
-        self.info = info
+        self.run_json = run_json
         self.config = config
         self.seed = config.seed
-        self.n_subswarms = subswarm_count(config)
+        self.n_subswarms = config.stage_subswarms
         self.expect_workers = expect_workers
         self.join_timeout = join_timeout
         self.stall_timeout = stall_timeout
@@ -262,20 +158,19 @@ class DistributedRunner:
             "cameras": run_messages.encode_cameras(cameras),
             "heartbeat_timeout": server.heartbeat_timeout,
         }
-        self.pool = WorkerPool(server, self.run_id, welcome_config, self._report, self._on_lost)
+        self.pool = WorkerPool(server, self.run_id, welcome_config, self._on_report, self._on_lost)
         self.owners: dict[int, bytes | None] = {}
         self.frame: int | None = None
         self.fitness = None
-        self.stage: _Stage | None = None
+        self.stage: StageState | None = None
         self.stats = RunnerStats()
+        self.timings = FrameTimings(self.stats)
         self.frame_failures = BoundedList(FRAME_FAILURES_KEPT)
         self.frame_workers: set[str] = set()
-        self.frames_timed = 0
-        self.first_frame_timing: dict[str, float] | None = None
-        self.later_frames_timing: dict[str, float] = {}
-        self._frame_start: dict[str, float] | None = None
         #: Report checks: best costs re-evaluated, mismatches, faults, stages started again.
         self.checks: Counter = Counter()
+        self.reevaluator = BestReevaluator(reevaluate, self.checks, self._fault)
+        self.own_iterations = OwnIterations(self.seed, self.report_every, self.stats, self.reevaluator)
         self._waited_for_workers = False
 
     # ------------------------------------------------------------------ interface of LocalRunner
@@ -286,7 +181,7 @@ class DistributedRunner:
 
     def begin_frame(self, frame: int, maps, pose_fitness) -> None:
         """Assign this frame's sub-swarms and send every live worker the frame's maps once."""
-        self.pool.service(0)
+        self.pool.handle_traffic(0)
         if not self._waited_for_workers:
             self._waited_for_workers = True
             self.pool.wait_for(self.expect_workers, self.join_timeout)
@@ -295,7 +190,21 @@ class DistributedRunner:
         self.fitness = pose_fitness
         self.frame_failures = BoundedList(FRAME_FAILURES_KEPT)
         self.frame_workers = set()
-        self._frame_start = self._timing()
+        self.timings.begin_frame()
+        self._send_frame(frame, maps)
+        workers = [w for w in self.pool.workers if w.ready_frame == frame]
+        kept = self.master_subswarms if workers else 0
+        owners = assign_frame(self.n_subswarms - kept, self.owners, workers)
+        owners.update({s: None for s in range(self.n_subswarms - kept, self.n_subswarms)})
+        if owners != self.owners:
+            log.info("frame %d: %s", frame, self._describe(owners))
+        self.owners = owners
+        for info in self.pool.workers:
+            info.swarms = {s for s, owner in owners.items() if owner == info.identity}
+
+    def _send_frame(self, frame: int, maps) -> None:
+        """Send every live worker ``frame``'s maps, zero-copy; lose those that answered none of
+        the last :data:`UNANSWERED_FRAMES` or cannot be sent it."""
         description, arrays = maps.to_buffers()
         for info in self.pool.workers:
             info.swarms = set()
@@ -314,34 +223,25 @@ class DistributedRunner:
                 info.ready_frame = frame
             else:
                 self.pool.lose(info, "could not be sent the frame")
-        workers = [w for w in self.pool.workers if w.ready_frame == frame]
-        kept = self.master_subswarms if workers else 0
-        owners = assign_frame(self.n_subswarms - kept, self.owners, workers)
-        owners.update({s: None for s in range(self.n_subswarms - kept, self.n_subswarms)})
-        if owners != self.owners:
-            log.info("frame %d: %s", frame, self._describe(owners))
-        self.owners = owners
-        for info in self.pool.workers:
-            info.swarms = {s for s, owner in owners.items() if owner == info.identity}
 
-    def run(self, plan: StagePlan) -> StageOutcome:
-        """Run one stage over the workers; the same outcome as ``run_stage(plan, seed, fitness)``."""
+    def run_stage(self, plan: StagePlan) -> StageOutcome:
+        """Run one stage over the workers; the same outcome as ``trackers.stages.run_stage(plan, seed, fitness)``."""
         if plan.frame != self.frame:
             raise ValueError(f"stage of frame {plan.frame} while frame {self.frame} is loaded")
         for s in range(plan.n_subswarms):  # a plan may have more sub-swarms than the frame's assignment
             if s not in self.owners:
-                self._give(s, takeover_owner(self.pool.workers, self.frame))
+                self._assign_owner(s, takeover_owner(self.pool.workers, self.frame))
         while True:
             stage = self._start(plan)
             self._drive(stage)
-            if not stage.restart and self._verify_final(stage):
+            if not stage.restart and self.reevaluator.verify_final(stage):
                 break
             # a fault: the worker is gone and its sub-swarms have new owners; every sub-swarm
             # starts again from the plan (the last verified state), so the outcome is the fault-free one
             self.checks["restarted_stages"] += 1
             self.pool.failures.record("restart", f"frame {plan.frame} stage {plan.stage} ({plan.label}): "
                                                  "starting the stage again without the faulty worker(s)")
-        states = [s.state() if isinstance(s, _Reported) else s for s in stage.states]
+        states = [s.state() if isinstance(s, ReportedState) else s for s in stage.states]
         if plan.has_master:
             states.append(stage.master_state)
         self.stage = None
@@ -351,7 +251,7 @@ class DistributedRunner:
             self.frame_workers.add(self.pool.name(owner) if owner is not None else "master")
         return outcome_of(plan, states, stage.evaluations)
 
-    def _drive(self, stage: _Stage) -> None:
+    def _drive(self, stage: StageState) -> None:
         """Run the stage's barrier until it is done or a fault calls for a restart."""
         barrier = stage.barrier
         stall_check = time.monotonic()
@@ -359,62 +259,20 @@ class DistributedRunner:
             worked = False
             due = barrier.master_due()
             if due is not None:
-                self._master_span(stage, due, barrier.master_due_through())
+                self.own_iterations.master_span(stage, due, barrier.master_due_through(), self.fitness)
                 worked = True
-            if self._run_local(stage):
+            if self.own_iterations.advance_unowned(stage, self.owners, self.fitness):
                 worked = True
             if worked:
-                self.pool.service(0)
+                self.pool.handle_traffic(0)
                 continue
             started = time.perf_counter()
-            self.pool.service(POLL_MS)
+            self.pool.handle_traffic(POLL_MS)
             self.stats.wait_s += time.perf_counter() - started
             now = time.monotonic()
             if now - stall_check > 0.1:
                 stall_check = now
                 self._check_stalls(stage)
-
-    # ------------------------------------------------------------------ checking what workers say
-
-    def _verify(self, stage: _Stage, swarm: int, cost: float, position: np.ndarray, by: bytes | None) -> bool:
-        """Re-evaluate a reported best with the master's fitness; a mismatch is ``by``'s fault."""
-        return self._verify_all(stage, [(swarm, cost, position, by)])
-
-    def _verify_all(self, stage: _Stage, bests) -> bool:
-        """Re-evaluate reported bests ``[(swarm, cost, position, by)]`` in one batch (those not
-        verified already); the first mismatch is its sender's fault, and the answer False."""
-        if not self.reevaluate:
-            return True  # every worker is this master's own (see the module docstring)
-        todo, seen = [], set()
-        for swarm, cost, position, by in bests:
-            if by is None:
-                continue  # the master computed it
-            key = (float(cost), position.tobytes())
-            if stage.verified.get(swarm) == key or (swarm, key) in seen:
-                continue
-            seen.add((swarm, key))
-            todo.append((swarm, key, position, by))
-        if not todo:
-            return True
-        self.checks["reevaluated"] += len(todo)
-        recomputed = evaluate(stage.fitness, np.stack([position for _, _, position, _ in todo]))  # sanitised
-        for (swarm, key, _, by), again in zip(todo, recomputed):
-            if same_cost(key[0], float(again)):
-                stage.verified[swarm] = key
-                continue
-            self.checks["mismatches"] += 1
-            self._fault(by, f"reported cost {key[0]!r} for the best of sub-swarm {swarm}, which costs "
-                            f"{float(again)!r} (re-evaluated by the master)")
-            return False
-        return True
-
-    def _verify_final(self, stage: _Stage) -> bool:
-        """Re-evaluate every sub-swarm's final best (what the stage's outcome reads); False after a fault."""
-        for s, reported in enumerate(stage.states):
-            if isinstance(reported, _Reported) and reported.by is not None:
-                if not self._verify(stage, s, reported.best_cost, reported.best_position, reported.by):
-                    return False
-        return True
 
     def _fault(self, identity: bytes, detail: str) -> None:
         """A worker's report is false: it is lost (kind ``fault``) and the stage starts again without it."""
@@ -428,24 +286,11 @@ class DistributedRunner:
 
     def end_frame(self, frame: int) -> tuple[list[str], list[str]]:
         """``(workers used, failures seen)`` during the frame."""
-        self.pool.service(0)
-        now = self._timing()
-        start = self._frame_start or {k: 0.0 for k in now}
-        spent = {k: now[k] - start[k] for k in now}
-        self.frames_timed += 1
-        if self.first_frame_timing is None:
-            self.first_frame_timing = spent
-        else:  # sums, not a list: run.json's size stays flat with the frame count
-            for k, v in spent.items():
-                self.later_frames_timing[k] = self.later_frames_timing.get(k, 0.0) + v
-        if self.info is not None:
-            self.info["distributed"] = self.run_info()
+        self.pool.handle_traffic(0)
+        self.timings.end_frame()
+        if self.run_json is not None:
+            self.run_json["distributed"] = self.run_record()
         return sorted(self.frame_workers), self.frame_failures.as_list()
-
-    def _timing(self) -> dict[str, float]:
-        st = self.stats
-        return {"eval_s": st.eval_s + st.worker_eval_s, "worker_eval_s": st.worker_eval_s,
-                "barrier_wait_s": st.wait_s, "master_work_s": st.master_s}
 
     # ------------------------------------------------------------------ status
 
@@ -461,8 +306,8 @@ class DistributedRunner:
             line += f", {dropped} msgs dropped"
         return line
 
-    def run_info(self) -> dict:
-        """What run.json should record of the distributed run."""
+    def run_record(self) -> dict:
+        """What run.json records of the distributed run (its ``"distributed"`` entry)."""
         return {
             "run_id": self.run_id,
             "protocol": protocol.PROTOCOL_VERSION,
@@ -476,12 +321,7 @@ class DistributedRunner:
             "checks": dict(sorted(self.checks.items())),
             "reevaluated_reports": self.reevaluate,
             "master_subswarms": self.master_subswarms,
-            "timing_s": {"barrier_wait": self.stats.wait_s, "master_work": self.stats.master_s,
-                         "master_eval": self.stats.eval_s, "worker_eval": self.stats.worker_eval_s},
-            # frame 0 (the initialisation, numba compilation) apart; the others as a mean
-            "timing_first_frame": dict(self.first_frame_timing or {}),
-            "timing_mean_later_frames": {k: v / max(1, self.frames_timed - 1)
-                                         for k, v in self.later_frames_timing.items()},
+            **self.timings.record(),
         }
 
     def close(self, reason: str = "run finished") -> None:
@@ -500,7 +340,7 @@ class DistributedRunner:
 
     def _on_lost(self, info: WorkerInfo, reason: str, kind: str = "lost") -> None:
         """A worker left the pool: hand its sub-swarms on, from their last reported states
-        (or, after a fault, let the stage start again without it: see :meth:`run`)."""
+        (or, after a fault, let the stage start again without it: see :meth:`run_stage`)."""
         where = f"frame {self.frame}"
         if self.stage is not None:
             plan = self.stage.plan
@@ -514,36 +354,38 @@ class DistributedRunner:
         moves = []
         for s in orphans:
             new = takeover_owner(self.pool.workers, self.frame) if self.frame is not None else None
-            self._give(s, new)
+            self._assign_owner(s, new)
             moves.append((s, new))
             if self.stage is not None and not self.stage.restart:
                 self._resume_on(s, new)
         detail = ", ".join(f"sub-swarm {s} -> {self.pool.name(new)}" for s, new in moves)
         self.frame_failures.append(self.pool.failures.record(kind, f"{text}; {detail}"))
 
-    def _give(self, swarm: int, owner: bytes | None) -> None:
+    def _assign_owner(self, swarm: int, owner: bytes | None) -> None:
+        """``swarm`` is ``owner``'s from now on (None: the master's)."""
         self.owners[swarm] = owner
         if owner is not None:
             self.pool.registry.get(owner).swarms.add(swarm)
 
-    def _lose(self, identity: bytes, reason: str, kind: str = "send") -> None:
+    def _lose_unsendable(self, identity: bytes, reason: str) -> None:
+        """Lose the worker ``identity`` (if still in the pool) that could not be sent a message."""
         info = self.pool.registry.get(identity)
         if info is not None:
-            self.pool.lose(info, reason, kind)
+            self.pool.lose(info, reason, "send")
 
-    def _check_stalls(self, stage: _Stage) -> None:
+    def _check_stalls(self, stage: StageState) -> None:
         owing = {self.owners[s] for s in range(stage.plan.n_subswarms)
                  if self.owners.get(s) is not None and stage.barrier.owes(s)}
         self.pool.check_stalls(owing, self.stall_timeout)
 
     # ------------------------------------------------------------------ the stage
 
-    def _start(self, plan: StagePlan) -> _Stage:
+    def _start(self, plan: StagePlan) -> StageState:
         specs = {**BASE_SPECS, "report": run_messages.report_spec(plan.subswarm_particles, plan.dimensions)}
         expectations = Expectations(specs, ids={"run": self.run_id, "frame": plan.frame, "stage": plan.stage})
         barrier = StageBarrier(plan.n_subswarms, plan.iterations, plan.has_master)
         fitness = stage_fitness(plan, self._timed_fitness)
-        stage = _Stage(plan, barrier, expectations, fitness, [None] * plan.n_subswarms)
+        stage = StageState(plan, barrier, expectations, fitness, [None] * plan.n_subswarms)
         self.stage = stage
         by_owner: dict[bytes, list[int]] = {}
         for s in range(plan.n_subswarms):
@@ -556,7 +398,7 @@ class DistributedRunner:
             if not self.server.send(owner, message):
                 failed.append(owner)
         for owner in failed:
-            self._lose(owner, "could not be sent the stage")
+            self._lose_unsendable(owner, "could not be sent the stage")
         return stage
 
     def _report_every(self, plan: StagePlan) -> int:
@@ -567,15 +409,17 @@ class DistributedRunner:
         ``stage`` message, after which the new owner streams on (from 0 when none was reported)."""
         stage = self.stage
         if owner is None:
-            return  # _run_local catches it up
+            return  # OwnIterations.advance_unowned catches it up
         reported = stage.barrier.reported[swarm]
         state = stage.states[swarm].arrays if reported >= 0 else None
         message = run_messages.stage_message(self.run_id, stage.plan, [swarm], self._report_every(stage.plan),
                                              resume=(reported, state))
         if not self.server.send(owner, message):
-            self._lose(owner, "could not be sent a sub-swarm to continue")
+            self._lose_unsendable(owner, "could not be sent a sub-swarm to continue")
 
-    def _report(self, info: WorkerInfo, message: Message, now: float) -> None:
+    def _on_report(self, info: WorkerInfo, message: Message, now: float) -> None:
+        """A joined worker's ``report``: validated and checked against the running stage, then held
+        (a fault ends the stage; anything else wrong is dropped and counted)."""
         stage = self.stage
         identity = info.identity
         if stage is None:
@@ -601,70 +445,12 @@ class DistributedRunner:
         eval_s = message.meta.get("eval_s")
         if isinstance(eval_s, float) and 0 <= eval_s < 1e6:
             self.stats.worker_eval_s += eval_s
-        stage.keep(s, _Reported(message.arrays, t, identity),
-                   [_Best(float(c), p, identity) for c, p in zip(trail_costs, trail_positions)])
+        stage.hold_state(s, ReportedState(message.arrays, t, identity),
+                         [TrailBest(float(c), p, identity) for c, p in zip(trail_costs, trail_positions)])
         stage.barrier.record(s, first, t)
         stage.evaluations += covered * plan.subswarm_particles
 
-    def _master_span(self, stage: _Stage, first: int, last: int) -> None:
-        """The master's iterations ``first .. last``: its initialisation, or one span (eq 3-5) from
-        p^S_g after each of them, once the bests that make p^S_g are verified."""
-        started = time.perf_counter()
-        plan = stage.plan
-        if first == 0:
-            stage.master_state, n = init_state(plan, plan.master_id, self.seed, stage.fitness)
-            stage.evaluations += n
-            stage.barrier.master_computed(0)
-            self.stats.master_s += time.perf_counter() - started
-            return
-        reports = [stage.pending.pop(t) for t in range(first, last + 1)]  # the sub-swarms' bests after t
-        costs = np.empty(len(reports))
-        positions = np.empty((len(reports), plan.dimensions))
-        winners = []
-        for k, bests in enumerate(reports):
-            costs[k], positions[k] = best_of_states(bests)
-            winner = int(np.argmin(sanitize_costs([b.best_cost for b in bests])))  # = best_of_states's pick
-            winners.append((winner, costs[k], positions[k], bests[winner].by))
-        if not self._verify_all(stage, winners):
-            for t, bests in zip(range(first, last + 1), reports):
-                stage.pending[t] = bests  # not consumed: the stage starts again
-            self.stats.master_s += time.perf_counter() - started
-            return
-        evaluating = time.perf_counter()
-        span = advance_master_span(plan, stage.master_state, first, costs, positions, self.seed, self.fitness)
-        self.stats.eval_s += time.perf_counter() - evaluating  # a span is the fitness, nearly all of it
-        stage.master_state = span.state
-        stage.evaluations += span.evaluations
-        stage.barrier.master_computed(first, last)
-        self.stats.master_s += time.perf_counter() - started
-
-    def _run_local(self, stage: _Stage) -> bool:
-        """One report interval of each sub-swarm the master runs itself (kept, or left without a
-        worker), so that its own swarm and the messages are served in between."""
-        barrier, plan = stage.barrier, stage.plan
-        worked = False
-        for s in range(plan.n_subswarms):
-            if self.owners.get(s) is not None or not barrier.owes(s):
-                continue
-            started = time.perf_counter()
-            if barrier.reported[s] < 0:
-                state, n = init_state(plan, s, self.seed, stage.fitness)
-                stage.keep(s, _as_reported(state, 0))
-                barrier.record(s, 0)
-                stage.evaluations += n
-            else:
-                first = barrier.reported[s] + 1
-                last = min(first + self.report_every - 1, barrier.released)
-                span = advance_subswarm_span(plan, s, stage.states[s].state(), first, last, self.seed, self.fitness)
-                stage.keep(s, _as_reported(span.state, last),
-                           [_Best(float(c), p) for c, p in zip(span.best_costs, span.best_positions)])
-                barrier.record(s, first, last)
-                stage.evaluations += span.evaluations
-            self.stats.master_s += time.perf_counter() - started
-            worked = True
-        return worked
-
-    def _timed_fitness(self, poses: np.ndarray) -> np.ndarray:
+    def _timed_fitness(self, poses):
         started = time.perf_counter()
         costs = self.fitness(poses)
         self.stats.eval_s += time.perf_counter() - started

@@ -1,7 +1,7 @@
 """`hmcpso bench barrier`: what a streamed stage costs beyond its slowest worker's compute.
 
 What is timed is the synchronisation path production uses (master/runner.py):
-``DistributedRunner.run(plan)`` sends one ``stage`` message that releases every
+``DistributedRunner.run_stage(plan)`` sends one ``stage`` message that releases every
 iteration, each worker runs its sub-swarms' iterations back to back and reports
 every ``report_every`` of them, and the master computes its own swarm as the
 trails come in. A stage's wall time runs from that message to the last report
@@ -18,7 +18,7 @@ model). For each worker count ``k`` (1 .. ``--max-workers``) a
 (``master.local.LocalWorkers``) are started, sent the frame, and then each
 round runs every plan, interleaved:
 
-1. distributed: ``runner.run(plan)``, its wall time;
+1. distributed: ``runner.run_stage(plan)``, its wall time;
 2. in process: ``run_stage(plan)`` (every swarm, one after the other);
 3. one sub-swarm alone, and the master swarm alone, in this process:
    ``run_stage`` on the plan cut to that one swarm.
@@ -55,7 +55,7 @@ How to read the figures (``_wK``: with ``k`` workers; microseconds per stage):
   synchronisation cost that core contention does not explain;
 * ``stage_master_wait_us_median_wK``, ``stage_master_work_us_median_wK``,
   ``stage_worker_eval_us_median_wK``: the runner's own split of a stage
-  (``run_info()["timing_s"]`` before and after): the master blocked waiting
+  (``run_record()["timing_s"]`` before and after): the master blocked waiting
   for reports, the master's own swarm and checks, the workers' fitness
   seconds summed over workers.
 
@@ -178,13 +178,13 @@ def measure(k: int, capture, config, body, prepared, plans, rounds: int, warmup:
             # follows the other (caches, a core just freed by the other side)
             if r is not None and r % 2:
                 inprocess = _timed(run_stage, plan, config.seed, prepared.fitness)
-                before = runner.run_info()["timing_s"]
-                wall = _timed(runner.run, plan)
+                before = runner.run_record()["timing_s"]
+                wall = _timed(runner.run_stage, plan)
             else:
-                before = runner.run_info()["timing_s"]
-                wall = _timed(runner.run, plan)
+                before = runner.run_record()["timing_s"]
+                wall = _timed(runner.run_stage, plan)
                 inprocess = _timed(run_stage, plan, config.seed, prepared.fitness)
-            after = runner.run_info()["timing_s"]
+            after = runner.run_record()["timing_s"]
             if r is None:
                 continue
             # every sub-swarm is the same work (same particles, iterations, fitness): one is timed

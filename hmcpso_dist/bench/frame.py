@@ -221,9 +221,9 @@ def run_in_process(capture: Path, out: Path, seed: int, iterations: int, frames:
             super().begin_frame(frame, maps, pose_fitness)
             self.frame_eval_s.append(0.0)
 
-        def run(self, plan):
+        def run_stage(self, plan):
             started = time.perf_counter()
-            outcome = super().run(plan)
+            outcome = super().run_stage(plan)
             self.frame_eval_s[-1] += time.perf_counter() - started
             return outcome
 

@@ -46,7 +46,8 @@ class LocalRunner:
     def begin_frame(self, frame: int, maps, pose_fitness) -> None:
         self._fitness = pose_fitness
 
-    def run(self, plan: StagePlan) -> StageOutcome:
+    def run_stage(self, plan: StagePlan) -> StageOutcome:
+        """Run one stage over the frame's fitness (``trackers.stages.run_stage``)."""
         return run_stage(plan, self.seed, self._fitness)
 
     def end_frame(self, frame: int) -> tuple[list[str], list[str]]:
@@ -169,16 +170,16 @@ def search_frame(config: TrackerConfig, model: BodyModel, cameras, prepared: Pre
         start_pose = truncated_pose(model, cameras, prepared.silhouettes)
     if config.algorithm == "hmcpso":
         return schedules.drive(schedules.hmcpso_schedule(config, layout, frame, start_pose, initialise=initialise,
-                                                         reference_cost=reference), runner.run)
+                                                         reference_cost=reference), runner.run_stage)
     extra = 0
     if initialise:
-        init = schedules.drive(schedules.initialisation_schedule(config, layout, frame, start_pose), runner.run)
+        init = schedules.drive(schedules.initialisation_schedule(config, layout, frame, start_pose), runner.run_stage)
         start_pose, extra = init.pose, init.evaluations
     if config.algorithm in ("pso", "mcpso"):
         outcome = schedules.drive(schedules.flat_schedule(config, layout, frame, start_pose,
-                                                          multi_swarm=config.algorithm == "mcpso"), runner.run)
+                                                          multi_swarm=config.algorithm == "mcpso"), runner.run_stage)
     elif config.algorithm == "hpso":
-        outcome = schedules.drive(schedules.hpso_schedule(config, layout, frame, start_pose), runner.run)
+        outcome = schedules.drive(schedules.hpso_schedule(config, layout, frame, start_pose), runner.run_stage)
     elif config.algorithm == "apf":
         outcome = particle_filters.apf_frame(config, layout, frame, start_pose, prepared.fitness)
     else:

@@ -1,0 +1,101 @@
+"""The iterations the master computes itself: its own swarm's, and the sub-swarms no worker holds.
+
+The master swarm's iteration ``t`` (eq 3-5) reads p^S_g, the best of the
+sub-swarms' bests after ``t``; the runner computes it as soon as every
+sub-swarm's trail reaches ``t`` (:mod:`master.barrier`), as one span over
+every iteration that has become due, after re-evaluating the reported bests
+that make p^S_g (:mod:`master.reevaluation`). A sub-swarm with no worker
+(kept by ``master_subswarms``, or left after a loss with no worker to take
+it) runs here one report interval at a time, so that the master's own swarm
+and the messages are served in between. The numbers are those of
+``trackers.stages.run_stage``, bit for bit.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+
+import numpy as np
+
+from hmcpso_dist.swarm import best_of_states, sanitize_costs
+from hmcpso_dist.trackers.stages import advance_master_span, init_state, subswarm_iterations
+from master.reevaluation import BestReevaluator
+from master.stage_state import ReportedState, StageState, TrailBest
+from master.timings import RunnerStats
+
+
+class OwnIterations:
+    """Computes the master's share of a stage (see the module docstring).
+
+    Parameters
+    ----------
+    seed : int
+    report_every : int
+        Iterations of a sub-swarm the master runs at a time.
+    stats : RunnerStats
+        Where the seconds go: ``master_s``, and ``eval_s`` for the master swarm's spans.
+    reevaluator : BestReevaluator
+    """
+
+    def __init__(self, seed: int, report_every: int, stats: RunnerStats, reevaluator: BestReevaluator):
+        self.seed = seed
+        self.report_every = report_every
+        self.stats = stats
+        self.reevaluator = reevaluator
+
+    def master_span(self, stage: StageState, first: int, last: int, pose_fitness) -> None:
+        """The master's iterations ``first .. last``: its initialisation, or one span (eq 3-5) from
+        p^S_g after each of them, once the bests that make p^S_g are verified.
+
+        ``pose_fitness``: full poses ``(n, n_dof)`` -> costs ``(n,)``, the frame's.
+        """
+        started = time.perf_counter()
+        plan = stage.plan
+        if first == 0:
+            stage.master_state, n = init_state(plan, plan.master_id, self.seed, stage.fitness)
+            stage.evaluations += n
+            stage.barrier.master_computed(0)
+            self.stats.master_s += time.perf_counter() - started
+            return
+        reports = [stage.pending.pop(t) for t in range(first, last + 1)]  # the sub-swarms' bests after t
+        costs = np.empty(len(reports))
+        positions = np.empty((len(reports), plan.dimensions))
+        winners = []
+        for k, bests in enumerate(reports):
+            costs[k], positions[k] = best_of_states(bests)
+            winner = int(np.argmin(sanitize_costs([b.best_cost for b in bests])))  # = best_of_states's pick
+            winners.append((winner, costs[k], positions[k], bests[winner].by))
+        if not self.reevaluator.verify_bests(stage, winners):
+            for t, bests in zip(range(first, last + 1), reports):
+                stage.pending[t] = bests  # not consumed: the stage starts again
+            self.stats.master_s += time.perf_counter() - started
+            return
+        evaluating = time.perf_counter()
+        span = advance_master_span(plan, stage.master_state, first, costs, positions, self.seed, pose_fitness)
+        self.stats.eval_s += time.perf_counter() - evaluating  # a span is the fitness, nearly all of it
+        stage.master_state = span.state
+        stage.evaluations += span.evaluations
+        stage.barrier.master_computed(first, last)
+        self.stats.master_s += time.perf_counter() - started
+
+    def advance_unowned(self, stage: StageState, owners: Mapping[int, bytes | None], pose_fitness) -> bool:
+        """One report interval of each sub-swarm that no worker owns and that owes iterations
+        (its initialisation alone first); True when any ran."""
+        barrier, plan = stage.barrier, stage.plan
+        worked = False
+        for s in range(plan.n_subswarms):
+            if owners.get(s) is not None or not barrier.owes(s):
+                continue
+            started = time.perf_counter()
+            first = barrier.reported[s] + 1
+            last = 0 if first == 0 else min(first + self.report_every - 1, barrier.released)
+            state = stage.states[s].state() if first > 0 else None
+            span = subswarm_iterations(plan, s, state, first, last, self.seed, pose_fitness, stage.fitness)
+            stage.hold_state(s, ReportedState.computed(span.state, last),
+                             [TrailBest(float(c), p) for c, p in zip(span.best_costs, span.best_positions)])
+            barrier.record(s, first, last)
+            stage.evaluations += span.evaluations
+            self.stats.master_s += time.perf_counter() - started
+            worked = True
+        return worked

@@ -36,17 +36,12 @@ def parse_when(text: str) -> tuple[tuple[int, int, int], int]:
 class DyingHost(SubswarmHost):
     when: tuple[tuple[int, int, int], int] | None = None
 
-    def _initialise(self, swarm):
-        self._maybe_die(0)
-        return super()._initialise(swarm)
-
-    def _advance_span(self, swarm, first, last, state):
+    def _iterations(self, swarm, first, last, state):
         self._maybe_die(first, last)  # before the report interval that holds the iteration
-        return super()._advance_span(swarm, first, last, state)
+        return super()._iterations(swarm, first, last, state)
 
-    def _maybe_die(self, iteration: int, last: int | None = None) -> None:
+    def _maybe_die(self, iteration: int, last: int) -> None:
         when = type(self).when
-        last = iteration if last is None else last
         if when is not None and when[0][:2] == (self.plan.frame, self.plan.stage) \
                 and iteration <= when[0][2] <= last:
             type(self).when = None  # once (a stopped worker that is continued goes on)

@@ -50,7 +50,7 @@ def command(master, name, keys, key_name, master_timeout, heartbeat_timeout, ver
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
-    sys.exit(worker.run())
+    sys.exit(worker.serve())
 
 
 def main(args=None) -> None:

@@ -5,7 +5,7 @@ validated messages of the master (:mod:`hmcpso_dist.run_messages`) and returns
 the messages to send back:
 
 * ``welcome``: the run id and configuration (tracker settings, cameras, body),
-  held as :class:`RunSettings`;
+  held as :class:`WelcomeSettings`;
 * ``frame``: the frame's maps (views of the received buffers), from which it
   builds the frame's ``Fitness`` exactly as ``hmcpso track`` does; answered
   with a heartbeat carrying the set-up time;
@@ -35,12 +35,12 @@ from collections.abc import Iterator
 from hmcpso_dist import run_messages
 from hmcpso_dist.protocol import Expectations, Message
 from hmcpso_dist.swarm import SwarmState
-from hmcpso_dist.trackers.stages import Span, StagePlan, advance_subswarm_span, init_state, stage_fitness
+from hmcpso_dist.trackers.stages import Span, StagePlan, stage_fitness, subswarm_iterations
 
 log = logging.getLogger("hmcpso.worker")
 
 
-class RunSettings:
+class WelcomeSettings:
     """What the ``welcome`` said: the run id, tracker settings, body model, cameras.
 
     Parameters
@@ -57,7 +57,7 @@ class RunSettings:
         from hmcpso_dist.bodyshape import BodySpec
         from hmcpso_dist.trackers.config import TrackerConfig
 
-        self.id = run_id
+        self.run_id = run_id
         self.tracker = TrackerConfig.from_dict(dict(config["tracker"]))
         self.seed = self.tracker.seed
         self.model = BodySpec.from_mapping(config["body"], "welcome body").model(layout_by_name(config["model"]))
@@ -69,7 +69,7 @@ class SubswarmHost:
 
     Attributes
     ----------
-    run : RunSettings or None
+    settings : WelcomeSettings or None
         The welcome's settings (None before a welcome).
     expectations : Expectations
         What to accept from the master now (run and frame ids follow the messages).
@@ -77,26 +77,27 @@ class SubswarmHost:
         The frame whose maps are held.
     plan : StagePlan or None
         The current stage.
-    states : dict of int -> (int, SwarmState)
-        Per owned sub-swarm, the last iteration computed and the state after it.
+    states : dict of int -> (int, SwarmState or None)
+        Per owned sub-swarm, the last iteration computed and the state after it
+        (``NO_RESUME`` and None before its initialisation).
     eval_s : float
         Fitness seconds since the last report.
     """
 
     def __init__(self):
-        self.run: RunSettings | None = None
+        self.settings: WelcomeSettings | None = None
         self.expectations: Expectations = run_messages.worker_expectations(None)
-        self._new_run()
+        self._forget_frame()
 
-    def _new_run(self) -> None:
+    def _forget_frame(self) -> None:
         self.frame: int | None = None
         self.fitness = None
-        self._new_frame()
+        self._forget_stage()
 
-    def _new_frame(self) -> None:
+    def _forget_stage(self) -> None:
         self.plan: StagePlan | None = None
         self.stage_key: tuple[int, int] | None = None
-        self.states: dict[int, tuple[int, SwarmState]] = {}
+        self.states: dict[int, tuple[int, SwarmState | None]] = {}
         self.stage_fitness = None
         self.eval_s = 0.0
 
@@ -104,10 +105,11 @@ class SubswarmHost:
 
     def welcome(self, message: Message) -> None:
         """Join the run of a validated ``welcome`` (forgetting any earlier one)."""
-        self.run = RunSettings(message.run, message.meta["config"])
-        self._new_run()
+        self.settings = WelcomeSettings(message.run, message.meta["config"])
+        self._forget_frame()
         self.expectations = run_messages.worker_expectations(message.run)
-        log.info("welcomed into run %s (%d cameras, seed %d)", message.run, len(self.run.cameras), self.run.seed)
+        log.info("welcomed into run %s (%d cameras, seed %d)", message.run, len(self.settings.cameras),
+                 self.settings.seed)
 
     def frame_maps(self, message: Message) -> list[Message]:
         """Load a validated ``frame``'s maps; returns the heartbeat that says it is ready."""
@@ -115,10 +117,10 @@ class SubswarmHost:
 
         started = time.perf_counter()
         self.fitness = None  # hold one frame's maps at a time
-        self._new_frame()
+        self._forget_stage()
         maps = run_messages.frame_maps(message)
-        run = self.run
-        self.fitness = Fitness(run.model, run.cameras, maps, kind=run.tracker.fitness)
+        settings = self.settings
+        self.fitness = Fitness(settings.model, settings.cameras, maps, kind=settings.tracker.fitness)
         self.frame = message.frame
         self.expectations = self.expectations.at(frame=message.frame)
         return [run_messages.heartbeat({"frame": message.frame, "setup_s": time.perf_counter() - started})]
@@ -145,17 +147,14 @@ class SubswarmHost:
             self.states[swarms[0]] = (resume, run_messages.resume_state(message, plan))
             log.info("continuing sub-swarm %d of frame %d stage %d from iteration %d", swarms[0], *key, resume)
         else:
-            for s in swarms:
-                self.eval_s = 0.0
-                state, n = self._initialise(s)
-                self.states[s] = (0, state)
-                yield self._report(s, 0, state, n)
+            self.states.update({s: (run_messages.NO_RESUME, None) for s in swarms})  # nothing computed yet
         yield from self._stream(swarms, every)
 
     # ------------------------------------------------------------------ the stage's work
 
     def _stream(self, swarms: list[int], every: int) -> Iterator[Message]:
-        """Run ``swarms`` to the end of the stage, reporting every ``every`` iterations and at the last.
+        """Run ``swarms`` to the end of the stage: the initialisation of those not begun, reported
+        alone, then a report every ``every`` iterations and at the last.
 
         Each report interval of a sub-swarm is one span (``advance_subswarm_span``:
         one compiled loop over the compiled fitness); the sub-swarms take turns
@@ -168,30 +167,33 @@ class SubswarmHost:
                 done, state = self.states[s]
                 if done >= last:
                     continue
-                end = min(done + every, last)
-                started = time.perf_counter()
-                span = self._advance_span(s, done + 1, end, state)
-                self.eval_s = time.perf_counter() - started  # the span is the fitness, nearly all of it
-                self.states[s] = (end, span.state)
-                yield self._report(s, end, span.state, span.evaluations,
-                                   list(zip(span.best_costs, span.best_positions)))
+                end = 0 if done < 0 else min(done + every, last)
+                yield self._report_span(s, done + 1, end, state)
                 moved = True
             if not moved:
                 return
 
-    def _initialise(self, swarm: int) -> tuple[SwarmState, int]:
-        """Iteration 0 of ``swarm``: ``(state, evaluations)``."""
-        return init_state(self.plan, swarm, self.run.seed, self.stage_fitness)
+    def _report_span(self, swarm: int, first: int, last: int, state: SwarmState | None) -> Message:
+        """Compute iterations ``first .. last`` of ``swarm`` and hold the state; their report."""
+        self.eval_s = 0.0
+        started = time.perf_counter()
+        span = self._iterations(swarm, first, last, state)
+        if first > 0:  # a span is the fitness, nearly all of it (the initialisation's is timed by its fitness)
+            self.eval_s = time.perf_counter() - started
+        self.states[swarm] = (last, span.state)
+        return self._report(swarm, last, span.state, span.evaluations, list(zip(span.best_costs, span.best_positions)))
 
-    def _advance_span(self, swarm: int, first: int, last: int, state: SwarmState) -> Span:
-        """Iterations ``first .. last`` of ``swarm`` from its state after ``first - 1``."""
-        return advance_subswarm_span(self.plan, swarm, state, first, last, self.run.seed, self.fitness)
+    def _iterations(self, swarm: int, first: int, last: int, state: SwarmState | None) -> Span:
+        """Iterations ``first .. last`` of ``swarm`` from its state after ``first - 1`` (its
+        initialisation alone when ``first == 0``)."""
+        return subswarm_iterations(self.plan, swarm, state, first, last, self.settings.seed, self.fitness,
+                                   self.stage_fitness)
 
     def _report(self, swarm: int, t: int, state: SwarmState, n: int, trail: list | None = None) -> Message:
         """The report of ``swarm``'s state after ``t`` and the trail of the iterations it covers
         (default: ``t`` alone); ``n`` evaluations, ``eval_s`` seconds of fitness."""
         trail = trail or [(state.best_cost, state.best_position)]
-        return run_messages.report_message(self.run.id, self.plan, swarm, t, state, trail, n, self.eval_s)
+        return run_messages.report_message(self.settings.run_id, self.plan, swarm, t, state, trail, n, self.eval_s)
 
     def _timed_fitness(self, poses):
         started = time.perf_counter()

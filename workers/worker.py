@@ -6,7 +6,7 @@ A :class:`Worker` ties two parts together:
   ROUTER, CURVE keys, reconnects, ZMTP heartbeats run by libzmq's I/O thread
   (so a long computation here never delays them), a socket monitor, and the
   ``master_timeout`` after which a worker without a connection exits;
-* its host (:class:`workers.host.SubswarmHost`): the run's settings, the
+* its host (:class:`workers.host.SubswarmHost`): the welcome's settings, the
   frame's fitness and the sub-swarms of the current stage, which turns each
   message of the master into the messages to send back.
 
@@ -83,7 +83,7 @@ class Worker:
 
     # ------------------------------------------------------------------ loop
 
-    def run(self) -> int:
+    def serve(self) -> int:
         """Serve until told to stop; returns the exit status."""
         link = self.link
         log.info("worker %s connecting to %s (%s)", self.name, link.master,

@@ -503,6 +503,24 @@ def slave_bests(trails: Sequence[Span]) -> tuple[np.ndarray, np.ndarray]:
     return costs[winners, columns], positions[winners, columns]
 
 
+def initial_states(plan: StagePlan, seed: int, fitness: swarm.Fitness) -> tuple[list[SwarmState], int]:
+    """Iteration 0 of every swarm of the stage (:func:`init_state`), in swarm-id order, the master last.
+
+    Returns
+    -------
+    states : list of SwarmState
+        ``n_subswarms`` states, then the master's when the plan has one.
+    evaluations : int
+    """
+    states: list[SwarmState] = []
+    evaluations = 0
+    for swarm_id in range(plan.n_subswarms + (1 if plan.has_master else 0)):
+        state, n = init_state(plan, swarm_id, seed, fitness)
+        states.append(state)
+        evaluations += n
+    return states, evaluations
+
+
 def run_stage(plan: StagePlan, seed: int, pose_fitness: PoseFitness) -> StageOutcome:
     """Run one stage in this process (Algorithm 1 of [P]).
 
@@ -513,14 +531,7 @@ def run_stage(plan: StagePlan, seed: int, pose_fitness: PoseFitness) -> StageOut
     then the master's update t), which tests/test_spans.py keeps as the
     reference; the distributed runtime computes the same spans on workers.
     """
-    fitness = stage_fitness(plan, pose_fitness)
-    n_swarms = plan.n_subswarms + (1 if plan.has_master else 0)
-    states: list[SwarmState] = []
-    evaluations = 0
-    for swarm_id in range(n_swarms):
-        state, n = init_state(plan, swarm_id, seed, fitness)
-        states.append(state)
-        evaluations += n
+    states, evaluations = initial_states(plan, seed, stage_fitness(plan, pose_fitness))
     last = plan.iterations - 1
     if last >= 1:
         trails = [advance_subswarm_span(plan, s, states[s], 1, last, seed, pose_fitness)
@@ -539,13 +550,7 @@ def run_stage_by_update(plan: StagePlan, seed: int, pose_fitness: PoseFitness) -
     """:func:`run_stage` in [P]'s order, one update of every swarm at a time (the reference the
     spans are tested against)."""
     fitness = stage_fitness(plan, pose_fitness)
-    swarm_ids = range(plan.n_subswarms + (1 if plan.has_master else 0))
-    states: list[SwarmState] = []
-    evaluations = 0
-    for swarm_id in swarm_ids:
-        state, n = init_state(plan, swarm_id, seed, fitness)
-        states.append(state)
-        evaluations += n
+    states, evaluations = initial_states(plan, seed, fitness)
     for iteration in range(1, plan.iterations):
         for swarm_id in range(plan.n_subswarms):
             states[swarm_id], n = advance_subswarm(plan, swarm_id, iteration, states[swarm_id], seed, fitness)

@@ -26,6 +26,7 @@ from hmcpso_dist.wire_codec import (
     as_message_type,
 )
 
+
 @dataclass(frozen=True)
 class ArraySpec:
     """What one array must be: a dtype, a shape (``None`` entries match any length;

@@ -6,7 +6,7 @@ A :class:`Worker` ties two parts together:
   ROUTER, CURVE keys, reconnects, ZMTP heartbeats run by libzmq's I/O thread
   (so a long computation here never delays them), a socket monitor, and the
   ``master_timeout`` after which a worker without a connection exits;
-* its host (:class:`workers.host.SubswarmHost`): the run's settings, the
+* its host (:class:`workers.host.SubswarmHost`): the welcome's settings, the
   frame's fitness and the sub-swarms of the current stage, which turns each
   message of the master into the messages to send back.
 
@@ -28,7 +28,7 @@ from __future__ import annotations
 import logging
 import sys
 
-from hmcpso_dist import protocol
+from hmcpso_dist import protocol, run_messages
 from hmcpso_dist.protocol import Message, MessageType
 from workers.host import SubswarmHost
 from workers.link import EXIT_OK, EXIT_REFUSED, EXIT_UNREACHABLE, MasterLink, WorkerExit, make_identity
@@ -83,7 +83,7 @@ class Worker:
 
     # ------------------------------------------------------------------ loop
 
-    def run(self) -> int:
+    def serve(self) -> int:
         """Serve until told to stop; returns the exit status."""
         link = self.link
         log.info("worker %s connecting to %s (%s)", self.name, link.master,
@@ -113,13 +113,13 @@ class Worker:
     def leave(self, reason: str) -> None:
         """Say bye to the master (on SIGTERM / Ctrl-C)."""
         if self.link.connected:
-            self.link.send(protocol.encode(protocol.bye(reason)))
+            self.link.send(protocol.encode(run_messages.bye(reason)))
 
     def _speaks(self) -> str:
         return ", ".join(str(v) for v in self.versions)
 
     def _hello_frames(self) -> list:
-        return protocol.encode(protocol.hello(self.name, versions=self.versions))
+        return protocol.encode(run_messages.hello(self.name, versions=self.versions))
 
     # ------------------------------------------------------------------ messages
 

@@ -409,6 +409,39 @@ def advance_subswarm_span(plan: StagePlan, swarm_id: int, state: SwarmState, fir
     return _finish_span(pose_fitness, ok, x, v, p, pc, costs, positions)
 
 
+def subswarm_iterations(plan: StagePlan, swarm_id: int, state: SwarmState | None, first: int, last: int,
+                        seed: int, pose_fitness: PoseFitness, init_fitness: swarm.Fitness | None = None) -> Span:
+    """Iterations ``first .. last`` of sub-swarm ``swarm_id`` as one span: its initialisation
+    (:func:`init_state`) when ``first == 0``, else :func:`advance_subswarm_span`.
+
+    Parameters
+    ----------
+    plan : StagePlan
+    swarm_id : int
+    state : SwarmState or None
+        After iteration ``first - 1``; not read when ``first == 0``.
+    first, last : int
+        ``0, 0`` for the initialisation alone, else ``1 <= first <= last < plan.iterations``.
+    seed : int
+    pose_fitness : callable
+        Full poses (n, n_dof) -> costs (n,).
+    init_fitness : callable, optional
+        Stage positions (n, d) -> costs (n,) for the initialisation (default
+        ``stage_fitness(plan, pose_fitness)``; a caller passes a timed one to time it).
+
+    Returns
+    -------
+    Span
+        Of ``last - first + 1`` updates; the initialisation's holds its one best.
+    """
+    if first != 0:
+        return advance_subswarm_span(plan, swarm_id, state, first, last, seed, pose_fitness)
+    if last != 0:
+        raise ValueError(f"the initialisation is iteration 0 alone, not 0..{last}")
+    state, n = init_state(plan, swarm_id, seed, init_fitness or stage_fitness(plan, pose_fitness))
+    return Span(state, np.array([state.best_cost]), np.array([state.best_position]), n)
+
+
 def advance_master_span(plan: StagePlan, state: SwarmState, first: int, slave_costs: np.ndarray,
                         slave_positions: np.ndarray, seed: int, pose_fitness: PoseFitness) -> Span:
     """Updates ``first .. first + m - 1`` of the master swarm, given p^S_g after each of them.
@@ -470,6 +503,24 @@ def slave_bests(trails: Sequence[Span]) -> tuple[np.ndarray, np.ndarray]:
     return costs[winners, columns], positions[winners, columns]
 
 
+def initial_states(plan: StagePlan, seed: int, fitness: swarm.Fitness) -> tuple[list[SwarmState], int]:
+    """Iteration 0 of every swarm of the stage (:func:`init_state`), in swarm-id order, the master last.
+
+    Returns
+    -------
+    states : list of SwarmState
+        ``n_subswarms`` states, then the master's when the plan has one.
+    evaluations : int
+    """
+    states: list[SwarmState] = []
+    evaluations = 0
+    for swarm_id in range(plan.n_subswarms + (1 if plan.has_master else 0)):
+        state, n = init_state(plan, swarm_id, seed, fitness)
+        states.append(state)
+        evaluations += n
+    return states, evaluations
+
+
 def run_stage(plan: StagePlan, seed: int, pose_fitness: PoseFitness) -> StageOutcome:
     """Run one stage in this process (Algorithm 1 of [P]).
 
@@ -480,14 +531,7 @@ def run_stage(plan: StagePlan, seed: int, pose_fitness: PoseFitness) -> StageOut
     then the master's update t), which tests/test_spans.py keeps as the
     reference; the distributed runtime computes the same spans on workers.
     """
-    fitness = stage_fitness(plan, pose_fitness)
-    n_swarms = plan.n_subswarms + (1 if plan.has_master else 0)
-    states: list[SwarmState] = []
-    evaluations = 0
-    for swarm_id in range(n_swarms):
-        state, n = init_state(plan, swarm_id, seed, fitness)
-        states.append(state)
-        evaluations += n
+    states, evaluations = initial_states(plan, seed, stage_fitness(plan, pose_fitness))
     last = plan.iterations - 1
     if last >= 1:
         trails = [advance_subswarm_span(plan, s, states[s], 1, last, seed, pose_fitness)
@@ -506,13 +550,7 @@ def run_stage_by_update(plan: StagePlan, seed: int, pose_fitness: PoseFitness) -
     """:func:`run_stage` in [P]'s order, one update of every swarm at a time (the reference the
     spans are tested against)."""
     fitness = stage_fitness(plan, pose_fitness)
-    swarm_ids = range(plan.n_subswarms + (1 if plan.has_master else 0))
-    states: list[SwarmState] = []
-    evaluations = 0
-    for swarm_id in swarm_ids:
-        state, n = init_state(plan, swarm_id, seed, fitness)
-        states.append(state)
-        evaluations += n
+    states, evaluations = initial_states(plan, seed, fitness)
     for iteration in range(1, plan.iterations):
         for swarm_id in range(plan.n_subswarms):
             states[swarm_id], n = advance_subswarm(plan, swarm_id, iteration, states[swarm_id], seed, fitness)

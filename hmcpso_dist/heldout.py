@@ -255,7 +255,7 @@ def heldout_check(result: str | Path, capture, *, frames: range | None = None, l
                  " (resuming)" if resume else "")
         summary = track(CameraSubset(capture, keep), config, out, frames=frames, resume=resume, body=body,
                         progress=progress(names[c]) if progress else None,
-                        run_info={"heldout_of": str(result), "heldout_camera": names[c]})
+                        run_record={"heldout_of": str(result), "heldout_camera": names[c]})
         by_frame = {r.frame: r for r in summary.records}
         retracks[c] = np.stack([by_frame[k].pose_array for k in frames])
         retrack_costs[c] = np.array([by_frame[k].cost for k in frames], dtype=np.float64)

@@ -45,7 +45,7 @@ class LoadedResult:
     poses : np.ndarray
         ``(n_frames, n_dof)`` float64.
     fps : float
-    run_info : dict
+    run_record : dict
         ``run.json`` (empty when absent).
     """
 
@@ -54,16 +54,16 @@ class LoadedResult:
     frames: np.ndarray
     poses: np.ndarray
     fps: float
-    run_info: dict
+    run_record: dict
 
 
-def _body_spec(path: Path, run_info: dict):
+def _body_spec(path: Path, run_record: dict):
     from hmcpso_dist.bodyshape import BodySpec
 
     if (path / "body.toml").is_file():
         return BodySpec.load(path / "body.toml")
-    if isinstance(run_info.get("body"), dict):
-        return BodySpec.from_mapping(run_info["body"], f"{path / 'run.json'}: body")
+    if isinstance(run_record.get("body"), dict):
+        return BodySpec.from_mapping(run_record["body"], f"{path / 'run.json'}: body")
     raise ResultError(f"{path}: neither body.toml nor a body in run.json; is it a finished result folder?")
 
 
@@ -100,10 +100,10 @@ def load_result(path: str | os.PathLike) -> LoadedResult:
     path = Path(path)
     if not (path / "poses.csv").is_file():
         raise ResultError(f"{path / 'poses.csv'}: not found; is {path} a finished result folder?")
-    run_info = {}
+    run_record = {}
     if (path / "run.json").is_file():
         try:
-            run_info = json.loads((path / "run.json").read_text(encoding="utf-8"))
+            run_record = json.loads((path / "run.json").read_text(encoding="utf-8"))
         except (ValueError, UnicodeDecodeError) as exc:
             raise ResultError(f"{path / 'run.json'}: not valid JSON ({exc})") from None
     names, frames, times, poses = read_poses_csv(path / "poses.csv")
@@ -113,10 +113,10 @@ def load_result(path: str | os.PathLike) -> LoadedResult:
     if poses.shape[0] == 0:
         raise ResultError(f"{path / 'poses.csv'}: no frames")
     try:
-        model = _body_spec(path, run_info).model(layout)
+        model = _body_spec(path, run_record).model(layout)
     except HmcpsoError as exc:
         raise ResultError(str(exc)) from None
-    return LoadedResult(path, model, frames, poses, _fps(path, frames, times), run_info)
+    return LoadedResult(path, model, frames, poses, _fps(path, frames, times), run_record)
 
 
 def body_markers(result: LoadedResult):

@@ -250,13 +250,13 @@ class ResultFolder:
         with _writing(self.journal):
             atomic_write_text(self.journal / f"frame_{record.frame:06d}.json", record.to_json())
 
-    def finish(self, model: BodyModel, records, fps: float, run_info: dict) -> None:
+    def finish(self, model: BodyModel, records, fps: float, run_record: dict) -> None:
         """Write joints.trc, poses.csv and run.json (each atomically).
 
         ``records``: the frame records in frame order, any iterable (the journal's
         :meth:`iter_journal` by default is read one record at a time).
-        ``run_info["markers"]`` names the marker set of joints.trc
-        (``markers.MARKER_SETS``) and ``run_info["trc_style"]`` its frame
+        ``run_record["markers"]`` names the marker set of joints.trc
+        (``markers.MARKER_SETS``) and ``run_record["trc_style"]`` its frame
         numbering (``trc.TRC_STYLES``); both default to Pose2Sim's.
         """
         summary = FramesSummary()
@@ -270,10 +270,10 @@ class ResultFolder:
         frames = np.array(frame_list, dtype=np.int64)
         poses = np.stack(pose_list)
         del pose_list
-        run_info = {"markers": DEFAULT_MARKER_SET, "trc_style": DEFAULT_TRC_STYLE, **run_info}
-        marker_set = run_info["markers"]
+        run_record = {"markers": DEFAULT_MARKER_SET, "trc_style": DEFAULT_TRC_STYLE, **run_record}
+        marker_set = run_record["markers"]
         write_trc(self.path / "joints.trc", marker_names(marker_set), marker_positions(model, poses, marker_set),
-                  fps, frames, style=run_info["trc_style"])
+                  fps, frames, style=run_record["trc_style"])
         write_poses_csv(self.path / "poses.csv", model.dof_names, poses, frames, fps)
         body = BodySpec.from_model(model, source=str(self.path / "body.toml"))
         atomic_write_text(self.path / "body.toml", body.to_toml(
@@ -281,7 +281,7 @@ class ResultFolder:
         info = {
             "body": body.to_dict(),
             "version": __version__,
-            **run_info,
+            **run_record,
             "frames_summary": summary.to_dict(),  # bounded: each frame's record is in journal/
         }
         atomic_write_text(self.path / "run.json", json.dumps(info, indent=1, sort_keys=True))

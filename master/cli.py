@@ -189,7 +189,7 @@ def track_over_workers(capture, config, out, bind: str, settings: RunnerSettings
             source = FrameSource(capture, model, config.fitness)
         progress = ProgressLine(extra=runner.status)
         summary = track(capture, config, out, frames=frames, runner=runner, source=source, force=force,
-                        resume=resume, progress=progress, run_info=run_json, body=body, start_pose=start_pose)
+                        resume=resume, progress=progress, run_record=run_json, body=body, start_pose=start_pose)
     finally:
         if progress is not None:
             progress.end()

@@ -122,7 +122,7 @@ class DistributedRunner:
         poses do not depend on it.
     run_json : dict, optional
         Its ``"distributed"`` entry is set to :meth:`run_record` after every frame (pass the
-        ``run_info`` given to ``track()``, which writes it into run.json at the end).
+        ``run_record`` given to ``track()``, which writes it into run.json at the end).
     reevaluate : bool
         Re-evaluate the reported bests the master's swarm and the outcome read
         (False only when every worker that can join is one this master started).

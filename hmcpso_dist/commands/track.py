@@ -110,7 +110,7 @@ def command(capture_path, out, algorithm, seed, particles, subswarms, iterations
             progress=say, settings=ShapeFitSettings(window=calibration_frames))
         summary = track(capture, config, out, frames=frames, force=force, resume=resume, body=body,
                         start_pose=start_pose, progress=progress,
-                        run_info={"command": sys.argv, "calibration": calibration, "markers": marker_set,
+                        run_record={"command": sys.argv, "calibration": calibration, "markers": marker_set,
                                   "trc_style": trc_style})
     n = summary.n_frames
     click.echo(f"tracked {n} frames with {algorithm} in {summary.wall_s:.1f} s -> {out}")

@@ -205,7 +205,7 @@ class TrackSummary:
 def track(capture: Capture, config: TrackerConfig, out, *, frames: range | None = None, runner=None,
           source: FrameSource | None = None, force: bool = False, resume: bool = False,
           progress: Callable[[FrameRecord, int, int], None] | None = None,
-          run_info: dict | None = None, inject: dict[int, np.ndarray] | None = None,
+          run_record: dict | None = None, inject: dict[int, np.ndarray] | None = None,
           body: BodySpec | None = None, start_pose: np.ndarray | None = None) -> TrackSummary:
     """Track ``frames`` of ``capture`` and write the result folder ``out``.
 
@@ -225,7 +225,7 @@ def track(capture: Capture, config: TrackerConfig, out, *, frames: range | None 
         Replace an existing result / continue its journal.
     progress : callable, optional
         ``progress(record, done, total)`` after each frame.
-    run_info : dict, optional
+    run_record : dict, optional
         Extra entries for run.json (command line, runtime, workers).
     inject : dict frame -> pose, optional
         Start those frames' search from the given (wrong) pose instead of the
@@ -294,7 +294,7 @@ def track(capture: Capture, config: TrackerConfig, out, *, frames: range | None 
         if progress:
             progress(record, n_done, len(frames))
     source.close()
-    info = {**(run_info or {}), **description, "seed": config.seed, "algorithm": config.algorithm,
+    info = {**(run_record or {}), **description, "seed": config.seed, "algorithm": config.algorithm,
             "runtime": runner.description, "injected_frames": sorted(inject or {})}
     result.finish(model, result.iter_journal(), capture.fps, info)
     return TrackSummary(result, time.perf_counter() - started, n_done)

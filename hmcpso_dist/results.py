@@ -88,6 +88,9 @@ class FrameRecord:
         Workers that ran the frame's sub-swarms (distributed runs).
     failures : list of str
         Failures seen during the frame (lost workers, reassignments).
+    runtime : dict
+        Distributed runs: the frame's split (``trackers.stages.FrameEnd.runtime``;
+        docs/formats.md). Empty in process.
     """
 
     frame: int
@@ -101,6 +104,7 @@ class FrameRecord:
     maps_s: float = 0.0
     workers: list = field(default_factory=list)
     failures: list = field(default_factory=list)
+    runtime: dict = field(default_factory=dict)
 
     @property
     def pose_array(self) -> np.ndarray:

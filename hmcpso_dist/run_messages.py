@@ -137,16 +137,30 @@ def frame_message(run: str, frame: int, description: Mapping, arrays: Mapping[st
     run : str
     frame : int
     description, arrays
-        ``FrameMaps.to_buffers()``: the arrays travel as they are (zero-copy with ``copy=False``).
+        ``map_wire.encode_frame_maps(maps, codec)``: the arrays travel as they are (zero-copy
+        with ``copy=False``).
     """
     return Message(MessageType.FRAME, run=run, frame=frame, arrays=dict(arrays), meta={"maps": description})
 
 
-def frame_maps(message: Message):
-    """The ``FrameMaps`` of a validated ``frame`` (views of the received buffers, no copy)."""
-    from hmcpso_dist.maps import FrameMaps
+def frame_maps(message: Message, cameras: Sequence | None = None):
+    """The ``FrameMaps`` of a validated ``frame``, byte for byte the master's.
 
-    return FrameMaps.from_buffers(message.meta["maps"], dict(message.arrays))
+    Parameters
+    ----------
+    message : Message
+    cameras : sequence of Camera, optional
+        The run's cameras: each view must have its camera's size.
+
+    Raises
+    ------
+    ValueError
+        The maps are not a well-formed encoding (:func:`hmcpso_dist.map_wire.decode_frame_maps`).
+    """
+    from hmcpso_dist.map_wire import decode_frame_maps
+
+    sizes = None if cameras is None else [(int(c.size[1]), int(c.size[0])) for c in cameras]
+    return decode_frame_maps(message.meta["maps"], dict(message.arrays), image_sizes=sizes)
 
 
 # --------------------------------------------------------------------------- stage

@@ -40,8 +40,9 @@ import numpy as np
 
 from hmcpso_dist.errors import HmcpsoError
 
-PROTOCOL_VERSION = 2
-SUPPORTED_VERSIONS: tuple[int, ...] = (2,)
+#: 3: a frame's maps travel as each view's non-zero box, compressed (hmcpso_dist.map_wire).
+PROTOCOL_VERSION = 3
+SUPPORTED_VERSIONS: tuple[int, ...] = (3,)
 #: Arrays of a message whose bytes sum to at most this travel in one buffer ("packed": every
 #: frame of a multipart costs the sender and the receiver about 9 us here, whatever its size;
 #: a report's 6 arrays were 6 frames). Larger ones (a frame's maps) keep a buffer each: zero copy.

@@ -84,11 +84,15 @@ class LocalWorkersType(click.ParamType):
               help="Build the next frame's maps in a child process while the current frame is searched.")
 @click.option("--report-every", type=click.IntRange(min=1), default=None, metavar="N",
               help="Iterations a worker runs between two reports [10]. The poses do not depend on it.")
+@click.option("--map-codec", type=click.Choice(["auto", "up-zlib", "raw"]), default="auto", show_default=True,
+              help="How each view's box of the maps travels to the workers: compressed (up-zlib), or as it "
+                   "is (raw: less master CPU, ~5x the bytes); auto = raw for --local, else up-zlib. The "
+                   "poses do not depend on it.")
 @common_options
 def command(capture_path, out, local, expect_workers, bind, algorithm, seed, particles, subswarms, iterations,
             fitness_kind, frames_text, body_path, calibrate, calibration_frames, force, resume, marker_set, trc_style,
             keys, insecure, heartbeat_timeout, stall_timeout,
-            join_timeout, prefetch, report_every, verbose, quiet):
+            join_timeout, prefetch, report_every, map_codec, verbose, quiet):
     """Track CAPTURE with sub-swarm workers and write the result folder OUT.
 
     The poses are identical to `hmcpso track` with the same settings and seed,
@@ -126,7 +130,7 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
                                   heartbeat_timeout=heartbeat_timeout, stall_timeout=stall_timeout,
                                   join_timeout=join_timeout, prefetch=prefetch, report_every=report_every,
                                   reevaluate=not own_workers_only, master_subswarms=master_subswarms,
-                                  quiet_workers=verbose == 0)
+                                  quiet_workers=verbose == 0, map_codec=resolve_map_codec(map_codec, local))
         run_json = {"command": sys.argv, "calibration": calibration, "markers": marker_set, "trc_style": trc_style}
         summary, runner, server = track_over_workers(
             capture, config, out, bind, settings, body=body, start_pose=start_pose, frames=frames, force=force,
@@ -152,6 +156,15 @@ class RunnerSettings:
     reevaluate: bool
     master_subswarms: int
     quiet_workers: bool
+    map_codec: str
+
+
+def resolve_map_codec(choice: str, local: int | None) -> str:
+    """``--map-codec auto``: the boxes as they are to this machine's own workers (loopback is
+    fast; compressing costs the master CPU the workers share), compressed to any other."""
+    if choice != "auto":
+        return choice
+    return "raw" if local else "up-zlib"
 
 
 def track_over_workers(capture, config, out, bind: str, settings: RunnerSettings, *, body, start_pose, frames,
@@ -178,7 +191,8 @@ def track_over_workers(capture, config, out, bind: str, settings: RunnerSettings
                                    expect_workers=s.local or s.expect_workers, join_timeout=s.join_timeout,
                                    stall_timeout=s.stall_timeout, run_json=run_json,
                                    report_every=s.report_every or DEFAULT_REPORT_EVERY,
-                                   reevaluate=s.reevaluate, master_subswarms=s.master_subswarms)
+                                   reevaluate=s.reevaluate, master_subswarms=s.master_subswarms,
+                                   map_codec=s.map_codec)
         if s.local:
             workers = LocalWorkers(s.local, server.endpoint, keys=s.keys, heartbeat_timeout=s.heartbeat_timeout,
                                    master_timeout=max(3.0, 2 * s.heartbeat_timeout), quiet=s.quiet_workers)

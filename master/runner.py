@@ -4,7 +4,8 @@
 
 * ``begin_frame(frame, maps, fitness)`` decides who owns which sub-swarm this
   frame (:func:`master.registry.assign_frame`) and sends every live worker the
-  frame's maps once, zero-copy (``FrameMaps.to_buffers()``);
+  frame's maps once: each view's non-zero box, compressed unless the workers
+  are this master's own (:mod:`hmcpso_dist.map_wire`), encoded once for all;
 * ``run_stage(plan)`` runs one stage: one ``stage`` message (``StagePlan.pack()``) to
   each owner, naming its sub-swarms, then the owners' reports as they stream
   in. The master computes its own iterations up to ``t`` (one span,
@@ -13,7 +14,8 @@
   workers go on. The outcome is
   ``outcome_of(plan, [sub-swarm states..., master state])``: the numbers are
   those of ``run_stage`` in one process, bit for bit;
-* ``end_frame(frame)`` returns the workers used and the failures seen.
+* ``end_frame(frame)`` returns the workers used, the failures seen and the
+  frame's split of time and bytes (``trackers.stages.FrameEnd``).
 
 The messages themselves are built and specified in
 :mod:`hmcpso_dist.run_messages`; what the master holds of a running stage is
@@ -68,9 +70,10 @@ import time
 from collections import Counter
 
 from hmcpso_dist import protocol, run_messages
+from hmcpso_dist.map_wire import DEFAULT_MAP_CODEC, MAP_CODECS, encode_frame_maps
 from hmcpso_dist.protocol import Expectations, Message
 from hmcpso_dist.run_messages import TRAIL_COSTS, TRAIL_POSITIONS
-from hmcpso_dist.trackers.stages import StageOutcome, StagePlan, outcome_of, stage_fitness
+from hmcpso_dist.trackers.stages import FrameEnd, StageOutcome, StagePlan, outcome_of, stage_fitness
 from master.barrier import StageBarrier
 from master.checks import report_rejection
 from master.failures import BoundedList
@@ -129,16 +132,21 @@ class DistributedRunner:
     master_subswarms : int
         Sub-swarms the master runs itself every frame, the last ones (``--local auto`` on
         fewer cores than swarms: the master's process has a core of its own to fill).
+    map_codec : {"up-zlib", "raw"}
+        How each view's box of the maps travels (:mod:`hmcpso_dist.map_wire`).
     """
 
     def __init__(self, server: MasterServer, config, cameras, model_name: str, body, *,
                  expect_workers: int = 0, join_timeout: float = 60.0, stall_timeout: float = 60.0,
                  report_every: int = DEFAULT_REPORT_EVERY, run_json: dict | None = None, reevaluate: bool = True,
-                 master_subswarms: int = 0):
+                 master_subswarms: int = 0, map_codec: str = DEFAULT_MAP_CODEC):
         if report_every < 1:
             raise ValueError("report_every must be >= 1")
         self.report_every = int(report_every)
         self.reevaluate = reevaluate
+        if map_codec not in MAP_CODECS:
+            raise ValueError(f"map codec {map_codec!r}: expected one of {', '.join(MAP_CODECS)}")
+        self.map_codec = map_codec
         if not 0 <= master_subswarms < max(1, config.stage_subswarms):
             raise ValueError(f"master_subswarms {master_subswarms} must leave the workers a sub-swarm")
         self.master_subswarms = int(master_subswarms)
@@ -167,6 +175,8 @@ class DistributedRunner:
         self.timings = FrameTimings(self.stats)
         self.frame_failures = BoundedList(FRAME_FAILURES_KEPT)
         self.frame_workers: set[str] = set()
+        self.frame_worker_eval_s: Counter = Counter()  # worker name -> its reported evaluation seconds
+        self.frame_map_bytes: dict[str, int] = {}  # worker name -> bytes of the frame message sent
         #: Report checks: best costs re-evaluated, mismatches, faults, stages started again.
         self.checks: Counter = Counter()
         self.reevaluator = BestReevaluator(reevaluate, self.checks, self._fault)
@@ -190,6 +200,8 @@ class DistributedRunner:
         self.fitness = pose_fitness
         self.frame_failures = BoundedList(FRAME_FAILURES_KEPT)
         self.frame_workers = set()
+        self.frame_worker_eval_s = Counter()
+        self.frame_map_bytes = {}
         self.timings.begin_frame()
         self._send_frame(frame, maps)
         workers = [w for w in self.pool.workers if w.ready_frame == frame]
@@ -203,11 +215,15 @@ class DistributedRunner:
             info.swarms = {s for s, owner in owners.items() if owner == info.identity}
 
     def _send_frame(self, frame: int, maps) -> None:
-        """Send every live worker ``frame``'s maps, zero-copy; lose those that answered none of
+        """Send every live worker ``frame``'s maps, encoded once; lose those that answered none of
         the last :data:`UNANSWERED_FRAMES` or cannot be sent it."""
-        description, arrays = maps.to_buffers()
         for info in self.pool.workers:
             info.swarms = set()
+        if not self.pool.workers:
+            return
+        description, arrays = encode_frame_maps(maps, self.map_codec)
+        frames = protocol.encode(run_messages.frame_message(self.run_id, frame, description, arrays))
+        message_bytes = sum(memoryview(part).nbytes for part in frames)
         now = time.monotonic()
         for info in self.pool.workers:
             if info.frame_sent_at is not None and info.last_seen < info.frame_sent_at:
@@ -218,9 +234,9 @@ class DistributedRunner:
             else:
                 info.unanswered_frames = 0
             info.frame_sent_at = now
-            frames = protocol.encode(run_messages.frame_message(self.run_id, frame, description, arrays))
-            if self.server.send(info.identity, frames, copy=False):  # zero-copy: the maps' own buffers
+            if self.server.send(info.identity, frames, copy=False):  # zero-copy: one encoding for all
                 info.ready_frame = frame
+                self.frame_map_bytes[info.name] = message_bytes
             else:
                 self.pool.lose(info, "could not be sent the frame")
 
@@ -284,13 +300,20 @@ class DistributedRunner:
             self.pool.lose(info, f"fault: {detail}", "fault")
             self.server.send(identity, run_messages.bye("declared lost: its report was false"))
 
-    def end_frame(self, frame: int) -> tuple[list[str], list[str]]:
-        """``(workers used, failures seen)`` during the frame."""
+    def end_frame(self, frame: int) -> FrameEnd:
+        """The workers used, the failures seen and the frame's split of time and bytes."""
         self.pool.handle_traffic(0)
-        self.timings.end_frame()
+        spent = self.timings.end_frame()
         if self.run_json is not None:
             self.run_json["distributed"] = self.run_record()
-        return sorted(self.frame_workers), self.frame_failures.as_list()
+        runtime = {
+            "barrier_wait_s": spent["barrier_wait_s"],
+            "master_work_s": spent["master_work_s"],
+            "master_eval_s": spent["eval_s"] - spent["worker_eval_s"],
+            "worker_eval_s": dict(sorted(self.frame_worker_eval_s.items())),
+            "map_bytes": dict(sorted(self.frame_map_bytes.items())),
+        }
+        return FrameEnd(sorted(self.frame_workers), self.frame_failures.as_list(), runtime)
 
     # ------------------------------------------------------------------ status
 
@@ -321,6 +344,7 @@ class DistributedRunner:
             "checks": dict(sorted(self.checks.items())),
             "reevaluated_reports": self.reevaluate,
             "master_subswarms": self.master_subswarms,
+            "map_codec": self.map_codec,
             **self.timings.record(),
         }
 
@@ -445,6 +469,7 @@ class DistributedRunner:
         eval_s = message.meta.get("eval_s")
         if isinstance(eval_s, float) and 0 <= eval_s < 1e6:
             self.stats.worker_eval_s += eval_s
+            self.frame_worker_eval_s[self.pool.name(identity)] += eval_s
         stage.hold_state(s, ReportedState(message.arrays, t, identity),
                          [TrailBest(float(c), p, identity) for c, p in zip(trail_costs, trail_positions)])
         stage.barrier.record(s, first, t)

@@ -52,8 +52,8 @@ class FrameTimings:
     def begin_frame(self) -> None:
         self._frame_start = self.now()
 
-    def end_frame(self) -> None:
-        """Add the frame's seconds, since :meth:`begin_frame`."""
+    def end_frame(self) -> dict[str, float]:
+        """Add the frame's seconds, since :meth:`begin_frame`, and return them (keys of :meth:`now`)."""
         now = self.now()
         start = self._frame_start or {k: 0.0 for k in now}
         spent = {k: now[k] - start[k] for k in now}
@@ -63,6 +63,7 @@ class FrameTimings:
         else:
             for k, v in spent.items():
                 self.later_frames[k] = self.later_frames.get(k, 0.0) + v
+        return spent
 
     def record(self) -> dict:
         """run.json's ``timing_s`` (the run's sums), ``timing_first_frame`` and

@@ -138,7 +138,7 @@ def test_zero_copy_through_a_real_socket_pair():
 def test_constructors_round_trip():
     cases = [
         (run_messages.hello("w1", meta={"software": "0.1.0"}), {},
-         {"name": "w1", "versions": [2], "software": "0.1.0"}),
+         {"name": "w1", "versions": list(P.SUPPORTED_VERSIONS), "software": "0.1.0"}),
         (run_messages.welcome("r1", 2, {"seed": 7, "particles": [20, 10]}), {"run": "r1", "swarm": 2},
          {"config": {"seed": 7, "particles": [20, 10]}}),
         (run_messages.welcome("r1", None, {}), {"run": "r1"}, {"config": {}}),
@@ -178,7 +178,7 @@ def test_meta_numpy_scalars_and_tuples_become_plain():
     (P.Message("heartbeat", meta={"s": "x" * 5000}), "limits"),
     (P.Message("report", run="r", frame=0, stage=0, swarm=0), "schema"),  # no iteration
     (P.Message("stage", run="r", frame=-1, stage=0), "malformed"),
-    (P.Message("heartbeat", protocol=3), "version"),
+    (P.Message("heartbeat", protocol=P.PROTOCOL_VERSION + 1), "version"),
 ], ids=lambda v: v if isinstance(v, str) else "")
 def test_encode_refuses_what_decode_would(message, kind):
     with pytest.raises(P.ProtocolError) as info:
@@ -206,12 +206,13 @@ def test_errors_are_hmcpso_errors_with_kinds():
 
 
 def test_version_mismatch_carries_supported_versions():
-    error = expect_error(raw(good_header(protocol=3, arrays=[], extra_v3_field=1)), "version")
+    future = P.PROTOCOL_VERSION + 1
+    error = expect_error(raw(good_header(protocol=future, arrays=[], extra_future_field=1)), "version")
     assert isinstance(error, P.UnsupportedVersion)
-    assert error.received == 3 and error.supported == P.SUPPORTED_VERSIONS == (2,)
-    assert error.message_type == "report" and "supported: 2" in str(error)
+    assert error.received == future and error.supported == P.SUPPORTED_VERSIONS == (P.PROTOCOL_VERSION,)
+    assert error.message_type == "report" and f"supported: {P.PROTOCOL_VERSION}" in str(error)
     answer = P.decode(P.encode(run_messages.reject(str(error), error.supported)))
-    assert answer.meta["versions"] == [2]
+    assert answer.meta["versions"] == [P.PROTOCOL_VERSION]
 
 
 def test_header_size_limit():
@@ -296,7 +297,7 @@ def bad_cases():
     yield "protocol as str", raw(good_header(protocol="1")), "malformed"
     yield "protocol as bool", raw(good_header(protocol=True)), "malformed"
     yield "version 0", raw(good_header(protocol=0), x), "version"
-    yield "version 3", raw(good_header(protocol=3), x), "version"
+    yield "a future version", raw(good_header(protocol=P.PROTOCOL_VERSION + 1), x), "version"
     yield "non-utf8 string", [b"\x81\xa8protocol\xa2\xff\xfe"], "malformed"
     yield "non-str key", [msgpack.packb({1: 2})], "malformed"
     yield "bytes key", raw({"protocol": P.PROTOCOL_VERSION, "type": "heartbeat", "arrays": [], b"k": 1}), "schema"

@@ -99,7 +99,7 @@ def test_rogue_flood_changes_nothing_and_is_counted(capture, reference, procs, t
     out = tmp_path / "out"
     master = procs.master(capture, out, "--local", 3, "--bind", endpoint, "--insecure")  # the rogue joins
     master.wait_for(r"frame 0: sub-swarm 0 on local", timeout=30)
-    future = procs.test_worker("other_version_worker.py", 3, endpoint, name="future")
+    future = procs.test_worker("other_version_worker.py", protocol.PROTOCOL_VERSION + 1, endpoint, name="future")
 
     context = zmq.Context()
     rogue = context.socket(zmq.DEALER)

@@ -9,6 +9,7 @@ import pytest
 from runtime_support import (  # noqa: F401  (procs is a fixture)
     ITERATIONS,
     SEED,
+    TINY,
     Proc,
     env,
     make_tiny_capture,
@@ -54,6 +55,7 @@ def test_local_auto_equals_in_process_byte_for_byte(capture, reference, referenc
     used = {f"local-{i}" for i in range(n)} | ({"master"} if kept else set())
     assert all(set(f["workers"]) == used for f in journal_records(out))
     assert info["distributed"]["reevaluated_reports"] is False  # only its own workers could join
+    assert info["distributed"]["map_codec"] == "raw"  # --map-codec auto: its own workers, over loopback
     assert info["distributed"]["dropped_messages"] == {}
     assert [f["evaluations"] for f in journal_records(out)] == [f["evaluations"] for f in journal_records(reference_folder)]
     assert info["frames_summary"]["evaluations"] == run_json(reference_folder)["frames_summary"]["evaluations"]
@@ -89,12 +91,25 @@ def test_hpso_plans_without_master_swarm(capture, procs, tmp_path):
     assert re.search(r"standby local-\d", master.text())
 
 
-@pytest.mark.parametrize("workers, every", [(2, 1), (1, 7)])
-def test_any_split_and_report_cadence_gives_the_same_poses(capture, reference, procs, tmp_path, workers, every):
-    """Two workers for three sub-swarms reporting every iteration; one worker with all three,
-    reporting every 7 (the last report of a stage covers what is left)."""
+@pytest.mark.parametrize("workers, every, codec", [(2, 1, "raw"), (1, 7, "up-zlib")])
+def test_any_split_cadence_and_map_codec_gives_the_same_poses(capture, reference, procs, tmp_path, workers, every,
+                                                               codec):
+    """Two workers for three sub-swarms reporting every iteration, the maps' boxes as they are; one
+    worker with all three, reporting every 7 (the last report of a stage covers what is left), the
+    boxes compressed. Each frame's record splits the time and counts the bytes sent to each worker."""
     out = tmp_path / "out"
-    master = procs.master(capture, out, "--local", workers, "--report-every", every, "--bind", "tcp://127.0.0.1:0")
+    master = procs.master(capture, out, "--local", workers, "--report-every", every, "--bind", "tcp://127.0.0.1:0",
+                          "--map-codec", codec)
     assert master.wait(60) == 0, master.text()
     assert (out / "poses.csv").read_bytes() == reference
-    assert run_json(out)["distributed"]["workers_joined"] == workers
+    info = run_json(out)["distributed"]
+    assert info["workers_joined"] == workers and info["map_codec"] == codec
+    names = {f"local-{i}" for i in range(workers)}
+    for record in journal_records(out):
+        runtime = record["runtime"]
+        assert set(runtime["map_bytes"]) == names and set(runtime["worker_eval_s"]) == names
+        assert all(0 < runtime["worker_eval_s"][n] < record["wall_s"] + 1 for n in names)
+        assert 0 < runtime["barrier_wait_s"] + runtime["master_work_s"] <= record["wall_s"] + 0.5
+    sent = journal_records(out)[-1]["runtime"]["map_bytes"]["local-0"]
+    full = 2 * TINY["n_cameras"] * TINY["size"][0] * TINY["size"][1]  # two uint8 maps a camera, unboxed
+    assert sent < full / (5 if codec == "up-zlib" else 1.5)

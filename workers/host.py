@@ -118,7 +118,7 @@ class SubswarmHost:
         started = time.perf_counter()
         self.fitness = None  # hold one frame's maps at a time
         self._forget_stage()
-        maps = run_messages.frame_maps(message)
+        maps = run_messages.frame_maps(message, self.settings.cameras)
         settings = self.settings
         self.fitness = Fitness(settings.model, settings.cameras, maps, kind=settings.tracker.fitness)
         self.frame = message.frame

@@ -27,7 +27,7 @@ from hmcpso_dist.results import FrameRecord, ResultFolder
 from hmcpso_dist.trackers import particle_filters, schedules
 from hmcpso_dist.trackers.config import PSO_FAMILY, TrackerConfig
 from hmcpso_dist.trackers.initialisation import truncated_pose
-from hmcpso_dist.trackers.stages import StageOutcome, StagePlan, run_stage
+from hmcpso_dist.trackers.stages import FrameEnd, StageOutcome, StagePlan, run_stage
 
 log = logging.getLogger(__name__)
 
@@ -48,9 +48,9 @@ class LocalRunner:
         """Run one stage over the frame's fitness (``trackers.stages.run_stage``)."""
         return run_stage(plan, self.seed, self._fitness)
 
-    def end_frame(self, frame: int) -> tuple[list[str], list[str]]:
-        """``(workers used, failures seen)`` during the frame."""
-        return [], []
+    def end_frame(self, frame: int) -> FrameEnd:
+        """No workers, no failures, no runtime split: the frame ran here."""
+        return FrameEnd([], [], {})
 
 
 @dataclass
@@ -281,12 +281,12 @@ def track(capture: Capture, config: TrackerConfig, out, *, frames: range | None 
         outcome = search_frame(config, model, capture.cameras, prepared, pose, runner,
                                reference_cost(recent, config.lost_history))
         wall = time.perf_counter() - t0
-        workers, failures = runner.end_frame(k)
+        ended = runner.end_frame(k)
         pose = model.wrap_yaw(outcome.pose[None])[0]
         record = FrameRecord(frame=k, pose=pose.tolist(), cost=float(outcome.cost), evaluations=outcome.evaluations,
                              extra_evaluations=outcome.extra_evaluations, initialised=outcome.initialised,
-                             lost=outcome.lost, wall_s=wall, maps_s=prepared.maps_s, workers=workers,
-                             failures=failures)
+                             lost=outcome.lost, wall_s=wall, maps_s=prepared.maps_s, workers=ended.workers,
+                             failures=ended.failures, runtime=ended.runtime)
         result.record(record)
         _remember(recent, record)
         n_done += 1

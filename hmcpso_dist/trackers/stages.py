@@ -202,6 +202,28 @@ class StageOutcome:
     evaluations: int
 
 
+@dataclass(frozen=True)
+class FrameEnd:
+    """What a runner says of a finished frame (``runner.end_frame(frame)``).
+
+    Attributes
+    ----------
+    workers : list of str
+        Workers that ran the frame's sub-swarms ("master" for those the master ran).
+    failures : list of str
+        Failures seen during the frame (lost workers, reassignments).
+    runtime : dict
+        The distributed runner's split of the frame: seconds waiting for reports,
+        of the master's own work and evaluations, each worker's evaluations as it
+        reported them, and the maps' bytes sent to each worker (docs/formats.md,
+        journal). Empty in process.
+    """
+
+    workers: list
+    failures: list
+    runtime: dict
+
+
 def stage_fitness(plan: StagePlan, pose_fitness: PoseFitness) -> swarm.Fitness:
     """The fitness of stage positions ``(n, d) -> (n,)``: full poses scored by ``pose_fitness``."""
 

@@ -17,6 +17,7 @@ from hmcpso_dist.body import hierarchy_stages, layout_by_name
 from hmcpso_dist.bodyshape import BodySpec
 from hmcpso_dist.capture import Capture
 from hmcpso_dist.fitness import Fitness
+from hmcpso_dist.map_wire import encode_frame_maps
 from hmcpso_dist.run_messages import TRAIL_COSTS, TRAIL_POSITIONS
 from hmcpso_dist.swarm import STATE_FIELDS
 from hmcpso_dist.trackers.config import TrackerConfig
@@ -80,7 +81,7 @@ def loaded_host(frame) -> SubswarmHost:
     """A host after the run's welcome and the frame's maps."""
     host = SubswarmHost()
     host.welcome(wire(run_messages.welcome(RUN, None, frame["config"]), host.expectations))
-    description, arrays = frame["maps"].to_buffers()
+    description, arrays = encode_frame_maps(frame["maps"])
     replies = host.frame_maps(wire(run_messages.frame_message(RUN, frame["plan"].frame, description, arrays),
                                    host.expectations))
     assert [r.type for r in replies] == [protocol.MessageType.HEARTBEAT]

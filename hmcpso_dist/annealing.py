@@ -2,7 +2,7 @@
 
 Only the particle filters (:mod:`hmcpso_dist.trackers.particle_filters`) use these;
 the PSO family's maths is :mod:`hmcpso_dist.swarm`. Pure functions of arrays: the
-random numbers come from the generator passed in (:func:`hmcpso_dist.swarm.rng_for`),
+random numbers come from the generator passed in (:func:`hmcpso_dist.random_streams.rng_for`),
 a cost is lower-is-better and a non-finite one counts as ``+inf``
 (:func:`hmcpso_dist.swarm.sanitize_costs`).
 
@@ -16,7 +16,8 @@ import operator
 
 import numpy as np
 
-from hmcpso_dist.swarm import Bounds, sanitize_costs
+from hmcpso_dist.bounds import Bounds
+from hmcpso_dist.swarm import sanitize_costs
 
 
 def survival_rate(costs, beta: float) -> float:

@@ -8,9 +8,10 @@ A sub-swarm's iteration is a pure function of its :class:`SwarmState`, the ids
 that seed its draws and the fitness; the master's is a pure function of its
 state, the sub-swarms' reported bests, the ids and the fitness. A step takes
 its random numbers from anything with a Generator's ``random`` and
-``standard_normal``: the trackers pass :class:`Draws`, slices of the one
-stream a swarm draws per stage (:func:`stage_generator`, laid out by
-``trackers.stages.swarm_draws``; docs/method.md, "Random streams").
+``standard_normal``: the trackers pass ``Draws``, slices of the one stream a
+swarm draws per stage; which stream, and the ids that seed it, are
+:mod:`hmcpso_dist.random_streams` (docs/method.md, "Random streams"). A step
+keeps its particles within a ``Bounds`` (:mod:`hmcpso_dist.bounds`).
 The same updates run many at a time, compiled, in
 :mod:`hmcpso_dist.likelihood.span_kernel` (the same numbers).
 A fitness is a callable ``fitness(positions (n, d)) -> costs (n,)``, lower is
@@ -18,13 +19,12 @@ better; a non-finite cost (an invalid pose) counts as ``+inf`` (§10).
 
 Conventions, shared by every caller
 -----------------------------------
-Ids.  ``stage_generator(seed, frame, stage, swarm)``: sub-swarms are
-``swarm = 0 .. K-1``, the master is ``swarm = K`` (``K`` = number of sub-swarms);
-a single-swarm baseline (PSO, HPSO) uses ``swarm = 0``. Within one optimisation
-run (a hierarchy stage) ``iteration = 0`` is the initialisation
-(:func:`init_swarm`) and ``iteration = t >= 1`` is the t-th update.
-:func:`rng_for` (one generator per iteration too) seeds the particle filters
-and the examples below.
+Ids.  Sub-swarms are ``swarm = 0 .. K-1``, the master is ``swarm = K``
+(``K`` = number of sub-swarms); a single-swarm baseline (PSO, HPSO) uses
+``swarm = 0``. Within one optimisation run (a hierarchy stage)
+``iteration = 0`` is the initialisation (:func:`init_swarm`) and
+``iteration = t >= 1`` is the t-th update (:mod:`hmcpso_dist.random_streams`;
+its ``rng_for``, one generator per iteration, seeds the examples below).
 
 Inertia (§8, [MM]).  ``c`` starts at 0 and grows by ``ln(10 omega_max) / g_max``
 after each update, so update ``t`` uses ``omega = inertia(t - 1, g_max)``
@@ -60,12 +60,12 @@ evaluation as iteration 1). The baselines reuse the same functions:
 * MCPSO: the loop above with 3 x 5 + 5 on all 34 dimensions, one stage of 180
   iterations, ``g_max = 180``: 180 x 20 = 3600 evaluations.
 * HPSO: one swarm of 10, 6 stages (hard partitioning: each stage's
-  :class:`Bounds` holds only that stage's dimensions) of 60 iterations,
+  ``Bounds`` holds only that stage's dimensions) of 60 iterations,
   ``g_max = 60``: 6 x 60 x 10 = 3600 evaluations.
 * APF and PF do not use these steps: their maths is :mod:`hmcpso_dist.annealing`.
 
 The soft partitioning of §9 (parents seeded from N(best, sigma_soft) and kept
-within best +- 3 sigma_soft) is a per-stage :class:`Bounds`:
+within best +- 3 sigma_soft) is a per-stage ``Bounds``:
 ``limits.narrowed(best, half_width)`` with ``3 sigma_soft`` on the parent
 dimensions and ``inf`` on the stage's own.
 """
@@ -80,6 +80,39 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hmcpso_dist.bounds import Bounds, frozen_array
+
+# The random streams lived in this module before they had their own (as did
+# Bounds above); their names stay importable from here.
+from hmcpso_dist.random_streams import Draws, rng_for, stage_generator
+
+__all__ = [
+    "Fitness",
+    "PHI1",
+    "PHI2",
+    "PHI3",
+    "OMEGA_MAX",
+    "STATE_FIELDS",
+    "sanitize_costs",
+    "lowest_cost_index",
+    "SwarmState",
+    "inertia",
+    "omega_for_iteration",
+    "evaluate",
+    "compute_pbest",
+    "init_swarm",
+    "subswarm_step",
+    "pso_step",
+    "migration",
+    "best_of_reports",
+    "best_of_states",
+    "master_step",
+    "Bounds",
+    "Draws",
+    "rng_for",
+    "stage_generator",
+]
+
 Fitness = Callable[[np.ndarray], np.ndarray]
 
 PHI1 = 2.05  # cognitive coefficient, eq 1 and 3 [P]
@@ -88,15 +121,6 @@ PHI3 = 2.0  # master's pull towards the sub-swarms' best, eq 3 [P]
 OMEGA_MAX = 2.0  # eq 6-7; the final omega is then 0.1 = the paper's omega_min (§8)
 
 STATE_FIELDS = ("positions", "velocities", "pbest_positions", "pbest_costs")
-
-
-def _frozen(array, name: str, ndim: int) -> np.ndarray:
-    """A read-only float64 C-contiguous copy of ``array`` with ``ndim`` dimensions."""
-    out = np.array(array, dtype=np.float64, order="C", copy=True)
-    if out.ndim != ndim:
-        raise ValueError(f"{name} must have {ndim} dimension(s), got shape {out.shape}")
-    out.setflags(write=False)
-    return out
 
 
 def sanitize_costs(costs) -> np.ndarray:
@@ -165,7 +189,7 @@ class SwarmState:
 
     def __post_init__(self) -> None:
         for name in STATE_FIELDS:
-            object.__setattr__(self, name, _frozen(getattr(self, name), name, 1 if name == "pbest_costs" else 2))
+            object.__setattr__(self, name, frozen_array(getattr(self, name), name, 1 if name == "pbest_costs" else 2))
         n, d = self.positions.shape
         if n < 1 or d < 1:
             raise ValueError(f"a swarm needs at least one particle and one dimension, got shape {(n, d)}")
@@ -248,97 +272,6 @@ class SwarmState:
         return all(np.array_equal(getattr(self, k), getattr(other, k)) for k in STATE_FIELDS)
 
 
-def rng_for(seed: int, frame: int, stage: int, swarm: int, iteration: int) -> np.random.Generator:
-    """The generator for one swarm's one iteration (docs/method.md, "Random streams").
-
-    Parameters
-    ----------
-    seed : int
-        The run's seed.
-    frame : int
-        Capture frame index.
-    stage : int
-        Optimisation run within the frame: the hierarchy step 0..5 (one stage,
-        0, for the non-hierarchical baselines).
-    swarm : int
-        Sub-swarm ``0 .. K-1``; the master swarm is ``K`` (= number of sub-swarms).
-    iteration : int
-        0 for the initialisation, ``t >= 1`` for the t-th update.
-
-    Returns
-    -------
-    numpy.random.Generator
-        ``default_rng(SeedSequence([seed, frame, stage, swarm, iteration]))``.
-    """
-    ids = [seed, frame, stage, swarm, iteration]
-    if all(type(v) is int and v >= 0 for v in ids):  # the common case: plain non-negative ints
-        # what default_rng(SeedSequence) builds, without its type dispatch: the same stream
-        return np.random.Generator(np.random.PCG64(np.random.SeedSequence(ids)))
-    return _checked_generator((("seed", seed), ("frame", frame), ("stage", stage), ("swarm", swarm),
-                               ("iteration", iteration)))
-
-
-def stage_generator(seed: int, frame: int, stage: int, swarm: int) -> np.random.Generator:
-    """The one generator of a swarm for a whole optimisation run (a hierarchy stage).
-
-    ``Generator(PCG64(SeedSequence([seed, frame, stage, swarm])))``; its draws are
-    laid out by ``trackers.stages.swarm_draws`` (the initialisation's normals,
-    then each update's uniforms in order). One SeedSequence per swarm and stage,
-    not per update: deriving one cost 50-80 us, more than a 5-particle
-    update's arithmetic (a deliberate departure from a generator per
-    iteration; docs/method.md, "Random streams"). Same id rules as :func:`rng_for`.
-    """
-    ids = [seed, frame, stage, swarm]
-    if all(type(v) is int and v >= 0 for v in ids):
-        return np.random.Generator(np.random.PCG64(np.random.SeedSequence(ids)))
-    return _checked_generator((("seed", seed), ("frame", frame), ("stage", stage), ("swarm", swarm)))
-
-
-def _checked_generator(named_ids) -> np.random.Generator:
-    ids = []
-    for name, value in named_ids:
-        if isinstance(value, bool):
-            raise TypeError(f"{name} must be an integer, got {value!r}")
-        value = operator.index(value)
-        if value < 0:
-            raise ValueError(f"{name} must be non-negative, got {value}")
-        ids.append(value)
-    return np.random.default_rng(np.random.SeedSequence(ids))
-
-
-class Draws:
-    """Random numbers drawn beforehand, handed to a step in the order it asks for them.
-
-    The steps call ``rng.standard_normal((n, d))`` (initialisation) or
-    ``rng.random((n, d))`` two or three times (eq 1, eq 3); a ``Draws`` over
-    the block ``trackers.stages.swarm_draws`` holds for that update answers
-    them with its slices, so a step runs the same with a ``Generator`` or
-    with draws made once per stage.
-
-    Parameters
-    ----------
-    block : numpy.ndarray, (n, d) normals or (k, n, d) uniforms
-    """
-
-    __slots__ = ("_block", "_next")
-
-    def __init__(self, block: np.ndarray):
-        self._block = block
-        self._next = 0
-
-    def standard_normal(self, shape) -> np.ndarray:
-        if self._block.shape != tuple(shape):
-            raise ValueError(f"normals of shape {tuple(shape)} asked of a block {self._block.shape}")
-        return self._block
-
-    def random(self, shape) -> np.ndarray:
-        block = self._block
-        if block.ndim != 3 or self._next >= block.shape[0] or block.shape[1:] != tuple(shape):
-            raise ValueError(f"uniform draw {self._next} of shape {tuple(shape)} asked of a block {block.shape}")
-        self._next += 1
-        return block[self._next - 1]
-
-
 def inertia(iteration, g_max: int, omega_max: float = OMEGA_MAX):
     """Inertia weight after ``iteration`` updates, eq 6-7 as resolved in §8 (A1).
 
@@ -387,116 +320,6 @@ def omega_for_iteration(t, g_max: int, omega_max: float = OMEGA_MAX):
 @functools.lru_cache(maxsize=4096)
 def _omega_cached(t: int, g_max: int, omega_max: float) -> float:
     return inertia(t - 1, g_max, omega_max)
-
-
-@dataclass(frozen=True, eq=False)
-class Bounds:
-    """Position limits and the velocity clamp of one optimisation run (§1, §10).
-
-    Attributes
-    ----------
-    lower, upper : numpy.ndarray, shape (dimensions,)
-        Joint limits (radians) / capture volume (metres); ``lower <= upper``;
-        ``+-inf`` allowed.
-    vmax : numpy.ndarray, shape (dimensions,)
-        Largest ``|v|`` per component; default half the range (§10 proposal),
-        ``inf`` where the range is unbounded.
-    """
-
-    lower: np.ndarray
-    upper: np.ndarray
-    vmax: np.ndarray | None = None
-
-    def __post_init__(self) -> None:
-        lower = _frozen(self.lower, "lower", 1)
-        upper = _frozen(self.upper, "upper", 1)
-        if lower.shape != upper.shape or lower.size == 0:
-            raise ValueError(f"lower {lower.shape} and upper {upper.shape} must be the same non-empty shape")
-        if np.any(np.isnan(lower)) or np.any(np.isnan(upper)) or np.any(lower > upper):
-            raise ValueError("bounds need lower <= upper everywhere (no NaN)")
-        if np.any(lower == np.inf) or np.any(upper == -np.inf):
-            raise ValueError("bounds need lower < +inf and upper > -inf")
-        if self.vmax is None:
-            vmax = 0.5 * (upper - lower)  # inf where a side is unbounded
-        else:
-            vmax = np.broadcast_to(np.asarray(self.vmax, dtype=np.float64), lower.shape)
-        vmax = _frozen(vmax, "vmax", 1)
-        if np.any(np.isnan(vmax)) or np.any(vmax < 0):
-            raise ValueError("vmax must be >= 0 (no NaN)")
-        object.__setattr__(self, "lower", lower)
-        object.__setattr__(self, "upper", upper)
-        object.__setattr__(self, "vmax", vmax)
-
-    @property
-    def dimensions(self) -> int:
-        return self.lower.shape[0]
-
-    def take(self, dims) -> Bounds:
-        """The bounds of the dimensions ``dims`` (indices into this one), in that order."""
-        dims = np.asarray(dims, dtype=np.intp)
-        return Bounds(self.lower[dims], self.upper[dims], self.vmax[dims])
-
-    def narrowed(self, center, half_width) -> Bounds:
-        """These bounds intersected with ``center +- half_width`` (the §9 soft-partition clamp).
-
-        Parameters
-        ----------
-        center : array_like, shape (dimensions,)
-            Current best; clipped into the bounds first.
-        half_width : array_like, shape (dimensions,) or scalar
-            ``3 sigma_soft`` on soft (parent) dimensions, ``inf`` elsewhere.
-
-        Returns
-        -------
-        Bounds
-            ``vmax`` is the smaller of the old one and half the new range.
-        """
-        center = self.clip(np.asarray(center, dtype=np.float64))
-        half_width = np.broadcast_to(np.asarray(half_width, dtype=np.float64), center.shape)
-        if np.any(np.isnan(half_width)) or np.any(half_width < 0):
-            raise ValueError("half_width must be >= 0")
-        lower = np.maximum(self.lower, center - half_width)
-        upper = np.minimum(self.upper, center + half_width)
-        return Bounds(lower, upper, np.minimum(self.vmax, 0.5 * (upper - lower)))
-
-    def clip(self, positions) -> np.ndarray:
-        """Positions clamped into ``[lower, upper]``, shape as given (..., dimensions)."""
-        # = np.clip (lower <= upper), without its Python-level wrapper: same values, NaN included
-        return np.minimum(np.maximum(positions, self.lower), self.upper)
-
-    def clamp_velocity(self, velocities) -> np.ndarray:
-        """Velocities clamped into ``[-vmax, vmax]`` per component, shape (n, dimensions)."""
-        return np.minimum(np.maximum(velocities, -self.vmax), self.vmax)
-
-    def confine(self, positions, velocities) -> tuple[np.ndarray, np.ndarray]:
-        """Confine the flight (§1, §10): clamp positions, zero the clamped velocity components.
-
-        A component is clamped when it lies strictly outside ``[lower, upper]``;
-        one exactly on a limit keeps its velocity.
-
-        Parameters
-        ----------
-        positions, velocities : numpy.ndarray, shape (n, dimensions)
-
-        Returns
-        -------
-        positions, velocities : numpy.ndarray, shape (n, dimensions)
-            New arrays.
-        """
-        positions = np.asarray(positions, dtype=np.float64)
-        outside = (positions < self.lower) | (positions > self.upper)
-        return self.clip(positions), np.where(outside, 0.0, velocities)
-
-    def pack(self) -> dict[str, np.ndarray]:
-        """``{"lower", "upper", "vmax"}`` arrays, shape (dimensions,) each."""
-        return {"lower": self.lower, "upper": self.upper, "vmax": self.vmax}
-
-    @classmethod
-    def unpack(cls, arrays: Mapping[str, np.ndarray]) -> Bounds:
-        """Rebuild bounds from :meth:`pack`'s output."""
-        if set(arrays) != {"lower", "upper", "vmax"}:
-            raise ValueError(f"bounds need exactly lower, upper, vmax; got {sorted(arrays)}")
-        return cls(arrays["lower"], arrays["upper"], arrays["vmax"])
 
 
 def evaluate(fitness: Fitness, positions: np.ndarray) -> np.ndarray:

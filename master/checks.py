@@ -37,10 +37,10 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from hmcpso_dist.bounds import Bounds
 from hmcpso_dist.fitness import WORST_COST
 from hmcpso_dist.protocol import Message
 from hmcpso_dist.run_messages import TRAIL_COSTS, TRAIL_POSITIONS
-from hmcpso_dist.swarm import Bounds
 
 #: The costs a fitness can give (lower is better): [0, 2] for a scored pose, WORST_COST for the rest.
 COST_RANGE = (0.0, float(WORST_COST))

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from hmcpso_dist import annealing, swarm
+from hmcpso_dist import annealing, random_streams, swarm
+from hmcpso_dist.bounds import Bounds
 from hmcpso_dist.layouts import BodyLayout
-from hmcpso_dist.swarm import Bounds
 from hmcpso_dist.trackers.config import TrackerConfig
 from hmcpso_dist.trackers.schedules import FrameOutcome
 
@@ -43,7 +43,7 @@ def apf_frame(config: TrackerConfig, layout: BodyLayout, frame: int, start_pose:
     n = config.apf_particles
     sigma0 = _sigma0(config, layout)
     bounds = _window_bounds(config, layout, start_pose)
-    rng = swarm.rng_for(config.seed, frame, 0, 0, 0)
+    rng = random_streams.rng_for(config.seed, frame, 0, 0, 0)
     particles = annealing.diffuse(np.repeat(np.asarray(start_pose)[None], n, axis=0), sigma0, rng, bounds)
     evaluations = 0
     weights = np.full(n, 1.0 / n)
@@ -54,7 +54,7 @@ def apf_frame(config: TrackerConfig, layout: BodyLayout, frame: int, start_pose:
         weights, _ = annealing.annealing_weights(costs, config.apf_alpha)
         if layer == config.apf_layers - 1:
             break
-        rng = swarm.rng_for(config.seed, frame, layer + 1, 0, 0)
+        rng = random_streams.rng_for(config.seed, frame, layer + 1, 0, 0)
         chosen = annealing.systematic_resample(weights, rng)
         std = annealing.apf_diffusion_std(sigma0, layer, config.apf_alpha)
         particles = annealing.diffuse(particles[chosen], std, rng, bounds)
@@ -72,7 +72,7 @@ def pf_frame(config: TrackerConfig, layout: BodyLayout, frame: int, start_pose: 
     n = config.pf_particles
     sigma0 = _sigma0(config, layout)
     bounds = _window_bounds(config, layout, start_pose)
-    rng = swarm.rng_for(config.seed, frame, 0, 0, 0)
+    rng = random_streams.rng_for(config.seed, frame, 0, 0, 0)
     particles = annealing.diffuse(np.repeat(np.asarray(start_pose)[None], n, axis=0), sigma0, rng, bounds)
     costs = swarm.sanitize_costs(pose_fitness(particles))
     weights, _ = annealing.annealing_weights(costs, config.apf_alpha)

@@ -23,8 +23,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hmcpso_dist import swarm
-from hmcpso_dist.swarm import Bounds, SwarmState
+from hmcpso_dist import random_streams, swarm
+from hmcpso_dist.bounds import Bounds
+from hmcpso_dist.swarm import SwarmState
 
 PoseFitness = Callable[[np.ndarray], np.ndarray]  # poses (n, n_dof) -> costs (n,)
 
@@ -218,7 +219,7 @@ SUBSWARM_DRAWS, MASTER_DRAWS = 2, 3
 @functools.lru_cache(maxsize=256)
 def _draws(seed: int, frame: int, stage: int, swarm_id: int, n: int, d: int, iterations: int,
            per_update: int) -> tuple[np.ndarray, np.ndarray]:
-    generator = swarm.stage_generator(seed, frame, stage, swarm_id)
+    generator = random_streams.stage_generator(seed, frame, stage, swarm_id)
     normal = generator.standard_normal((n, d))
     uniform = generator.random((max(iterations - 1, 0), per_update, n, d))
     normal.setflags(write=False)
@@ -229,7 +230,7 @@ def _draws(seed: int, frame: int, stage: int, swarm_id: int, n: int, d: int, ite
 def swarm_draws(plan: StagePlan, swarm_id: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """Every random number swarm ``swarm_id`` draws in the stage, from one generator.
 
-    ``swarm.stage_generator(seed, frame, stage, swarm_id)`` draws, in this
+    ``random_streams.stage_generator(seed, frame, stage, swarm_id)`` draws, in this
     order, the initialisation's ``standard_normal((n, d))`` and then
     ``random((iterations - 1, k, n, d))``: ``r1 .. rk`` of update ``t`` at
     ``[t - 1]`` (k = 2 for a sub-swarm, eq 1; 3 for the master, eq 3). A pure
@@ -247,9 +248,9 @@ def swarm_draws(plan: StagePlan, swarm_id: int, seed: int) -> tuple[np.ndarray, 
                   plan.dimensions, int(plan.iterations), per_update)
 
 
-def _rng(plan: StagePlan, seed: int, swarm_id: int, iteration: int) -> swarm.Draws:
+def _rng(plan: StagePlan, seed: int, swarm_id: int, iteration: int) -> random_streams.Draws:
     normal, uniform = swarm_draws(plan, swarm_id, seed)
-    return swarm.Draws(normal if iteration == 0 else uniform[iteration - 1])
+    return random_streams.Draws(normal if iteration == 0 else uniform[iteration - 1])
 
 
 def init_state(plan: StagePlan, swarm_id: int, seed: int, fitness: swarm.Fitness) -> tuple[SwarmState, int]:

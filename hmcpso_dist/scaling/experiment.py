@@ -11,7 +11,9 @@ delay and counts each link's bytes; without root both stay on loopback
 (``fallback`` in the results says so). The programs are the real ones, run as
 a user runs them (``python -m master.cli``, ``ip netns exec NS python -m
 workers.cli``), with CURVE keys. Per frame the results hold the journal's
-search and maps seconds, the bytes each link carried and the CPU seconds of
+search and maps seconds, the master's split (the wait for the slowest sub-swarm,
+its own work, each worker's evaluation seconds and the maps' bytes sent to
+each), the bytes each link carried and the CPU seconds of
 every process and the time it waited for a core (``scaling.sched``, sampled as each journal
 record appears); per
 run, the master's split (run.json's ``timing_mean_later_frames``), each
@@ -250,14 +252,20 @@ def _figures(capture: Path, result: Path, point: Point, samples: list[dict],
                      key=lambda r: r["frame"])
     info = json.loads((result / "run.json").read_text())
     frames = []
+    names = [f"w{i}" for i in range(point.workers)]
     for k, record in enumerate(records):
         before, after = samples[min(k, len(samples) - 1)], samples[min(k + 1, len(samples) - 1)]
+        runtime = record.get("runtime", {})  # the master's split of the frame (docs/formats.md, journal)
         frames.append({
             "frame": record["frame"], "search_s": record["wall_s"], "maps_s": record["maps_s"],
             "wall_s": record["wall_s"] + record["maps_s"], "evaluations": record["evaluations"],
             "initialised": record["initialised"],
             "bytes_up": [link[k][0] for link in link_bytes],
             "bytes_down": [link[k][1] for link in link_bytes],
+            "worker_eval_s": [runtime.get("worker_eval_s", {}).get(n, 0.0) for n in names],
+            "map_bytes": [runtime.get("map_bytes", {}).get(n, 0) for n in names],
+            "barrier_wait_s": runtime.get("barrier_wait_s", float("nan")),
+            "master_work_s": runtime.get("master_work_s", float("nan")),
             **{key: after[key] - before[key] for key in ("master_cpu_s", "master_runq_s", "maps_cpu_s",
                                                           "maps_runq_s")},
             **{key: [a - b for a, b in zip(after[key], before[key])] for key in ("worker_cpu_s", "worker_runq_s")},
@@ -272,6 +280,10 @@ def _figures(capture: Path, result: Path, point: Point, samples: list[dict],
         "bytes_up_per_worker_frame": _median_per_worker(later, "bytes_up"),
         "bytes_down_per_worker_frame": _median_per_worker(later, "bytes_down"),
         "worker_cpu_s_per_frame": _median_per_worker(later, "worker_cpu_s"),
+        "worker_eval_s_per_frame": _median_per_worker(later, "worker_eval_s"),
+        "map_bytes_per_worker_frame": _median_per_worker(later, "map_bytes"),
+        "barrier_wait_s_per_frame": statistics.median(f["barrier_wait_s"] for f in later) if later else float("nan"),
+        "master_work_s_per_frame": statistics.median(f["master_work_s"] for f in later) if later else float("nan"),
         "worker_runq_s_per_frame": _median_per_worker(later, "worker_runq_s"),
         "master_runq_s_per_frame": statistics.median(f["master_runq_s"] for f in later) if later else float("nan"),
         "maps_cpu_s_per_frame": statistics.median(f["maps_cpu_s"] for f in later) if later else float("nan"),

@@ -1,4 +1,4 @@
-"""Shared fixtures: the read-only shared data beside the checkout, temporary folders.
+"""Shared fixtures: the read-only shared data beside the checkout, the runtime tests' tiny capture.
 
 The unit tests of the runtime's packages mirror them: tests/master/ and tests/workers/.
 Those folders have no ``__init__.py`` on purpose: with one, pytest's default import mode
@@ -13,6 +13,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+
+from runtime_support import make_tiny_capture, track_in_process
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = REPO_ROOT.parent / "shared" / "data"
@@ -42,3 +44,28 @@ def cmu_mocap(shared_data: Path) -> Path:
     if not path.is_dir():
         pytest.skip(f"CMU clips not found at {path}")
     return path
+
+
+@pytest.fixture(scope="session")
+def tiny_capture(tmp_path_factory) -> Path:
+    """The runtime tests' synthetic capture (3 frames, 2 cameras, 160 x 120), built once a session.
+
+    Shared by every test that asks for it: read it, never write into it (a test that edits a
+    capture edits its own ``shutil.copytree`` copy).
+    """
+    return make_tiny_capture(tmp_path_factory.mktemp("tiny") / "cap", n_frames=3)
+
+
+@pytest.fixture(scope="session")
+def tiny_reference(tiny_capture: Path, tmp_path_factory) -> Path:
+    """The result folder of ``hmcpso track``'s code path on ``tiny_capture`` (the runtime tests' seed
+    and iterations), built once a session: what every runtime must reproduce. Read only."""
+    out = tmp_path_factory.mktemp("tiny_reference") / "out"
+    track_in_process(tiny_capture, out)
+    return out
+
+
+@pytest.fixture(scope="session")
+def tiny_poses(tiny_reference: Path) -> bytes:
+    """``tiny_reference``'s poses.csv, byte for byte."""
+    return (tiny_reference / "poses.csv").read_bytes()

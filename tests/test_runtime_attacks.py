@@ -23,25 +23,13 @@ from runtime_support import (  # noqa: F401  (procs is a fixture)
     Proc,
     free_port,
     journal_records,
-    make_tiny_capture,
     procs,
     run_json,
-    track_in_process,
 )
 
 pytestmark = pytest.mark.slow  # real processes / whole tracks: outside the quick loop
 
 FORGER = str(REPO / "tests" / "forging_worker.py")
-
-
-@pytest.fixture(scope="module")
-def capture(tmp_path_factory):
-    return make_tiny_capture(tmp_path_factory.mktemp("capture") / "cap", n_frames=3)
-
-
-@pytest.fixture(scope="module")
-def reference(capture, tmp_path_factory):
-    return track_in_process(capture, tmp_path_factory.mktemp("ref") / "out").read_bytes()
 
 
 def rss_mb(pid: int) -> float:
@@ -81,12 +69,12 @@ def forger(procs, endpoint: str, mode: str, name: str, master_timeout: float = 6
     return proc
 
 
-def test_attacks_1_to_3_end_stall_or_grow_nothing(capture, reference, procs, tmp_path):
+def test_attacks_1_to_3_end_stall_or_grow_nothing(tiny_capture, tiny_poses, procs, tmp_path):
     """1: a reject quoting a 6,000-character versions list; True / 1.0 as versions.
     2: four peers that never read, 2,600 hellos each. 3: hello+bye pairs from 20 identities."""
     endpoint = f"tcp://127.0.0.1:{free_port()}"
     out = tmp_path / "out"
-    master = procs.master(capture, out, "--local", 2, "--bind", endpoint, "--insecure")
+    master = procs.master(tiny_capture, out, "--local", 2, "--bind", endpoint, "--insecure")
     master.wait_for(r"frame 0: sub-swarm 0 on local", timeout=60)
     context = zmq.Context()
     try:
@@ -119,7 +107,7 @@ def test_attacks_1_to_3_end_stall_or_grow_nothing(capture, reference, procs, tmp
         assert master.wait(120) == 0, master.text()[-3000:]
     finally:
         context.destroy(linger=0)
-    assert (out / "poses.csv").read_bytes() == reference
+    assert (out / "poses.csv").read_bytes() == tiny_poses
     info = run_json(out)["distributed"]
     log = master.text()
     assert "Traceback" not in log and "error:" not in log
@@ -133,16 +121,16 @@ def test_attacks_1_to_3_end_stall_or_grow_nothing(capture, reference, procs, tmp
           f"run.json {(out / 'run.json').stat().st_size} B; log {len(log)} chars")
 
 
-def test_attack_4_hijack_before_bind_is_locked_out_of_local_runs(capture, reference, procs, tmp_path):
+def test_attack_4_hijack_before_bind_is_locked_out_of_local_runs(tiny_capture, tiny_poses, procs, tmp_path):
     """Hellos queued before the master binds used to take the sub-swarms; --local is CURVE now."""
     endpoint = f"tcp://127.0.0.1:{free_port()}"
     # alive when the master binds (a few seconds from now); they give up 15 s after they start
     hijackers = [forger(procs, endpoint, "negative", f"hijack{i}", master_timeout=15) for i in range(2)]
     time.sleep(1.0)  # their hellos wait in their queues for the master to bind
     out = tmp_path / "out"
-    master = procs.master(capture, out, "--local", 3, "--bind", endpoint)
+    master = procs.master(tiny_capture, out, "--local", 3, "--bind", endpoint)
     assert master.wait(90) == 0, master.text()[-3000:]
-    assert (out / "poses.csv").read_bytes() == reference
+    assert (out / "poses.csv").read_bytes() == tiny_poses
     assert not re.search(r"worker hijack\d|on hijack", master.text())
     assert all(set(f["workers"]) <= {"local-0", "local-1", "local-2"} for f in journal_records(out))
     for h in hijackers:  # a plain socket gets no reply from a CURVE master: it gives up
@@ -150,18 +138,18 @@ def test_attack_4_hijack_before_bind_is_locked_out_of_local_runs(capture, refere
 
 
 @pytest.mark.parametrize("mode", ["negative", "better"])
-def test_forged_best_is_caught_and_the_poses_are_the_fault_free_ones(mode, capture, reference, procs, tmp_path):
+def test_forged_best_is_caught_and_the_poses_are_the_fault_free_ones(mode, tiny_capture, tiny_poses, procs, tmp_path):
     """``negative``: cost -1 (attack 4 over --insecure); ``better``: half the true cost, well formed,
     inside the fitness's range: only the master's re-evaluation of the best can tell."""
     endpoint = f"tcp://127.0.0.1:{free_port()}"
     hijack = forger(procs, endpoint, mode, "hijack0")
     time.sleep(1.0)  # queued before the bind: it joins first and gets sub-swarm 0
     out = tmp_path / "out"
-    master = procs.master(capture, out, "--local", 3, "--bind", endpoint, "--insecure")
+    master = procs.master(tiny_capture, out, "--local", 3, "--bind", endpoint, "--insecure")
     assert master.wait(120) == 0, master.text()[-3000:]
     log = master.text()
     assert re.search(r"frame 0: sub-swarm 0 on hijack0", log), log[-3000:]
-    assert (out / "poses.csv").read_bytes() == reference
+    assert (out / "poses.csv").read_bytes() == tiny_poses
     info = run_json(out)["distributed"]
     assert info["failure_counts"].get("fault") == 1, info
     assert info["checks"]["faults"] >= 1 and info["checks"]["restarted_stages"] >= 1, info["checks"]
@@ -174,14 +162,14 @@ def test_forged_best_is_caught_and_the_poses_are_the_fault_free_ones(mode, captu
     assert all("hijack0" not in f["workers"] for f in journal_records(out)[1:])
 
 
-def test_flood_of_every_kind_changes_nothing(capture, reference, procs, tmp_path):
+def test_flood_of_every_kind_changes_nothing(tiny_capture, tiny_poses, procs, tmp_path):
     """>= 10,000 hostile messages of every kind during one run: same poses, flat RSS, small run.json."""
     endpoint = f"tcp://127.0.0.1:{free_port()}"
     clean = tmp_path / "clean"
     started = time.monotonic()
     # three local workers own the three sub-swarms: the rogue peers stay standbys (a joined peer that
     # owned a sub-swarm and went silent would cost the run --stall-timeout, by design)
-    base = procs.master(capture, clean, "--local", 3, "--bind", f"tcp://127.0.0.1:{free_port()}", "--insecure")
+    base = procs.master(tiny_capture, clean, "--local", 3, "--bind", f"tcp://127.0.0.1:{free_port()}", "--insecure")
     clean_rss = []
     while base.popen.poll() is None:
         clean_rss.append(rss_mb(base.pid))
@@ -192,7 +180,7 @@ def test_flood_of_every_kind_changes_nothing(capture, reference, procs, tmp_path
 
     out = tmp_path / "out"
     started = time.monotonic()
-    master = procs.master(capture, out, "--local", 3, "--bind", endpoint, "--insecure")
+    master = procs.master(tiny_capture, out, "--local", 3, "--bind", endpoint, "--insecure")
     master.wait_for(r"frame 0: sub-swarm 0 on local", timeout=60)
     context = zmq.Context()
     sent: dict[str, int] = {}
@@ -240,8 +228,8 @@ def test_flood_of_every_kind_changes_nothing(capture, reference, procs, tmp_path
           f"{info['failed_sends']}; failures {info['failure_counts']}; RSS min {min(rss):.1f} max {max(rss):.1f} MB "
           f"({len(rss)} samples; fault-free run: max {max(clean_rss):.1f} MB); run.json {size} B; wall {flood_s:.1f} s vs {clean_s:.1f} s fault-free")
     assert total >= 10_000 and during
-    assert (out / "poses.csv").read_bytes() == reference
-    assert (clean / "poses.csv").read_bytes() == reference
+    assert (out / "poses.csv").read_bytes() == tiny_poses
+    assert (clean / "poses.csv").read_bytes() == tiny_poses
     assert max(rss) - max(clean_rss) < 10, ([round(r) for r in rss], [round(r) for r in clean_rss])
     assert size < 100_000
     assert "Traceback" not in master.text()

@@ -7,29 +7,16 @@ import re
 
 import msgpack
 import numpy as np
-import pytest
 import zmq
 
 from hmcpso_dist import protocol
 from runtime_support import (  # noqa: F401  (procs is a fixture)
     free_port,
-    make_tiny_capture,
     procs,
     run_json,
-    track_in_process,
 )
 
 N_MESSAGES = 1200
-
-
-@pytest.fixture(scope="module")
-def capture(tmp_path_factory):
-    return make_tiny_capture(tmp_path_factory.mktemp("capture") / "cap", n_frames=3)
-
-
-@pytest.fixture(scope="module")
-def reference(capture, tmp_path_factory):
-    return track_in_process(capture, tmp_path_factory.mktemp("ref") / "out").read_bytes()
 
 
 def _header(**fields) -> bytes:
@@ -93,11 +80,11 @@ def hostile_messages(run: str, rng: random.Random, count: int) -> list[list[byte
     return [makers[i % len(makers)]() for i in range(count)]
 
 
-def test_rogue_flood_changes_nothing_and_is_counted(capture, reference, procs, tmp_path):
+def test_rogue_flood_changes_nothing_and_is_counted(tiny_capture, tiny_poses, procs, tmp_path):
     port = free_port()
     endpoint = f"tcp://127.0.0.1:{port}"
     out = tmp_path / "out"
-    master = procs.master(capture, out, "--local", 3, "--bind", endpoint, "--insecure")  # the rogue joins
+    master = procs.master(tiny_capture, out, "--local", 3, "--bind", endpoint, "--insecure")  # the rogue joins
     master.wait_for(r"frame 0: sub-swarm 0 on local", timeout=30)
     future = procs.test_worker("other_version_worker.py", 3, endpoint, name="future")
 
@@ -119,7 +106,7 @@ def test_rogue_flood_changes_nothing_and_is_counted(capture, reference, procs, t
     finally:
         rogue.close()
         context.term()
-    assert (out / "poses.csv").read_bytes() == reference
+    assert (out / "poses.csv").read_bytes() == tiny_poses
 
     dropped = run_json(out)["distributed"]["dropped_messages"]
     for kind in ("malformed", "version", "limits", "schema", "stale", "sender"):

@@ -11,41 +11,22 @@ from runtime_support import (  # noqa: F401  (procs is a fixture)
     SEED,
     Proc,
     env,
-    make_tiny_capture,
     procs,
     journal_records,
     run_json,
-    track_in_process,
 )
 
 from master.local import auto_split, available_cores
 
 
-@pytest.fixture(scope="module")
-def capture(tmp_path_factory):
-    return make_tiny_capture(tmp_path_factory.mktemp("capture") / "cap", n_frames=3)
-
-
-@pytest.fixture(scope="module")
-def reference_folder(capture, tmp_path_factory):
-    out = tmp_path_factory.mktemp("ref") / "out"
-    track_in_process(capture, out)
-    return out
-
-
-@pytest.fixture(scope="module")
-def reference(reference_folder):
-    return (reference_folder / "poses.csv").read_bytes()
-
-
-def test_local_auto_equals_in_process_byte_for_byte(capture, reference, reference_folder, procs, tmp_path):
+def test_local_auto_equals_in_process_byte_for_byte(tiny_capture, tiny_poses, tiny_reference, procs, tmp_path):
     """``--local`` alone: no more processes than cores (on 2 cores one worker, and the master runs a
     sub-swarm beside its own swarm)."""
     out = tmp_path / "out"
     n, kept = auto_split(3, available_cores())
-    master = procs.master(capture, out, "--bind", "tcp://127.0.0.1:0", "--local")
+    master = procs.master(tiny_capture, out, "--bind", "tcp://127.0.0.1:0", "--local")
     assert master.wait(60) == 0, master.text()
-    assert (out / "poses.csv").read_bytes() == reference
+    assert (out / "poses.csv").read_bytes() == tiny_poses
     log = master.text()
     assert len(re.findall(r"worker local-\d \(\S+\) joined", log)) == n
     assert re.search(rf"frame 3/3 .* fps .*workers {n} alive \(0 standby\)", log)  # the progress line
@@ -55,46 +36,47 @@ def test_local_auto_equals_in_process_byte_for_byte(capture, reference, referenc
     assert all(set(f["workers"]) == used for f in journal_records(out))
     assert info["distributed"]["reevaluated_reports"] is False  # only its own workers could join
     assert info["distributed"]["dropped_messages"] == {}
-    assert [f["evaluations"] for f in journal_records(out)] == [f["evaluations"] for f in journal_records(reference_folder)]
-    assert info["frames_summary"]["evaluations"] == run_json(reference_folder)["frames_summary"]["evaluations"]
+    assert [f["evaluations"] for f in journal_records(out)] == \
+        [f["evaluations"] for f in journal_records(tiny_reference)]
+    assert info["frames_summary"]["evaluations"] == run_json(tiny_reference)["frames_summary"]["evaluations"]
 
 
-def test_settings_from_environment_and_a_standby(capture, reference, procs, tmp_path):
+def test_settings_from_environment_and_a_standby(tiny_capture, tiny_poses, procs, tmp_path):
     """A container sets HMCPSO_* variables only; the fourth worker waits as a standby."""
     out = tmp_path / "out"
-    environ = env(HMCPSO_CAPTURE=capture, HMCPSO_OUT=out, HMCPSO_LOCAL=4, HMCPSO_BIND="tcp://127.0.0.1:0",
+    environ = env(HMCPSO_CAPTURE=tiny_capture, HMCPSO_OUT=out, HMCPSO_LOCAL=4, HMCPSO_BIND="tcp://127.0.0.1:0",
                   HMCPSO_SEED=SEED, HMCPSO_ITERATIONS=ITERATIONS, HMCPSO_CALIBRATE="false")
     master = Proc(["-m", "master.cli"], tmp_path / "master.log", environ)
     procs.all.append(master)
     assert master.wait(60) == 0, master.text()
-    assert (out / "poses.csv").read_bytes() == reference
+    assert (out / "poses.csv").read_bytes() == tiny_poses
     assert re.search(r"standby local-\d", master.text())
     info = run_json(out)
     assert info["distributed"]["workers_joined"] == 4
     assert all(len(f["workers"]) == 3 for f in journal_records(out))  # the standby never ran a sub-swarm
 
 
-def test_hpso_plans_without_master_swarm(capture, procs, tmp_path):
+def test_hpso_plans_without_master_swarm(tiny_capture, procs, tmp_path):
     """One sub-swarm and no master swarm (HPSO): the same code path, the same poses."""
     from hmcpso_dist.capture import Capture
     from hmcpso_dist.trackers.config import TrackerConfig
     from hmcpso_dist.trackers.loop import track
 
-    with Capture.open(capture) as cap:
+    with Capture.open(tiny_capture) as cap:
         track(cap, TrackerConfig(algorithm="hpso", seed=SEED, iterations=ITERATIONS), tmp_path / "ref")
     out = tmp_path / "out"
-    master = procs.master(capture, out, "--local", 2, "--bind", "tcp://127.0.0.1:0", "--algorithm", "hpso")
+    master = procs.master(tiny_capture, out, "--local", 2, "--bind", "tcp://127.0.0.1:0", "--algorithm", "hpso")
     assert master.wait(60) == 0, master.text()
     assert (out / "poses.csv").read_bytes() == (tmp_path / "ref" / "poses.csv").read_bytes()
     assert re.search(r"standby local-\d", master.text())
 
 
 @pytest.mark.parametrize("workers, every", [(2, 1), (1, 7)])
-def test_any_split_and_report_cadence_gives_the_same_poses(capture, reference, procs, tmp_path, workers, every):
+def test_any_split_and_report_cadence_gives_the_same_poses(tiny_capture, tiny_poses, procs, tmp_path, workers, every):
     """Two workers for three sub-swarms reporting every iteration; one worker with all three,
     reporting every 7 (the last report of a stage covers what is left)."""
     out = tmp_path / "out"
-    master = procs.master(capture, out, "--local", workers, "--report-every", every, "--bind", "tcp://127.0.0.1:0")
+    master = procs.master(tiny_capture, out, "--local", workers, "--report-every", every, "--bind", "tcp://127.0.0.1:0")
     assert master.wait(60) == 0, master.text()
-    assert (out / "poses.csv").read_bytes() == reference
+    assert (out / "poses.csv").read_bytes() == tiny_poses
     assert run_json(out)["distributed"]["workers_joined"] == workers

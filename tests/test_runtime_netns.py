@@ -21,7 +21,7 @@ import pytest
 from click.testing import CliRunner
 
 from hmcpso_dist.commands.keys import command as keys_command
-from runtime_support import PYTHON, REPO, env, make_tiny_capture, procs, track_in_process  # noqa: F401
+from runtime_support import PYTHON, REPO, env, procs  # noqa: F401
 
 pytestmark = pytest.mark.netns
 
@@ -81,10 +81,8 @@ def namespaces():
     ns.destroy()
 
 
-def test_across_namespaces_with_curve_and_a_partition(namespaces, procs, tmp_path):
+def test_across_namespaces_with_curve_and_a_partition(namespaces, tiny_capture, tiny_poses, procs, tmp_path):
     ns = namespaces
-    capture = make_tiny_capture(tmp_path / "cap", n_frames=3)
-    reference = track_in_process(capture, tmp_path / "ref").read_bytes()
     keys = tmp_path / "keys"
     assert CliRunner().invoke(keys_command, ["generate", str(keys)]).exit_code == 0
 
@@ -99,7 +97,7 @@ def test_across_namespaces_with_curve_and_a_partition(namespaces, procs, tmp_pat
 
     endpoint = f"tcp://{ns.master_ip}:5750"
     out = tmp_path / "out"
-    master = procs.master(capture, out, "--expect-workers", 3, "--bind", endpoint, "--keys", keys,
+    master = procs.master(tiny_capture, out, "--expect-workers", 3, "--bind", endpoint, "--keys", keys,
                           prefix=ns.exec(ns.master))
     master.wait_for(r"listening on tcp://10\.213\.\d+\.1:5750 \(CURVE\)")
     for name, where in (("a1", ns.w1), ("a2", ns.w1), ("b1", ns.w2)):
@@ -113,6 +111,6 @@ def test_across_namespaces_with_curve_and_a_partition(namespaces, procs, tmp_pat
     _ip("-n", ns.w2, "link", "set", ns.links[ns.w2], "up")
     assert master.wait(60) == 0, master.text()
     assert detected < 2.5, f"the partition was noticed after {detected:.2f} s (heartbeat timeout 2 s)"
-    assert (out / "poses.csv").read_bytes() == reference
+    assert (out / "poses.csv").read_bytes() == tiny_poses
     assert re.search(r"worker a1 .* joined from 10\.213\.\d+\.2 ", master.text())
     assert re.search(r"worker b1 .* joined from 10\.213\.\d+\.6 ", master.text())

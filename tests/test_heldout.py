@@ -116,7 +116,11 @@ def test_heldout_check_scores_a_good_fit_high_and_a_wrong_body_lower(capture_dir
         assert report["frames"] == [0, 6] and len(report["fitness"]["per_frame"]) == 6
         for cam in report["cameras"]:
             assert len(cam["heldout_iou"]["per_frame"]) == 6
-            assert cam["heldout_iou"]["min"] <= cam["heldout_iou"]["median"] <= cam["heldout_iou"]["max"]
+            # the summary is that of the per-frame IoUs (a frame without one is None and left out)
+            iou = cam["heldout_iou"]
+            scored = [v for v in iou["per_frame"] if v is not None]
+            assert (iou["min"], iou["median"], iou["max"]) == (min(scored), float(np.median(scored)), max(scored))
+            assert iou["mean"] == pytest.approx(np.mean(scored)) and iou["frames"] == len(scored)
     good_means = [c["heldout_iou"]["mean"] for c in good["cameras"]]
     wrong_means = [c["heldout_iou"]["mean"] for c in wrong["cameras"]]
     assert min(good_means) > GOOD_IOU, good_means

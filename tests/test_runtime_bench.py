@@ -50,7 +50,8 @@ def test_bench_barrier_json():
             assert 0 < figures[f"{name}_w{k}"] < 1e7, (name, k)
         # 12 distinct stage times: the 99th percentile lies above their median
         assert figures[f"stage_us_p99_w{k}"] > figures[f"stage_us_median_w{k}"]
-        assert figures[f"stage_sync_us_p99_w{k}"] >= figures[f"stage_sync_us_median_w{k}"]
+        # and so does that of their 12 distinct synchronisation costs (stage time less the slowest compute)
+        assert figures[f"stage_sync_us_p99_w{k}"] > figures[f"stage_sync_us_median_w{k}"]
         # the floor is never below the slowest process's compute it is built from
         assert figures[f"stage_cpu_floor_us_median_w{k}"] >= figures[f"stage_slowest_us_median_w{k}"]
 
@@ -88,13 +89,19 @@ def test_bench_frame_json_tiny_several_locals():
                     "frame_master_work_s"):
             value = figures[f"{key}_{side}"]
             assert math.isfinite(value) and value > 0, (key, side)
-        assert figures[f"frame_maps_s_{side}"] >= 0  # 0 when the master's prefetch had them ready
+    # in process the maps are built on the frame's path; the master's prefetch child builds them during the
+    # frame before, so the master's wait for them is well under their build (measured 0.002 s and 0.046 s)
+    assert figures["frame_maps_s_inprocess"] > 0
     for n in (1, 2):
         for key in ("speedup", "cpu_ratio", "frame_worker_eval_s"):
             value = figures[f"{key}_local{n}"]
             assert math.isfinite(value) and value > 0, (key, n)
-        # a master that always has a report or its own step to work on never waits
-        assert figures[f"frame_barrier_wait_s_local{n}"] >= 0
+        assert figures[f"frame_maps_s_local{n}"] < figures["frame_maps_s_inprocess"], n
+        # the master blocks for reports only when it has no step of its own to run (it did wait: 0.24 s of
+        # 0.36 s measured on local1), never while it runs one: the two are disjoint parts of the search
+        # (3 frames: the medians over the 2 frames after frame 0 are means, as run.json's timings are)
+        assert figures[f"frame_barrier_wait_s_local{n}"] + figures[f"frame_master_work_s_local{n}"] \
+            <= figures[f"frame_search_s_local{n}"], n
         assert figures[f"poses_identical_local{n}"] == 1
         assert 20 < figures[f"worker_rss_mb_local{n}"] < 1000
     assert figures["poses_identical"] == 1

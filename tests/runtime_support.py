@@ -24,6 +24,9 @@ REPO = Path(__file__).resolve().parents[1]
 SEED = 7
 ITERATIONS = 6  # the runtime, not the paper's numbers, is under test
 TINY = dict(n_frames=4, n_cameras=2, size=(160, 120), seed=3)
+# How long a whole tiny run may take before it counts as hung: seconds alone, but a 3-frame
+# run was seen to need 60 s on a 2-core machine shared with other jobs (load 12).
+RUN_TIMEOUT_S = 300.0
 
 
 def free_port() -> int:
@@ -88,7 +91,7 @@ class Proc:
             time.sleep(0.02)
         pytest.fail(f"no {pattern!r} within {timeout} s in {self.log}:\n{self.text()[-3000:]}")
 
-    def wait(self, timeout: float = 60.0) -> int:
+    def wait(self, timeout: float = RUN_TIMEOUT_S) -> int:
         try:
             return self.popen.wait(timeout=timeout)
         except subprocess.TimeoutExpired:

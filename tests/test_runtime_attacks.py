@@ -104,7 +104,7 @@ def test_attacks_1_to_3_end_stall_or_grow_nothing(tiny_capture, tiny_poses, proc
             for sock in churn:
                 sock.send_multipart(hello("churn", [1]))
                 sock.send_multipart(bye)
-        assert master.wait(120) == 0, master.text()[-3000:]
+        assert master.wait() == 0, master.text()[-3000:]
     finally:
         context.destroy(linger=0)
     assert (out / "poses.csv").read_bytes() == tiny_poses
@@ -129,7 +129,7 @@ def test_attack_4_hijack_before_bind_is_locked_out_of_local_runs(tiny_capture, t
     time.sleep(1.0)  # their hellos wait in their queues for the master to bind
     out = tmp_path / "out"
     master = procs.master(tiny_capture, out, "--local", 3, "--bind", endpoint)
-    assert master.wait(90) == 0, master.text()[-3000:]
+    assert master.wait() == 0, master.text()[-3000:]
     assert (out / "poses.csv").read_bytes() == tiny_poses
     assert not re.search(r"worker hijack\d|on hijack", master.text())
     assert all(set(f["workers"]) <= {"local-0", "local-1", "local-2"} for f in journal_records(out))
@@ -146,7 +146,7 @@ def test_forged_best_is_caught_and_the_poses_are_the_fault_free_ones(mode, tiny_
     time.sleep(1.0)  # queued before the bind: it joins first and gets sub-swarm 0
     out = tmp_path / "out"
     master = procs.master(tiny_capture, out, "--local", 3, "--bind", endpoint, "--insecure")
-    assert master.wait(120) == 0, master.text()[-3000:]
+    assert master.wait() == 0, master.text()[-3000:]
     log = master.text()
     assert re.search(r"frame 0: sub-swarm 0 on hijack0", log), log[-3000:]
     assert (out / "poses.csv").read_bytes() == tiny_poses
@@ -174,7 +174,7 @@ def test_flood_of_every_kind_changes_nothing(tiny_capture, tiny_poses, procs, tm
     while base.popen.poll() is None:
         clean_rss.append(rss_mb(base.pid))
         time.sleep(0.2)
-    assert base.wait(120) == 0, base.text()[-3000:]
+    assert base.wait() == 0, base.text()[-3000:]
     clean_s = time.monotonic() - started
     clean_rss = [r for r in clean_rss if r == r]
 
@@ -216,7 +216,7 @@ def test_flood_of_every_kind_changes_nothing(tiny_capture, tiny_poses, procs, tm
         while master.popen.poll() is None:
             rss.append(rss_mb(master.pid))
             time.sleep(0.2)
-        assert master.wait(120) == 0, master.text()[-3000:]
+        assert master.wait() == 0, master.text()[-3000:]
     finally:
         context.destroy(linger=0)
     flood_s = time.monotonic() - started

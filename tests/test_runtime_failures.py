@@ -51,7 +51,7 @@ def test_killed_worker_continues_elsewhere_with_identical_poses(capture, referen
     die_at = f"1:{rng.randrange(6)}:{rng.randrange(ITERATIONS)}"
     out = tmp_path / "out"
     master, _, doomed, others = _start(procs, capture, out, n_workers, die_at)
-    assert master.wait(60) == 0, f"die at {die_at}\n{master.text()}"
+    assert master.wait() == 0, f"die at {die_at}\n{master.text()}"
     assert doomed.wait(10) == -9
     assert [w.wait(10) for w in others] == [0] * len(others)  # the master's bye ends them
     assert (out / "poses.csv").read_bytes() == reference, f"poses differ after a kill at {die_at}"
@@ -82,7 +82,7 @@ def test_returning_worker_joins_at_the_next_frame(long_capture, procs, tmp_path)
     master, endpoint, doomed, _ = _start(procs, capture, out, 3, die_at)
     master.wait_for(r"worker doomed lost", timeout=40)
     procs.worker(endpoint, name="returner")
-    assert master.wait(60) == 0, master.text()
+    assert master.wait() == 0, master.text()
     assert (out / "poses.csv").read_bytes() == reference, f"die at {die_at}"
     frames = journal_records(out)
     first = next(k for k, r in enumerate(frames) if "returner" in r["workers"])
@@ -96,7 +96,7 @@ def test_hung_worker_is_lost_within_the_heartbeat_timeout(capture, reference, pr
     die_at = f"1:{rng.randrange(6)}:{rng.randrange(1, ITERATIONS)}:STOP"
     out = tmp_path / "out"
     master, _, doomed, _ = _start(procs, capture, out, 3, die_at, "--heartbeat-timeout", 2.0)
-    assert master.wait(60) == 0, master.text()
+    assert master.wait() == 0, master.text()
     assert (out / "poses.csv").read_bytes() == reference, f"stop at {die_at}"
     silent = float(re.search(r"worker doomed lost .*silent (\S+) s\)", master.text()).group(1))
     assert 0.5 < silent < 6.0, master.text()  # 2 s heartbeats; a shared 2-core machine adds its delays
@@ -117,7 +117,7 @@ def test_killed_master_resumes_to_the_same_result_and_workers_exit(capture, refe
     assert wait_gone(pids, timeout=20) == [], "local workers outlived their master"
     assert master.text().count("the master is gone") == 3
     again = procs.master(capture, out, "--local", 3, "--bind", "tcp://127.0.0.1:0", "--resume")
-    assert again.wait(60) == 0, again.text()
+    assert again.wait() == 0, again.text()
     assert (out / "poses.csv").read_bytes() == reference
     assert len(journal_records(out)) == 4 and run_json(out)["frames_summary"]["count"] == 4
 

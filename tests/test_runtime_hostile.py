@@ -102,7 +102,7 @@ def test_rogue_flood_changes_nothing_and_is_counted(tiny_capture, tiny_poses, pr
         for parts in messages:
             rogue.send_multipart(parts)
         rogue.send_multipart([_header(), b"x" * (2 * 2**20)])  # over MAXMSGSIZE: libzmq cuts the rogue off
-        assert master.wait(60) == 0, master.text()
+        assert master.wait() == 0, master.text()
     finally:
         rogue.close()
         context.term()

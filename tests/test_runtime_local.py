@@ -25,7 +25,7 @@ def test_local_auto_equals_in_process_byte_for_byte(tiny_capture, tiny_poses, ti
     out = tmp_path / "out"
     n, kept = auto_split(3, available_cores())
     master = procs.master(tiny_capture, out, "--bind", "tcp://127.0.0.1:0", "--local")
-    assert master.wait(60) == 0, master.text()
+    assert master.wait() == 0, master.text()
     assert (out / "poses.csv").read_bytes() == tiny_poses
     log = master.text()
     assert len(re.findall(r"worker local-\d \(\S+\) joined", log)) == n
@@ -48,7 +48,7 @@ def test_settings_from_environment_and_a_standby(tiny_capture, tiny_poses, procs
                   HMCPSO_SEED=SEED, HMCPSO_ITERATIONS=ITERATIONS, HMCPSO_CALIBRATE="false")
     master = Proc(["-m", "master.cli"], tmp_path / "master.log", environ)
     procs.all.append(master)
-    assert master.wait(60) == 0, master.text()
+    assert master.wait() == 0, master.text()
     assert (out / "poses.csv").read_bytes() == tiny_poses
     assert re.search(r"standby local-\d", master.text())
     info = run_json(out)
@@ -66,7 +66,7 @@ def test_hpso_plans_without_master_swarm(tiny_capture, procs, tmp_path):
         track(cap, TrackerConfig(algorithm="hpso", seed=SEED, iterations=ITERATIONS), tmp_path / "ref")
     out = tmp_path / "out"
     master = procs.master(tiny_capture, out, "--local", 2, "--bind", "tcp://127.0.0.1:0", "--algorithm", "hpso")
-    assert master.wait(60) == 0, master.text()
+    assert master.wait() == 0, master.text()
     assert (out / "poses.csv").read_bytes() == (tmp_path / "ref" / "poses.csv").read_bytes()
     assert re.search(r"standby local-\d", master.text())
 
@@ -77,6 +77,6 @@ def test_any_split_and_report_cadence_gives_the_same_poses(tiny_capture, tiny_po
     reporting every 7 (the last report of a stage covers what is left)."""
     out = tmp_path / "out"
     master = procs.master(tiny_capture, out, "--local", workers, "--report-every", every, "--bind", "tcp://127.0.0.1:0")
-    assert master.wait(60) == 0, master.text()
+    assert master.wait() == 0, master.text()
     assert (out / "poses.csv").read_bytes() == tiny_poses
     assert run_json(out)["distributed"]["workers_joined"] == workers

@@ -109,7 +109,7 @@ def test_across_namespaces_with_curve_and_a_partition(namespaces, tiny_capture, 
     master.wait_for(r"worker b1 lost at .*heartbeat timed out", timeout=30)
     detected = time.monotonic() - cut
     _ip("-n", ns.w2, "link", "set", ns.links[ns.w2], "up")
-    assert master.wait(60) == 0, master.text()
+    assert master.wait() == 0, master.text()
     # only the 2 s heartbeats see a partition (TCP sees nothing); a shared 2-core machine adds its delays
     assert detected < 6.0, f"the partition was noticed after {detected:.2f} s (heartbeat timeout 2 s)"
     assert (out / "poses.csv").read_bytes() == tiny_poses

@@ -40,7 +40,7 @@ def test_curve_admits_the_allow_list_only(tiny_capture, tiny_poses, procs, tmp_p
     assert refused.wait(30) == 3
     assert "refused this worker's CURVE key" in refused.text()
     assert plain.wait(30) != 0
-    assert master.wait(60) == 0, master.text()
+    assert master.wait() == 0, master.text()
     assert (out / "poses.csv").read_bytes() == tiny_poses
     log = master.text()
     assert "CURVE on: 1 worker key(s) allowed" in log

@@ -1,6 +1,8 @@
 """Shared fixtures: the read-only shared data beside the checkout, the runtime tests' tiny capture.
 
-The unit tests of the runtime's packages mirror them: tests/master/ and tests/workers/.
+The test tree mirrors the packages: tests/ for the core modules, tests/trackers/, tests/synth/,
+tests/motion/, tests/scaling/, tests/master/, tests/workers/, and tests/runtime/ for the
+master and workers as processes.
 Those folders have no ``__init__.py`` on purpose: with one, pytest's default import mode
 would put tests/ first on ``sys.path`` and ``import master`` would find tests/master instead
 of the package. So every test module's file name is unique across tests/ (pytest refuses
@@ -14,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from runtime_support import make_tiny_capture, track_in_process
+from runtime_support import Procs, make_tiny_capture, track_in_process
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = REPO_ROOT.parent / "shared" / "data"
@@ -69,3 +71,11 @@ def tiny_reference(tiny_capture: Path, tmp_path_factory) -> Path:
 def tiny_poses(tiny_reference: Path) -> bytes:
     """``tiny_reference``'s poses.csv, byte for byte."""
     return (tiny_reference / "poses.csv").read_bytes()
+
+
+@pytest.fixture
+def procs(tmp_path) -> Procs:
+    """The test's own master and worker processes (``runtime_support.Procs``), all stopped after it."""
+    started = Procs(tmp_path)
+    yield started
+    started.close()

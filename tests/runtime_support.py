@@ -155,13 +155,6 @@ class Procs:
             proc.close()
 
 
-@pytest.fixture
-def procs(tmp_path):
-    p = Procs(tmp_path)
-    yield p
-    p.close()
-
-
 def run_json(out: Path) -> dict:
     return json.loads((out / "run.json").read_text())
 

@@ -73,14 +73,12 @@ def test_real_render_maps_round_trip(tiny_frame_maps):
 
 
 @pytest.fixture(scope="module")
-def tiny_frame_maps(tmp_path_factory):
+def tiny_frame_maps(tiny_capture):
     from hmcpso_dist.body import BodyModel
     from hmcpso_dist.capture import Capture
     from hmcpso_dist.trackers.loop import FrameSource
-    from tests.runtime_support import make_tiny_capture
 
-    path = make_tiny_capture(tmp_path_factory.mktemp("wire") / "cap")
-    with Capture.open(path) as capture:
+    with Capture.open(tiny_capture) as capture:
         return FrameSource(capture, BodyModel(), "bis_e").build(0)
 
 

@@ -14,7 +14,7 @@ Python between them. One call per sub-swarm and stage (or per report
 interval of a worker), one for the master.
 
 The arithmetic is :mod:`hmcpso_dist.swarm`'s, in the same order, so the
-numbers are the same bit for bit (tests/test_spans.py proves it against the
+numbers are the same bit for bit (tests/trackers/test_spans.py proves it against the
 numpy steps):
 
 * ``omega * v + phi1 * r1 * (p - x) + phi2 * r2 * (g - x)`` left to right,

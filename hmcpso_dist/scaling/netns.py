@@ -7,7 +7,7 @@ with a random ``B``, addresses that exist only on these links. The relay
 its own veth and nothing else. A rate limit is a ``tbf`` qdisc on both ends
 of each link (this kernel has no ``netem``; the delay is the relay's job).
 
-Names are ``hsc<pid>n<i>`` so that parallel runs (and tests/test_runtime_netns.py)
+Names are ``hsc<pid>n<i>`` so that parallel runs (and tests/runtime/test_runtime_netns.py)
 never collide; :meth:`Links.close` deletes every namespace it made, which
 removes its veth pair with it.
 """

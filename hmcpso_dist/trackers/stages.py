@@ -394,7 +394,7 @@ def advance_subswarm_span(plan: StagePlan, swarm_id: int, state: SwarmState, fir
     """Updates ``first .. last`` (``1 <= first <= last < iterations``) of sub-swarm ``swarm_id``.
 
     The same numbers as calling :func:`advance_subswarm` for each update in
-    turn (tests/test_spans.py), in one compiled loop when ``pose_fitness`` is
+    turn (tests/trackers/test_spans.py), in one compiled loop when ``pose_fitness`` is
     the compiled :class:`~hmcpso_dist.fitness.Fitness` (its per-update Python
     would otherwise cost about as much as the kernel), else by those calls.
 
@@ -551,7 +551,7 @@ def run_stage(plan: StagePlan, seed: int, pose_fitness: PoseFitness) -> StageOut
     sub-swarm runs all its updates as one span, and then the master runs its
     own from the sub-swarms' trails (p^S_g after each update). The numbers are
     those of the update-by-update order of [P] (every sub-swarm's update t,
-    then the master's update t), which tests/test_spans.py keeps as the
+    then the master's update t), which tests/trackers/test_spans.py keeps as the
     reference; the distributed runtime computes the same spans on workers.
     """
     states, evaluations = initial_states(plan, seed, stage_fitness(plan, pose_fitness))

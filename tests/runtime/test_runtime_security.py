@@ -8,9 +8,8 @@ import shutil
 from click.testing import CliRunner
 
 from hmcpso_dist.commands.keys import command as keys_command
-from runtime_support import (  # noqa: F401  (procs is a fixture)
+from runtime_support import (
     free_port,
-    procs,
     run_json,
 )
 

@@ -21,7 +21,7 @@ import pytest
 from click.testing import CliRunner
 
 from hmcpso_dist.commands.keys import command as keys_command
-from runtime_support import PYTHON, REPO, env, procs  # noqa: F401
+from runtime_support import PYTHON, REPO, env
 
 pytestmark = pytest.mark.netns
 

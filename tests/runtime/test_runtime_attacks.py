@@ -17,13 +17,11 @@ import zmq
 
 from hmcpso_dist import protocol, run_messages
 from test_runtime_hostile import hostile_messages
-from runtime_support import (  # noqa: F401  (procs is a fixture)
-    PYTHON,
+from runtime_support import (
     REPO,
     Proc,
     free_port,
     journal_records,
-    procs,
     run_json,
 )
 

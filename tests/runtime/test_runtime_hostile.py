@@ -10,9 +10,8 @@ import numpy as np
 import zmq
 
 from hmcpso_dist import protocol, run_messages
-from runtime_support import (  # noqa: F401  (procs is a fixture)
+from runtime_support import (
     free_port,
-    procs,
     run_json,
 )
 

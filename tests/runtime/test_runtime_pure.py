@@ -1,5 +1,5 @@
 """The runtime's pure rules, without sockets: liveness, ownership, endpoints, key files (the
-barrier and the report checks: tests/master/; the frame source: tests/test_prefetch.py)."""
+barrier and the report checks: tests/master/; the frame source: tests/master/test_prefetch.py)."""
 
 from __future__ import annotations
 

@@ -6,13 +6,12 @@ import re
 
 import pytest
 
-from runtime_support import (  # noqa: F401  (procs is a fixture)
+from runtime_support import (
     ITERATIONS,
     SEED,
     TINY,
     Proc,
     env,
-    procs,
     journal_records,
     run_json,
 )

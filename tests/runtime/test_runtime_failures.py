@@ -8,11 +8,10 @@ import time
 
 import pytest
 
-from runtime_support import (  # noqa: F401  (procs is a fixture)
+from runtime_support import (
     ITERATIONS,
     free_port,
     make_tiny_capture,
-    procs,
     journal_records,
     run_json,
     track_in_process,

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from hmcpso_dist.bodyshape import BodySpec
-from runtime_support import ITERATIONS, SEED, make_tiny_capture, procs  # noqa: F401  (procs: a fixture)
+from runtime_support import ITERATIONS, SEED, make_tiny_capture
 
 pytestmark = pytest.mark.slow
 

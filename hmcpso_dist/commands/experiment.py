@@ -83,9 +83,12 @@ def _rate(text: str | None) -> float | None:
 @click.option("--iterations", type=click.IntRange(min=2), default=None,
               help="Iterations per stage [30, the paper's; quick 4].")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("--body", "body_path", type=click.Path(dir_okay=False, exists=True, path_type=Path), default=None,
+              metavar="BODY.toml", help="The subject's body (`hmcpso body CAPTURE --out BODY.toml`, calibrated "
+                                         "once) for every point; default: the average body, uncalibrated.")
 @click.option("--quick", is_flag=True,
               help="Three points (strong 1 and 2 workers, weak 2 workers at 1 ms), 3 frames, 4 iterations.")
-def scaling(capture, out, workers_text, delays_text, modes, rate_text, frames, iterations, seed, quick):
+def scaling(capture, out, workers_text, delays_text, modes, rate_text, frames, iterations, seed, body_path, quick):
     """Frame time, efficiency, bytes and accuracy against the worker count, strong and weak, over
     emulated links; the performance model checked on every point (docs/scaling.md).
 
@@ -106,7 +109,7 @@ def scaling(capture, out, workers_text, delays_text, modes, rate_text, frames, i
         chosen = ("strong", "weak") if modes == "both" else (modes,)
         points = experiment.grid(chosen, counts, [d / 1e3 for d in _numbers(delays_text, "--delays")])
     settings = experiment.Settings(frames=frames or (3 if quick else 10), iterations=iterations or (4 if quick else 30),
-                                   seed=seed, rate_bit_s=_rate(rate_text))
+                                   seed=seed, rate_bit_s=_rate(rate_text), body=body_path)
     try:
         results = experiment.run_scaling(capture, out, points, settings,
                                          progress=lambda line: click.echo(line, err=True))

@@ -74,6 +74,9 @@ class Settings:
     seed: int = 0
     rate_bit_s: float | None = None
     report_every: int = 10
+    #: The subject's BODY.toml (``hmcpso body``), calibrated once for every point; None: the
+    #: average body (``--no-calibrate``).
+    body: Path | None = None
 
 
 def grid(modes, workers, delays_s) -> list[Point]:
@@ -185,7 +188,8 @@ def run_point(capture: Path, frames: range, out: Path, keys: Path, point: Point,
                         "--seed", str(settings.seed), "--iterations", str(settings.iterations),
                         "--subswarms", str(point.subswarms), "--particles", str(point.particles),
                         "--report-every", str(settings.report_every), "--frames", f"{frames.start}:{frames.stop}",
-                        "--no-calibrate"], logs / f"{point.name}-master.log")
+                        *(["--body", str(settings.body)] if settings.body else ["--no-calibrate"])],
+                       logs / f"{point.name}-master.log")
     workers: list[_Launched] = []
     relay = None
     try:
@@ -386,5 +390,5 @@ def run_scaling(capture: Path, out: Path, points: list[Point], settings: Setting
         if links is not None:
             links.close()
     return {"network": network, "round_trips": round_trips, "cores": len(os.sched_getaffinity(0)),
-            "settings": asdict(settings), "capture": str(capture), "frames": [frames.start, frames.stop],
+            "settings": {**asdict(settings), "body": str(settings.body) if settings.body else None}, "capture": str(capture), "frames": [frames.start, frames.stop],
             "stages": STAGES, "points": done}

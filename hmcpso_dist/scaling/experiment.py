@@ -390,5 +390,6 @@ def run_scaling(capture: Path, out: Path, points: list[Point], settings: Setting
         if links is not None:
             links.close()
     return {"network": network, "round_trips": round_trips, "cores": len(os.sched_getaffinity(0)),
-            "settings": {**asdict(settings), "body": str(settings.body) if settings.body else None}, "capture": str(capture), "frames": [frames.start, frames.stop],
+            "settings": {**asdict(settings), "body": str(settings.body) if settings.body else None},
+            "capture": str(capture), "frames": [frames.start, frames.stop],
             "stages": STAGES, "points": done}

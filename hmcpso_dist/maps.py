@@ -397,12 +397,12 @@ class MapBuilder:
             floor = CaptureVolume((x, y, z - hz + slab), (hx, hy, slab))
         for cam, bg in zip(self.cameras, self.backgrounds):
             shape = bg.shape
-            self._floors.append(_at(volume_mask(cam, floor), shape) if floor is not None else None)
+            self._floors.append(_mask_resized_to(volume_mask(cam, floor), shape) if floor is not None else None)
             if volume is None or not self.params.use_volume:
                 self._masks.append(None)
                 self._rois.append(None)
                 continue
-            mask = _at(volume_mask(cam, volume), shape)
+            mask = _mask_resized_to(volume_mask(cam, volume), shape)
             self._masks.append(mask)
             rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
             self._rois.append((slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1)) if rows.size
@@ -514,7 +514,7 @@ class MapBuilder:
                          fg_counts=_frozen(counts), fg_pixels=_frozen(pixels), build_ms=ms)
 
 
-def _at(mask: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+def _mask_resized_to(mask: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     """A bool mask resized (nearest) to ``shape`` (h, w)."""
     if mask.shape == shape:
         return mask

@@ -166,6 +166,42 @@ def _assign(cameras: Sequence[Camera], items: Sequence[Path], what: str, where: 
     return list(items)
 
 
+def _check_footage_sizes(cameras: Sequence[Camera], sources: Sequence, calib: Path) -> None:
+    """Refuse footage whose first image is not its camera's calibrated size (or a few px short).
+
+    Footage a few px short is accepted with a warning: :meth:`Capture.frame`
+    pads it by replicating the right/bottom edge.
+    """
+    for camera, source in zip(cameras, sources):
+        h, w = source.first.shape[:2]
+        fault = _size_fault((w, h), camera)
+        if fault:
+            raise CaptureError(f"{source.path}: {fault} in {calib}")
+        if (w, h) != tuple(camera.size):
+            log.warning(
+                "%s: decodes at %dx%d px, calibrated %dx%d: padding the right/bottom "
+                "edge by replicating it", source.path, w, h, *camera.size
+            )
+
+
+def _common_frame_count(sources: Sequence) -> int:
+    """The frame count every camera's footage shares; refused, naming the odd ones out, if they differ."""
+    counts = [source.n_frames for source in sources]
+    if len(set(counts)) > 1:
+        # Name the odd ones out first: the count most cameras share is taken as right.
+        usual = max(set(counts), key=lambda n: (counts.count(n), -n))
+        odd = ", ".join(f"{s.path.name} has {n}" for s, n in zip(sources, counts) if n != usual)
+        listing = ", ".join(f"{s.path.name}: {n}" for s, n in zip(sources, counts))
+        if 2 * counts.count(usual) <= len(counts):  # no majority: no count to call right
+            raise CaptureError(f"{sources[0].path.parent}: the cameras have different frame counts "
+                               f"({listing})")
+        raise CaptureError(
+            f"{sources[0].path.parent}: the cameras have different frame counts: {odd} "
+            f"frames, not {usual} ({listing})"
+        )
+    return counts[0]
+
+
 _FARTHEST_CAMERA_M = 1000.0  # a camera farther from the world origin has a translation in the wrong unit
 
 
@@ -241,6 +277,59 @@ def _positive_number(settings: dict, key: str, path: Path) -> float | None:
     ):
         raise CaptureError(f"{path}: {key} must be a positive number, got {value!r}")
     return float(value)
+
+
+def _frame_rate(settings: dict, settings_path: Path, path: Path, first_source) -> float:
+    """``capture.toml`` fps, else the first camera's video's, else :data:`DEFAULT_FPS` (with a warning)."""
+    fps = _positive_number(settings, "fps", settings_path)
+    video_fps = first_source.fps
+    if fps is None:
+        fps = video_fps
+        if fps is None:
+            log.warning("%s: no fps in capture.toml; assuming %g", path, DEFAULT_FPS)
+            fps = DEFAULT_FPS
+    elif video_fps and abs(video_fps - fps) > 0.01 * fps:
+        log.warning("%s: fps %g, but %s says %g; using %g",
+                    settings_path, fps, first_source.path.name, video_fps, fps)
+    return fps
+
+
+def _frame_range(settings: dict, settings_path: Path, n_frames: int) -> tuple[int, int]:
+    """``capture.toml`` ``frames = [start, stop]`` (stop exclusive), checked against the footage; default all."""
+    if "frames" not in settings:
+        return 0, n_frames
+    value = settings["frames"]
+    if (not isinstance(value, list) or len(value) != 2
+            or not all(isinstance(v, int) and not isinstance(v, bool) for v in value)):
+        raise CaptureError(f"{settings_path}: frames must be [start, stop] (integers), got {value!r}")
+    start, stop = value
+    if start >= stop:
+        raise CaptureError(f"{settings_path}: frames = [{start}, {stop}] is empty or reversed "
+                           "(need start < stop; stop is exclusive)")
+    if not 0 <= start < stop <= n_frames:
+        raise CaptureError(
+            f"{settings_path}: frames = [{start}, {stop}] is outside the footage's "
+            f"{n_frames} frames (need 0 <= start < stop <= {n_frames})"
+        )
+    return start, stop
+
+
+def _subject_height(settings: dict, settings_path: Path) -> float:
+    """``capture.toml`` ``subject_height`` (m), refused outside 0.5-2.5; default :data:`DEFAULT_SUBJECT_HEIGHT`."""
+    height = _positive_number(settings, "subject_height", settings_path)
+    if height is None:
+        return DEFAULT_SUBJECT_HEIGHT
+    if not 0.5 <= height <= 2.5:
+        raise CaptureError(f"{settings_path}: subject_height {height} m is not a human height (0.5-2.5 m)")
+    return height
+
+
+def _model_name(settings: dict, settings_path: Path) -> str:
+    """``capture.toml`` ``model``, one of :data:`MODELS`; default :data:`DEFAULT_MODEL`."""
+    model = settings.get("model", DEFAULT_MODEL)
+    if model not in MODELS:
+        raise CaptureError(f"{settings_path}: model must be one of {', '.join(MODELS)}, got {model!r}")
+    return model
 
 
 # --------------------------------------------------------------------------- Capture
@@ -379,70 +468,14 @@ class Capture:
 
     @classmethod
     def _validate(cls, path, cameras, sources, settings, settings_path, calib) -> Capture:
-        for camera, source in zip(cameras, sources):
-            h, w = source.first.shape[:2]
-            fault = _size_fault((w, h), camera)
-            if fault:
-                raise CaptureError(f"{source.path}: {fault} in {calib}")
-            if (w, h) != tuple(camera.size):
-                log.warning(
-                    "%s: decodes at %dx%d px, calibrated %dx%d: padding the right/bottom "
-                    "edge by replicating it", source.path, w, h, *camera.size
-                )
+        _check_footage_sizes(cameras, sources, calib)
         # After the sizes: they bound the rays cast, and a size fault is the plainer message.
         _check_cameras_see_volume(cameras, calib)
-        counts = [source.n_frames for source in sources]
-        if len(set(counts)) > 1:
-            # Name the odd ones out first: the count most cameras share is taken as right.
-            usual = max(set(counts), key=lambda n: (counts.count(n), -n))
-            odd = ", ".join(f"{s.path.name} has {n}" for s, n in zip(sources, counts) if n != usual)
-            listing = ", ".join(f"{s.path.name}: {n}" for s, n in zip(sources, counts))
-            if 2 * counts.count(usual) <= len(counts):  # no majority: no count to call right
-                raise CaptureError(f"{sources[0].path.parent}: the cameras have different frame counts "
-                                   f"({listing})")
-            raise CaptureError(
-                f"{sources[0].path.parent}: the cameras have different frame counts: {odd} "
-                f"frames, not {usual} ({listing})"
-            )
-        n_frames = counts[0]
-
-        fps = _positive_number(settings, "fps", settings_path)
-        video_fps = sources[0].fps
-        if fps is None:
-            fps = video_fps
-            if fps is None:
-                log.warning("%s: no fps in capture.toml; assuming %g", path, DEFAULT_FPS)
-                fps = DEFAULT_FPS
-        elif video_fps and abs(video_fps - fps) > 0.01 * fps:
-            log.warning("%s: fps %g, but %s says %g; using %g",
-                        settings_path, fps, sources[0].path.name, video_fps, fps)
-
-        start, stop = 0, n_frames
-        if "frames" in settings:
-            value = settings["frames"]
-            if (not isinstance(value, list) or len(value) != 2
-                    or not all(isinstance(v, int) and not isinstance(v, bool) for v in value)):
-                raise CaptureError(f"{settings_path}: frames must be [start, stop] (integers), got {value!r}")
-            start, stop = value
-            if start >= stop:
-                raise CaptureError(f"{settings_path}: frames = [{start}, {stop}] is empty or reversed "
-                                   "(need start < stop; stop is exclusive)")
-            if not 0 <= start < stop <= n_frames:
-                raise CaptureError(
-                    f"{settings_path}: frames = [{start}, {stop}] is outside the footage's "
-                    f"{n_frames} frames (need 0 <= start < stop <= {n_frames})"
-                )
-
-        height = _positive_number(settings, "subject_height", settings_path)
-        if height is None:
-            height = DEFAULT_SUBJECT_HEIGHT
-        elif not 0.5 <= height <= 2.5:
-            raise CaptureError(f"{settings_path}: subject_height {height} m is not a human height (0.5-2.5 m)")
-
-        model = settings.get("model", DEFAULT_MODEL)
-        if model not in MODELS:
-            raise CaptureError(f"{settings_path}: model must be one of {', '.join(MODELS)}, got {model!r}")
-
+        n_frames = _common_frame_count(sources)
+        fps = _frame_rate(settings, settings_path, path, sources[0])
+        start, stop = _frame_range(settings, settings_path, n_frames)
+        height = _subject_height(settings, settings_path)
+        model = _model_name(settings, settings_path)
         background = cls._read_background(path, cameras, calib)
         truth = path / "gt" / "joints.trc"
         poses = path / "gt" / "poses.csv"

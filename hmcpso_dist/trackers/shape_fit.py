@@ -434,72 +434,161 @@ def fit_shape(capture, config, start: BodySpec, *, frames: range | None = None,
     -------
     ShapeFit
     """
-    from hmcpso_dist.fitness import Fitness
-    from hmcpso_dist.trackers.loop import LocalRunner, search_frame
+    from hmcpso_dist.trackers.loop import LocalRunner
 
     settings = settings or ShapeFitSettings()
     started = time.perf_counter()
     say = progress or (lambda message: None)
     layout = layout_by_name(capture.model_name)
-    shape, given = shape_from_body(start)
-    fixed = sorted(set(given if fixed is None else fixed))
-    unknown = sorted(set(fixed) - set(SHAPE_NAMES))
-    if unknown:
-        raise HmcpsoError(f"unknown shape parameter {unknown[0]!r} (known: {', '.join(SHAPE_NAMES)})")
-    free = np.array([i for i, name in enumerate(SHAPE_NAMES) if name not in fixed], dtype=np.int64)
-    height = start.height
-    lower, upper = shape_bounds(height)
-    for i in range(len(shape)):  # a hand-set value may lie outside the bounds: it is kept as given
-        lower[i], upper[i] = min(lower[i], shape[i]), max(upper[i], shape[i])
+    shape, fixed, free = _shape_to_fit(start, fixed)
+    lower, upper = _bounds_holding(shape, start.height)
 
     frames = frames if frames is not None else range(capture.start, capture.stop)
     body = fitted_body(start, shape, "calibration start")
     model = body.model(layout)
     keys = keys or follow_window(capture, config, body, frames, settings, say)
     evaluations = keys.evaluations
-    key_frames, key_poses, key_maps = keys.frames, keys.poses.copy(), keys.maps
+    key_poses = keys.poses.copy()
+    fit = _Calibration(capture=capture, config=config, settings=settings, layout=layout, key_frames=keys.frames,
+                       key_maps=keys.maps, free=free, lower=lower, upper=upper, average=base_shape(start.height),
+                       scale=np.maximum(upper - lower, 1e-9), shape_tables=ShapeTables(start.height, model))
     runner = LocalRunner(config.seed)
-
-    def key_cost(m: BodyModel, p: np.ndarray) -> float:
-        return float(np.mean([_SilhouetteCost(Fitness(m, capture.cameras, fm, kind=config.fitness,
-                                                      density=settings.density))(p[j : j + 1])[0]
-                              for j, fm in enumerate(key_maps)]))
-
-    history = [key_cost(model, key_poses)]
-    shape_tables = ShapeTables(height, model)
-    average = base_shape(height)
-    scale = np.maximum(upper - lower, 1e-9)
+    history = [_key_frame_cost(fit, model, key_poses)]
     for round_ in range(settings.rounds):
-        fitnesses = [Fitness(model, capture.cameras, fm, kind=config.fitness, density=settings.density)
-                     for fm in key_maps]
-        if fitnesses[0].backend != "numba":
-            raise HmcpsoError("shape calibration needs the compiled fitness kernel (numba); give --body instead")
-        for r, (name, shape_names, pose_prefixes) in enumerate(REGIONS):
-            shape_dims = [SHAPE_NAMES.index(n) for n in shape_names if SHAPE_NAMES.index(n) in set(free.tolist())]
-            if not shape_dims:
-                continue
-            pose_dims = [i for i, dof in enumerate(layout.dof_names) if dof.startswith(pose_prefixes)]
-            objective = _RegionObjective(shape_tables, fitnesses, key_poses, layout, shape, shape_dims, pose_dims,
-                                         settings, config.seed, average, scale)
-            shape = _region_step(objective, lower, upper, settings, config.seed, 16 * round_ + r)
-            _, key_poses = objective.refit(shape)
-            evaluations += objective.evaluations
+        shape, key_poses, spent = _shape_step(fit, model, shape, key_poses, round_)
+        evaluations += spent
         body = fitted_body(start, shape)
         model = body.model(layout)
-        for _ in range(settings.pose_passes):
-            for j, (k, fm) in enumerate(zip(key_frames, key_maps)):
-                fitness = _SilhouetteCost(Fitness(model, capture.cameras, fm, kind=config.fitness,
-                                                  density=settings.density))
-                runner.begin_frame(k, fm, fitness)
-                outcome = search_frame(config, model, capture.cameras, _Prepared(k, fm, fitness), key_poses[j],
-                                       runner, None)
-                evaluations += outcome.evaluations
-                key_poses[j] = outcome.pose
-        history.append(key_cost(model, key_poses))
+        evaluations += _pose_step(fit, model, key_poses, runner)
+        history.append(_key_frame_cost(fit, model, key_poses))
         say(f"calibration: round {round_ + 1}/{settings.rounds}, key-frame cost {history[-1]:.4f}")
-    return ShapeFit(body=body, shape=shape, key_frames=key_frames, cost_per_round=history,
+    return ShapeFit(body=body, shape=shape, key_frames=fit.key_frames, cost_per_round=history,
                     evaluations=evaluations, wall_s=time.perf_counter() - started, settings=settings,
                     fixed=fixed, key_poses=key_poses)
+
+
+def _shape_to_fit(start: BodySpec, fixed: list[str] | None) -> tuple[np.ndarray, list[str], np.ndarray]:
+    """The starting shape vector, the parameters held fixed (sorted) and the indices of the free ones.
+
+    ``fixed`` None holds what ``start`` gives by hand; a name that is no shape
+    parameter is refused.
+    """
+    shape, given = shape_from_body(start)
+    fixed = sorted(set(given if fixed is None else fixed))
+    unknown = sorted(set(fixed) - set(SHAPE_NAMES))
+    if unknown:
+        raise HmcpsoError(f"unknown shape parameter {unknown[0]!r} (known: {', '.join(SHAPE_NAMES)})")
+    free = np.array([i for i, name in enumerate(SHAPE_NAMES) if name not in fixed], dtype=np.int64)
+    return shape, fixed, free
+
+
+def _bounds_holding(shape: np.ndarray, height: float) -> tuple[np.ndarray, np.ndarray]:
+    """The shape bounds for ``height``, widened where needed to hold ``shape``.
+
+    A hand-set value may lie outside the bounds: it is kept as given.
+    """
+    lower, upper = shape_bounds(height)
+    for i in range(len(shape)):
+        lower[i], upper[i] = min(lower[i], shape[i]), max(upper[i], shape[i])
+    return lower, upper
+
+
+@dataclass(frozen=True, eq=False)
+class _Calibration:
+    """What stays fixed while a body is fitted: the capture, the key frames, the shape bounds and prior.
+
+    Attributes
+    ----------
+    key_frames : list[int]
+        Capture frame indices of the key frames.
+    key_maps : list of FitnessMaps
+        Their likelihood maps.
+    free : np.ndarray, (n_free,)
+        Indices into :data:`~hmcpso_dist.bodyshape.SHAPE_NAMES` of the parameters fitted.
+    lower, upper : np.ndarray, (n_shape,)
+        The shape bounds.
+    average : np.ndarray, (n_shape,)
+        The average body's shape, which the prior pulls towards.
+    scale : np.ndarray, (n_shape,)
+        Each parameter's range, the prior's normalisation.
+    shape_tables : ShapeTables
+        Shape vector -> the kinematic tables and radii the fitness reads.
+    """
+
+    capture: object
+    config: object
+    settings: ShapeFitSettings
+    layout: object
+    key_frames: list
+    key_maps: list
+    free: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    average: np.ndarray
+    scale: np.ndarray
+    shape_tables: ShapeTables
+
+    def key_frame_fitness(self, model: BodyModel, maps):
+        """The tracker's fitness of ``model`` on one key frame's ``maps``, at the calibration's density."""
+        from hmcpso_dist.fitness import Fitness
+
+        return Fitness(model, self.capture.cameras, maps, kind=self.config.fitness, density=self.settings.density)
+
+
+def _key_frame_cost(fit: _Calibration, model: BodyModel, poses: np.ndarray) -> float:
+    """Mean silhouette cost of ``poses`` ``(n_key, n_dof)`` over the key frames, with body ``model``."""
+    return float(np.mean([_SilhouetteCost(fit.key_frame_fitness(model, fm))(poses[j : j + 1])[0]
+                          for j, fm in enumerate(fit.key_maps)]))
+
+
+def _shape_step(fit: _Calibration, model: BodyModel, shape: np.ndarray, key_poses: np.ndarray,
+                round_: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """Step 3a: each region's free shape parameters fitted in turn (module docstring).
+
+    Returns
+    -------
+    shape : np.ndarray, (n_shape,)
+        The new shape vector.
+    key_poses : np.ndarray, (n_key, n_dof)
+        The key poses after the last region's local pose search.
+    evaluations : int
+        Pose evaluations spent.
+    """
+    fitnesses = [fit.key_frame_fitness(model, fm) for fm in fit.key_maps]
+    if fitnesses[0].backend != "numba":
+        raise HmcpsoError("shape calibration needs the compiled fitness kernel (numba); give --body instead")
+    evaluations = 0
+    for r, (_region, shape_names, pose_prefixes) in enumerate(REGIONS):
+        shape_dims = [SHAPE_NAMES.index(n) for n in shape_names if SHAPE_NAMES.index(n) in set(fit.free.tolist())]
+        if not shape_dims:
+            continue
+        pose_dims = [i for i, dof in enumerate(fit.layout.dof_names) if dof.startswith(pose_prefixes)]
+        objective = _RegionObjective(fit.shape_tables, fitnesses, key_poses, fit.layout, shape, shape_dims,
+                                     pose_dims, fit.settings, fit.config.seed, fit.average, fit.scale)
+        shape = _region_step(objective, fit.lower, fit.upper, fit.settings, fit.config.seed, 16 * round_ + r)
+        _, key_poses = objective.refit(shape)
+        evaluations += objective.evaluations
+    return shape, key_poses, evaluations
+
+
+def _pose_step(fit: _Calibration, model: BodyModel, key_poses: np.ndarray, runner) -> int:
+    """Step 3b: each key frame's pose searched again with body ``model``, ``pose_passes`` times.
+
+    ``key_poses`` ``(n_key, n_dof)`` is updated in place; returns the pose
+    evaluations spent.
+    """
+    from hmcpso_dist.trackers.loop import search_frame
+
+    evaluations = 0
+    for _ in range(fit.settings.pose_passes):
+        for j, (k, fm) in enumerate(zip(fit.key_frames, fit.key_maps)):
+            fitness = _SilhouetteCost(fit.key_frame_fitness(model, fm))
+            runner.begin_frame(k, fm, fitness)
+            outcome = search_frame(fit.config, model, fit.capture.cameras, _Prepared(k, fm, fitness), key_poses[j],
+                                   runner, None)
+            evaluations += outcome.evaluations
+            key_poses[j] = outcome.pose
+    return evaluations
 
 
 class _SilhouetteCost:

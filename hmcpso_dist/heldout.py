@@ -220,7 +220,6 @@ def heldout_check(result: str | Path, capture, *, frames: range | None = None, l
         result lacks, an unusable result folder.
     """
     from hmcpso_dist.atomic_files import atomic_write_text
-    from hmcpso_dist.trackers.loop import track
 
     result = Path(result)
     report_path = result / HELDOUT_JSON
@@ -232,15 +231,9 @@ def heldout_check(result: str | Path, capture, *, frames: range | None = None, l
         raise HmcpsoError(f"{capture.path}: the held-out check needs at least 3 cameras (2 to track, 1 to check), "
                           f"it has {n_cams}")
     leave_out = list(range(n_cams)) if leave_out is None else [int(c) for c in leave_out]
-    if frames is None:
-        frames = range(int(run.frames.min()), int(run.frames.max()) + 1)
-    missing = sorted(set(frames) - set(run.frames.tolist()))
-    if missing:
-        raise HmcpsoError(f"{result}: frame {missing[0]} of the frames asked for ({frames.start}:{frames.stop}) "
-                          "was not tracked in this result")
+    frames = _frames_to_check(result, run, frames)
     config = run.config()
     body = BodySpec(run.body.height, run.body.segments, source=str(result / "body.toml"))
-    names = [camera.name for camera in capture.cameras]
 
     retracks: dict[int, np.ndarray] = {}
     retrack_costs: dict[int, np.ndarray] = {}
@@ -248,41 +241,80 @@ def heldout_check(result: str | Path, capture, *, frames: range | None = None, l
     if force and base.exists():
         shutil.rmtree(base)
     for c in leave_out:
-        keep = [i for i in range(n_cams) if i != c]
-        out = base / f"without_{_safe(names[c])}"
-        resume = out.exists() and any(out.iterdir())
-        log.info("held-out check: tracking %d frames without %s -> %s%s", len(frames), names[c], out,
-                 " (resuming)" if resume else "")
-        summary = track(CameraSubset(capture, keep), config, out, frames=frames, resume=resume, body=body,
-                        progress=progress(names[c]) if progress else None,
-                        run_record={"heldout_of": str(result), "heldout_camera": names[c]})
-        by_frame = {r.frame: r for r in summary.records}
-        retracks[c] = np.stack([by_frame[k].pose_array for k in frames])
-        retrack_costs[c] = np.array([by_frame[k].cost for k in frames], dtype=np.float64)
+        name = capture.cameras[c].name
+        retracks[c], retrack_costs[c] = _retrack_without(
+            capture, c, config, body, frames, base / f"without_{_safe(name)}",
+            progress(name) if progress else None, {"heldout_of": str(result), "heldout_camera": name})
 
     seen, held = _score(capture, run, frames, retracks)
+    report = _report(result, capture, run, frames, leave_out, seen, held, retrack_costs)
+    atomic_write_text(report_path, json.dumps(report, indent=1))
+    return report
+
+
+def _frames_to_check(result: Path, run: ResultRun, frames: range | None) -> range:
+    """``frames``, default every frame from the result's first to its last; refused if the result lacks one."""
+    if frames is None:
+        frames = range(int(run.frames.min()), int(run.frames.max()) + 1)
+    missing = sorted(set(frames) - set(run.frames.tolist()))
+    if missing:
+        raise HmcpsoError(f"{result}: frame {missing[0]} of the frames asked for ({frames.start}:{frames.stop}) "
+                          "was not tracked in this result")
+    return frames
+
+
+def _retrack_without(capture, held_out: int, config, body: BodySpec, frames: range, out: Path,
+                     progress: Callable | None, run_record: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Track ``frames`` with every camera but ``held_out`` into the result folder ``out`` (resumed if begun).
+
+    Returns
+    -------
+    poses : np.ndarray, (n_frames, n_dof)
+        The re-track's pose per frame.
+    costs : np.ndarray, (n_frames,)
+        Its cost per frame.
+    """
+    from hmcpso_dist.trackers.loop import track
+
+    keep = [i for i in range(len(capture.cameras)) if i != held_out]
+    resume = out.exists() and any(out.iterdir())
+    log.info("held-out check: tracking %d frames without %s -> %s%s", len(frames), capture.cameras[held_out].name,
+             out, " (resuming)" if resume else "")
+    summary = track(CameraSubset(capture, keep), config, out, frames=frames, resume=resume, body=body,
+                    progress=progress, run_record=run_record)
+    by_frame = {r.frame: r for r in summary.records}
+    poses = np.stack([by_frame[k].pose_array for k in frames])
+    costs = np.array([by_frame[k].cost for k in frames], dtype=np.float64)
+    return poses, costs
+
+
+def _report(result: Path, capture, run: ResultRun, frames: range, leave_out: list[int],
+            seen: dict[int, list[float]], held: dict[int, list[float]],
+            retrack_costs: dict[int, np.ndarray]) -> dict:
+    """The ``heldout.json`` report (see :func:`heldout_check`), one entry per camera of ``leave_out``."""
+    checked = np.isin(run.frames, list(frames))
     report = {
         "result": str(result),
         "capture": str(capture.path),
         "frames": [frames.start, frames.stop],
         "body": str(result / "body.toml"),
         "silhouettes": "the tracker's own maps of the held-out camera (capture volume around the result's root)",
-        "fitness": {**_stats(run.costs[np.isin(run.frames, list(frames))]),
-                    "per_frame": _nan_to_none(run.costs[np.isin(run.frames, list(frames))]),
+        "fitness": {**_stats(run.costs[checked]),
+                    "per_frame": _nan_to_none(run.costs[checked]),
                     "meaning": "the result's cost per frame (its own likelihood score; lower is better)"},
         "cameras": [],
     }
     for c in leave_out:
+        name = capture.cameras[c].name
         report["cameras"].append({
-            "camera": names[c],
+            "camera": name,
             "heldout_iou": {**_stats(held[c]), "per_frame": _nan_to_none(held[c])},
             "seen_iou": {**_stats(seen[c]), "per_frame": _nan_to_none(seen[c])},
-            "retrack": str(base / f"without_{_safe(names[c])}"),
+            "retrack": str(result / HELDOUT_DIR / f"without_{_safe(name)}"),
             "retrack_cost": _stats(retrack_costs[c]),
         })
     means = [cam["heldout_iou"]["mean"] for cam in report["cameras"] if cam["heldout_iou"]["mean"] is not None]
     report["worst_camera_mean_iou"] = min(means) if means else None
-    atomic_write_text(report_path, json.dumps(report, indent=1))
     return report
 
 

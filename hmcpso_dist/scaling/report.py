@@ -131,8 +131,16 @@ def _plots(results: dict, out: Path) -> list[str]:
 
 
 def markdown(results: dict, plots: list[str]) -> str:
-    """scaling.md's text."""
-    s, net, m = results["settings"], results["network"], results["model"]
+    """scaling.md's text: the setting, round trips, measured points, model, predictions and targets."""
+    lines = (_setting_lines(results) + _round_trip_lines(results["round_trips"]) + _measured_lines(results, plots)
+             + _model_lines(results["model"]) + _prediction_lines(results["model"])
+             + _target_lines(results["targets"]))
+    return "\n".join(lines)
+
+
+def _setting_lines(results: dict) -> list[str]:
+    """The title, what was run on what, and how the network was made."""
+    s, net = results["settings"], results["network"]
     lines = ["# Scaling", "",
              f"Capture `{results['capture']}`, frames {results['frames'][0]}:{results['frames'][1]}, "
              f"{s['iterations']} iterations a stage, {results['stages']} stages, report every {s['report_every']}, "
@@ -144,31 +152,31 @@ def markdown(results: dict, plots: list[str]) -> str:
                      + "; the delay is added by the relay (no netem on this kernel).")
     else:
         lines.append(f"**Network: {net['fallback']}.** (Not across namespaces.)")
-    lines += ["", "## Round trips", "", "| requested ms | measured ms | undelayed ms | added ms |", "| --- | --- | --- | --- |"]
-    for key, rt in results["round_trips"].items():
+    return lines
+
+
+def _round_trip_lines(round_trips: dict) -> list[str]:
+    """The "Round trips" section: requested, measured, undelayed and added round trip per delay."""
+    lines = ["", "## Round trips", "", "| requested ms | measured ms | undelayed ms | added ms |",
+             "| --- | --- | --- | --- |"]
+    for key, rt in round_trips.items():
         lines.append(f"| {float(key) * 1e3:g} | {_ms(rt['median_s'])} | {_ms(rt['base_median_s'])} | "
                      f"{rt['added_s'] * 1e3:.3f} |")
-    lines += ["", "## Measured", "",
-              "Compute and communication apart: `eval` is the workers' fitness seconds per frame (summed over "
-              "workers), `master` the master's own swarm and checks, `wait` the master blocked on reports; "
-              "bytes are per worker and frame (median over workers); CPU is each process's share of a core "
-              "after frame 0; worker CPU is each worker's CPU seconds per frame (its evaluations and its messages); "
-              "core wait is the time a process was runnable but had no core, per frame.", "",
-              "| point | sub-swarms | frame ms | efficiency | eval ms | master ms | wait ms | down kB | up kB | "
-              "CPU master / maps / workers | worker CPU ms | core wait ms master / workers | error mm |",
-              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-    for p in results["points"]:
-        split, cpu = p["split_mean_later_frames"], p["cpu_share_after_frame0"]
-        down = statistics.median(p["bytes_down_per_worker_frame"]) / 1e3
-        up = statistics.median(p["bytes_up_per_worker_frame"]) / 1e3
-        workers_cpu = ", ".join(f"{c:.2f}" for c in cpu["workers"])
-        worker_ms = ", ".join(_ms(c) for c in p["worker_cpu_s_per_frame"])
-        waits = f"{_ms(p['master_runq_s_per_frame'])} / " + ", ".join(_ms(w) for w in p["worker_runq_s_per_frame"])
-        error = f"{p['accuracy']['mean_mm']:.1f}" if p["accuracy"] else "-"
-        lines.append(f"| {p['name']} | {p['subswarms']} | {_ms(p['frame_s'])} | "
-                     f"{_pct(results['efficiency'].get(p['name'], math.nan))} | {_ms(split.get('worker_eval_s', math.nan))} | "
-                     f"{_ms(split.get('master_work_s', math.nan))} | {_ms(split.get('barrier_wait_s', math.nan))} | "
-                     f"{down:.1f} | {up:.1f} | {cpu['master']:.2f} / {cpu['maps']:.2f} / {workers_cpu} | {worker_ms} | {waits} | {error} |")
+    return lines
+
+
+def _measured_lines(results: dict, plots: list[str]) -> list[str]:
+    """The "Measured" section: a row per point, whether the poses agree, the missing counters, the plots."""
+    lines = ["", "## Measured", "",
+             "Compute and communication apart: `eval` is the workers' fitness seconds per frame (summed over "
+             "workers), `master` the master's own swarm and checks, `wait` the master blocked on reports; "
+             "bytes are per worker and frame (median over workers); CPU is each process's share of a core "
+             "after frame 0; worker CPU is each worker's CPU seconds per frame (its evaluations and its messages); "
+             "core wait is the time a process was runnable but had no core, per frame.", "",
+             "| point | sub-swarms | frame ms | efficiency | eval ms | master ms | wait ms | down kB | up kB | "
+             "CPU master / maps / workers | worker CPU ms | core wait ms master / workers | error mm |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    lines += [_measured_row(p, results["efficiency"]) for p in results["points"]]
     if results["poses_identical"] is not None:
         lines += ["", "poses.csv byte for byte identical between points with the same swarms (every strong "
                   "point; the weak points of one worker count), whatever the workers and the delay: "
@@ -177,47 +185,76 @@ def markdown(results: dict, plots: list[str]) -> str:
               "the master does not journal them per frame yet. Missing counters:", ""]
     lines += [f"- {c}" for c in MISSING_COUNTERS]
     lines += [""] + [f"![{name}]({name})" for name in plots]
+    return lines
+
+
+def _measured_row(p: dict, efficiency: dict[str, float]) -> str:
+    """One measured point's row of the "Measured" table."""
+    split, cpu = p["split_mean_later_frames"], p["cpu_share_after_frame0"]
+    down = statistics.median(p["bytes_down_per_worker_frame"]) / 1e3
+    up = statistics.median(p["bytes_up_per_worker_frame"]) / 1e3
+    workers_cpu = ", ".join(f"{c:.2f}" for c in cpu["workers"])
+    worker_ms = ", ".join(_ms(c) for c in p["worker_cpu_s_per_frame"])
+    waits = f"{_ms(p['master_runq_s_per_frame'])} / " + ", ".join(_ms(w) for w in p["worker_runq_s_per_frame"])
+    error = f"{p['accuracy']['mean_mm']:.1f}" if p["accuracy"] else "-"
+    return (f"| {p['name']} | {p['subswarms']} | {_ms(p['frame_s'])} | "
+            f"{_pct(efficiency.get(p['name'], math.nan))} | {_ms(split.get('worker_eval_s', math.nan))} | "
+            f"{_ms(split.get('master_work_s', math.nan))} | {_ms(split.get('barrier_wait_s', math.nan))} | "
+            f"{down:.1f} | {up:.1f} | {cpu['master']:.2f} / {cpu['maps']:.2f} / {workers_cpu} | {worker_ms} | "
+            f"{waits} | {error} |")
+
+
+def _model_lines(m: dict) -> list[str]:
+    """The "Model" section: the fitted constants and each point measured against its prediction."""
     c = m["constants"]
-    lines += ["", "## Model", "", "frame = max(busiest worker, master, cores) + S (sigma + rtt) + bytes "
-              "(`hmcpso_dist/scaling/model.py`). Constants fitted on "
-              f"`{m['fitted_on']}`: c = {c['eval_s'] * 1e6:.1f} us per evaluation, m = "
-              f"{c['master_report_s'] * 1e6:.1f} us per report, sigma = {c['sync_stage_s'] * 1e3:.2f} ms per stage, "
-              f"maps = {c['maps_cpu_s'] * 1e3:.1f} ms CPU per frame. The round trip given to the model is the one "
-              "measured above.", "",
-              "| point | measured ms | predicted ms | error | core wait / frame | wall |",
-              "| --- | --- | --- | --- | --- | --- |"]
+    lines = ["", "## Model", "", "frame = max(busiest worker, master, cores) + S (sigma + rtt) + bytes "
+             "(`hmcpso_dist/scaling/model.py`). Constants fitted on "
+             f"`{m['fitted_on']}`: c = {c['eval_s'] * 1e6:.1f} us per evaluation, m = "
+             f"{c['master_report_s'] * 1e6:.1f} us per report, sigma = {c['sync_stage_s'] * 1e3:.2f} ms per stage, "
+             f"maps = {c['maps_cpu_s'] * 1e3:.1f} ms CPU per frame. The round trip given to the model is the one "
+             "measured above.", "",
+             "| point | measured ms | predicted ms | error | core wait / frame | wall |",
+             "| --- | --- | --- | --- | --- | --- |"]
     for row in m["check"]:
         lines.append(f"| {row['name']}{' (fit)' if row['fit'] else ''} | {_ms(row['measured_s'])} | "
                      f"{_ms(row['predicted_s'])} | {row['error'] * 100:+.0f} % | {_pct(row['core_wait_share'])} | "
                      f"{_wall_name(row['wall'])} |")
     lines += ["", f"Median absolute error over the predicted points: {_pct(m['median_error'])}. Core wait / frame "
               "is the longest time one process of the point was runnable with no free core, over the frame time: "
-              "other work on the machine, which the model does not know of.", "",
-              "## Predictions", "",
-              f"Bytes per worker and frame as measured here: {m['bytes_down_per_worker_frame'] / 1e3:.1f} kB to it, "
-              f"{m['bytes_up_per_subswarm_frame'] / 1e3:.1f} kB from it per sub-swarm. Each worker on a core of its "
-              "own, the master on two, every link at the rate given.", "",
-              "Compute is max(busiest worker, master, cores); communication is the synchronisation, the round "
-              "trips and the bytes.", "",
-              "| mode | workers | rtt ms | Gbit/s | frame ms | compute ms | communication ms | efficiency | wall |",
-              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+              "other work on the machine, which the model does not know of.", ""]
+    return lines
+
+
+def _prediction_lines(m: dict) -> list[str]:
+    """The "Predictions" section: the model's frame time, split and efficiency on other machines and links."""
+    lines = ["## Predictions", "",
+             f"Bytes per worker and frame as measured here: {m['bytes_down_per_worker_frame'] / 1e3:.1f} kB to it, "
+             f"{m['bytes_up_per_subswarm_frame'] / 1e3:.1f} kB from it per sub-swarm. Each worker on a core of its "
+             "own, the master on two, every link at the rate given.", "",
+             "Compute is max(busiest worker, master, cores); communication is the synchronisation, the round "
+             "trips and the bytes.", "",
+             "| mode | workers | rtt ms | Gbit/s | frame ms | compute ms | communication ms | efficiency | wall |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in m["predictions"]:
         t = r["terms"]
         compute, communication = max(t["worker"], t["master"], t["cores"]), t["sync"] + t["rtt"] + t["bytes"]
         lines.append(f"| {r['mode']} | {r['workers']} | {r['rtt_s'] * 1e3:g} | {r['rate_bit_s'] / 1e9:g} | "
                      f"{_ms(r['frame_s'])} | {_ms(compute)} | {_ms(communication)} | {_pct(r['efficiency'])} | "
                      f"{_wall_name(r['wall'])} |")
-    t = results["targets"]
+    return lines
+
+
+def _target_lines(t: dict) -> list[str]:
+    """The "Targets" section: each of the issue's targets against what this experiment got."""
     gain = t["accuracy_gain_2_to_8_subswarms_mm"]
-    lines += ["", "## Targets", "", "| target | goal | got |", "| --- | --- | --- |",
-              f"| model median error | <= {TARGET_MODEL_ERROR * 100:.0f} % | {_pct(t['model_median_error'])} |",
-              f"| strong efficiency, 2 workers, here | >= {TARGET_STRONG_EFFICIENCY_2 * 100:.0f} % | "
-              f"{_pct(t['strong_efficiency_2_workers'])} |",
-              f"| predicted weak efficiency, 32 workers, 0.1 ms, 10 Gbit/s | >= {TARGET_WEAK_EFFICIENCY_32 * 100:.0f} % | "
-              f"{_pct(t['predicted_weak_efficiency_32'])} |",
-              f"| accuracy gain, 2 -> 8 sub-swarms | measured | "
-              f"{'-' if math.isnan(gain) else f'{gain:.1f} mm'} |", ""]
-    return "\n".join(lines)
+    return ["", "## Targets", "", "| target | goal | got |", "| --- | --- | --- |",
+            f"| model median error | <= {TARGET_MODEL_ERROR * 100:.0f} % | {_pct(t['model_median_error'])} |",
+            f"| strong efficiency, 2 workers, here | >= {TARGET_STRONG_EFFICIENCY_2 * 100:.0f} % | "
+            f"{_pct(t['strong_efficiency_2_workers'])} |",
+            f"| predicted weak efficiency, 32 workers, 0.1 ms, 10 Gbit/s | >= {TARGET_WEAK_EFFICIENCY_32 * 100:.0f} % | "
+            f"{_pct(t['predicted_weak_efficiency_32'])} |",
+            f"| accuracy gain, 2 -> 8 sub-swarms | measured | "
+            f"{'-' if math.isnan(gain) else f'{gain:.1f} mm'} |", ""]
 
 
 def _wall_name(key: str) -> str:

@@ -52,7 +52,7 @@ from hmcpso_dist.bodyshape import (
     shape_overrides,
 )
 from hmcpso_dist.errors import HmcpsoError
-from hmcpso_dist.layouts import layout_by_name
+from hmcpso_dist.layouts import BodyLayout, layout_by_name
 from hmcpso_dist.likelihood.reference import WORST_COST
 
 __all__ = ["ShapeFitSettings", "ShapeFit", "KeyFrames", "fit_shape", "follow_window", "choose_key_frames",
@@ -518,7 +518,7 @@ class _Calibration:
     capture: object
     config: object
     settings: ShapeFitSettings
-    layout: object
+    layout: BodyLayout
     key_frames: list
     key_maps: list
     free: np.ndarray

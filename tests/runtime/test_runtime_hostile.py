@@ -117,7 +117,9 @@ def test_rogue_flood_changes_nothing_and_is_counted(tiny_capture, tiny_poses, pr
     assert re.search(r"worker rogue lost .*connection closed", log), "the oversize frame should cut the rogue off"
 
     # the other-version worker was told which versions, and said so
+    ours, theirs = protocol.PROTOCOL_VERSION, protocol.PROTOCOL_VERSION + 1
     assert future.wait(20) == 3
-    assert re.search(r"rejected worker future: it speaks protocol version\(s\) \[?3\]?, the master speaks 2", log)
-    assert re.search(r"rejected by the master: .*version 3.*the master speaks .*2.*this worker speaks 3",
-                     future.text()), future.text()
+    assert re.search(rf"rejected worker future: it speaks protocol version\(s\) \[?{theirs}\]?, the master speaks "
+                     rf"{ours}", log)
+    assert re.search(rf"rejected by the master: .*version {theirs}.*the master speaks .*{ours}.*this worker speaks "
+                     rf"{theirs}", future.text()), future.text()

@@ -23,6 +23,8 @@ from master.cli import DEFAULT_BIND
 from batch_support import REPO, clean_env, hmcpso, write_broken_capture
 from runtime_support import make_tiny_capture
 
+pytestmark = pytest.mark.slow  # real processes: outside the quick loop (pytest -m 'not slow')
+
 #: hmcpso-master's default --bind port.
 MASTER_DEFAULT_PORT = int(DEFAULT_BIND.rsplit(":", 1)[1])
 #: Enough to exercise the runtime on two frames; the poses' quality is not under test here.

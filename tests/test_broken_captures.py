@@ -28,6 +28,8 @@ from pathlib import Path
 import cv2
 import pytest
 
+pytestmark = pytest.mark.slow  # real processes: outside the quick loop (pytest -m 'not slow')
+
 BIN = Path(sys.executable).parent
 TAG_VARIABLE = "BROKEN_CAPTURE_TAG"  # marks the processes a case starts (workers inherit it)
 FAST = ["--iterations", "5", "--particles", "4", "--no-calibrate"]  # a case tracked by mistake stays short

@@ -66,6 +66,7 @@ def _one_line(info: pytest.ExceptionInfo, *needles: str) -> str:
 # --------------------------------------------------------------------- the real capture
 
 
+@pytest.mark.slow
 def test_real_balancing_capture(balancing_capture: Path, caplog) -> None:
     with caplog.at_level(logging.WARNING, logger="hmcpso_dist.capture"):
         capture = Capture.open(balancing_capture)

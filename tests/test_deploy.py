@@ -26,6 +26,8 @@ import yaml
 
 from batch_support import REPO, clean_env, write_broken_capture
 
+pytestmark = pytest.mark.slow  # real processes: outside the quick loop (pytest -m 'not slow')
+
 DEPLOY = REPO / "deploy"
 SCRIPTS = tomllib.loads((REPO / "pyproject.toml").read_text(encoding="utf-8"))["project"]["scripts"]
 INDEXED_JOB = DEPLOY / "kubernetes-indexed-job.yaml"

@@ -105,6 +105,7 @@ def perturbed(body: BodyModel, truth: np.ndarray, n: int, seed: int, translation
 # --------------------------------------------------------------------------- behaviour on the truth
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", KINDS)
 def test_true_pose_beats_99_percent_of_perturbed_poses(walk, true_maps, kind):
     capture, body, poses, _ = walk
@@ -135,6 +136,7 @@ def test_cost_rises_with_perturbation_size_in_every_dof_group(walk, true_maps, k
         assert np.all(np.diff(means) > 0), f"{kind}, {name}: mean cost {np.round(means, 4)} at sizes {sizes}"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", KINDS)
 def test_true_pose_wins_on_maps_built_from_the_video(full_frame, kind):
     """The whole chain: rendered video -> MapBuilder (§3-4) -> FrameMaps -> fitness, at HumanEva size."""
@@ -157,6 +159,7 @@ def test_true_pose_wins_on_maps_built_from_the_video(full_frame, kind):
         assert np.all(np.diff(means) > 0), f"{kind}, {name}: mean cost {np.round(means, 4)} at sizes {sizes}"
 
 
+@pytest.mark.slow
 def test_set_maps_switches_frames(walk, true_maps, full_frame):
     capture, body, poses, masks = walk
     fit = Fitness(body, capture.cameras, true_maps)

@@ -461,6 +461,7 @@ def real(balancing_capture):
     return builder, frames, full_cams
 
 
+@pytest.mark.slow
 def test_real_capture_silhouettes(real):
     from hmcpso_dist.trackers.initial import nearest_point_to_rays, pixel_rays
 
@@ -485,6 +486,7 @@ def test_real_capture_silhouettes(real):
         assert 0.4 < point[2] < 1.4
 
 
+@pytest.mark.slow
 def test_real_capture_second_person_is_not_foreground(real):
     builder, frames, _ = real
     for c, ((x0, y0, x1, y1), ks) in SECOND_PERSON.items():

@@ -37,6 +37,7 @@ def tracked(tmp_path_factory):
     return root
 
 
+@pytest.mark.slow
 def test_a_result_s_trc_holds_pose2sim_s_markers_numbered_as_pose2sim_0_10(tracked):
     result = tracked / "result"
     trc = read_trc(result / "joints.trc")
@@ -51,6 +52,7 @@ def test_a_result_s_trc_holds_pose2sim_s_markers_numbered_as_pose2sim_0_10(track
     assert run["markers"] == "pose2sim" and run["trc_style"] == "pose2sim"
 
 
+@pytest.mark.slow
 def test_eval_scores_the_body_s_own_markers_whatever_the_trc_holds(tracked):
     result, truth = tracked / "result", tracked / "capture" / "gt" / "joints.trc"
     done = run_cli("eval", str(result), "--truth", str(truth), "--json")
@@ -67,6 +69,7 @@ def test_eval_scores_the_body_s_own_markers_whatever_the_trc_holds(tracked):
     assert figures["mean_mm"] < 1000
 
 
+@pytest.mark.slow
 def test_bvh_export_has_the_fitted_segments_and_reads_back_to_the_same_joints(tracked):
     result = tracked / "result"
     done = run_cli("export", str(result), "--format", "bvh")
@@ -113,6 +116,7 @@ def test_bvh_reads_back_in_bvhio_to_the_same_joints(tracked, tmp_path):
     assert worst < 1e-3, f"bvhio puts a joint {worst * 1000:.3f} mm away"
 
 
+@pytest.mark.slow
 def test_trc_and_csv_exports_hold_the_chosen_markers(tracked, tmp_path):
     result = tracked / "result"
     loaded = load_result(result)
@@ -160,6 +164,7 @@ def test_kinematics_without_the_extra_says_how_to_install(tracked):
     assert len(done.stderr.strip().splitlines()) == 1 and not (tracked / "result" / "kinematics").exists()
 
 
+@pytest.mark.slow
 def test_track_writes_the_marker_set_and_trc_style_it_is_told(tracked, tmp_path):
     out = tmp_path / "joints_08"
     done = run_cli("track", str(tracked / "capture"), "--out", str(out), "--frames", "2:3", "--iterations", "2",

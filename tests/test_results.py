@@ -25,6 +25,7 @@ def small_capture(tmp_path_factory):
     return path
 
 
+@pytest.mark.slow
 def test_same_seed_gives_identical_files_and_an_existing_result_is_kept(small_capture, tmp_path):
     with Capture.open(small_capture) as capture:
         track(capture, QUICK, tmp_path / "a")
@@ -47,6 +48,7 @@ def test_same_seed_gives_identical_files_and_an_existing_result_is_kept(small_ca
     assert summary["evaluations"]["total"] == sum(r["evaluations"] for r in journal)
 
 
+@pytest.mark.slow
 def test_resume_after_an_interruption_gives_the_uninterrupted_result(small_capture, tmp_path):
     with Capture.open(small_capture) as capture:
         track(capture, QUICK, tmp_path / "whole")
@@ -63,6 +65,7 @@ def test_resume_after_an_interruption_gives_the_uninterrupted_result(small_captu
     assert (tmp_path / "cut" / "poses.csv").read_bytes() == (tmp_path / "whole" / "poses.csv").read_bytes()
 
 
+@pytest.mark.slow
 def test_resume_refuses_a_journal_made_with_other_settings(small_capture, tmp_path):
     with Capture.open(small_capture) as capture:
         track(capture, QUICK, tmp_path / "r", frames=range(0, 1))
@@ -70,6 +73,7 @@ def test_resume_refuses_a_journal_made_with_other_settings(small_capture, tmp_pa
             track(capture, QUICK.replace(seed=9), tmp_path / "r", frames=range(0, 1), resume=True)
 
 
+@pytest.mark.slow
 def test_track_command_errors_are_one_line(small_capture, tmp_path):
     missing = subprocess.run([sys.executable, "-m", "hmcpso_dist.cli", "track", str(tmp_path / "nope"), "--out",
                               str(tmp_path / "out")], capture_output=True, text=True)

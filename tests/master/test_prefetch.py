@@ -15,6 +15,8 @@ from hmcpso_dist.synth import make_capture
 from hmcpso_dist.trackers.loop import FrameSource
 from master.prefetch import ProcessFrameSource
 
+pytestmark = pytest.mark.slow  # real processes: outside the quick loop (pytest -m 'not slow')
+
 
 @pytest.fixture(scope="module")
 def walk(tmp_path_factory):

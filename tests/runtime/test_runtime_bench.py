@@ -10,6 +10,8 @@ from click.testing import CliRunner
 
 from hmcpso_dist.bench import barrier, frame
 
+pytestmark = pytest.mark.slow  # real processes: outside the quick loop (pytest -m 'not slow')
+
 
 def _figures(command, args) -> dict:
     result = CliRunner().invoke(command, ["--json", *args], catch_exceptions=False)

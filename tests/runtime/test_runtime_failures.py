@@ -18,6 +18,8 @@ from runtime_support import (
     wait_gone,
 )
 
+pytestmark = pytest.mark.slow  # real processes: outside the quick loop (pytest -m 'not slow')
+
 
 @pytest.fixture(scope="module")
 def capture(tmp_path_factory):

@@ -6,6 +6,7 @@ import random
 import re
 
 import msgpack
+import pytest
 import numpy as np
 import zmq
 
@@ -14,6 +15,8 @@ from runtime_support import (
     free_port,
     run_json,
 )
+
+pytestmark = pytest.mark.slow  # real processes: outside the quick loop (pytest -m 'not slow')
 
 N_MESSAGES = 1200
 

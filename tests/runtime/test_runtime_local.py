@@ -18,6 +18,8 @@ from runtime_support import (
 
 from master.local import auto_split, available_cores
 
+pytestmark = pytest.mark.slow  # real processes: outside the quick loop (pytest -m 'not slow')
+
 
 def test_local_auto_equals_in_process_byte_for_byte(tiny_capture, tiny_poses, tiny_reference, procs, tmp_path):
     """``--local`` alone: no more processes than cores (on 2 cores one worker, and the master runs a

@@ -23,7 +23,7 @@ from click.testing import CliRunner
 from hmcpso_dist.commands.keys import command as keys_command
 from runtime_support import PYTHON, REPO, env
 
-pytestmark = pytest.mark.netns
+pytestmark = [pytest.mark.netns, pytest.mark.slow]  # real processes: outside the quick loop
 
 
 def _ip(*args: str) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 import shutil
 
+import pytest
 from click.testing import CliRunner
 
 from hmcpso_dist.commands.keys import command as keys_command
@@ -12,6 +13,8 @@ from runtime_support import (
     free_port,
     run_json,
 )
+
+pytestmark = pytest.mark.slow  # real processes: outside the quick loop (pytest -m 'not slow')
 
 
 def test_keys_generate_command(tmp_path):

@@ -22,6 +22,8 @@ from hmcpso_dist.capture import Capture
 from hmcpso_dist.export import read_poses_csv, read_trc
 from hmcpso_dist.synth import (build_sequence, check_capture, fit_rig, make_capture, make_rig)
 
+pytestmark = pytest.mark.slow  # renders and writes real videos: outside the quick loop
+
 ARGS = dict(motion="walk", n_frames=6, seed=3, n_cameras=3, size=(320, 240), fps=60.0, height=1.75)
 
 

@@ -90,6 +90,7 @@ def test_hmcpso_improves_on_its_start_and_every_stage_is_monotone():
     assert all(b <= a + 1e-15 for a, b in zip(costs, costs[1:])), costs  # the master keeps the stage's start pose
 
 
+@pytest.mark.slow
 def test_initialisation_budget_is_bounded_and_recorded():
     config = TrackerConfig()
     fitness = CountingBowl(target_pose())
@@ -111,6 +112,7 @@ def test_initialisation_budget_at_the_defaults_is_the_documented_one():
     assert schedules.initialisation_budget(fewer, MODEL.layout) == 8 * 600 + 2 * 15 * 600
 
 
+@pytest.mark.slow
 def test_initialisation_tries_the_mirror_heading_of_each_kept_heading():
     config = TrackerConfig()
     schedule = schedules.initialisation_schedule(config, MODEL.layout, 0, MODEL.neutral_pose())

@@ -59,6 +59,7 @@ def _track(capture_path, out, config):
     return summary.records, np.asarray(table.frame_mean_mm), wall
 
 
+@pytest.mark.slow
 def test_hmcpso_tracks_a_walk_within_the_bound_at_3600_evaluations_a_frame(walk_capture, tmp_path):
     config = TrackerConfig(seed=0)
     records, per_frame, wall = _track(walk_capture, tmp_path / "result", config)
@@ -70,6 +71,7 @@ def test_hmcpso_tracks_a_walk_within_the_bound_at_3600_evaluations_a_frame(walk_
     assert per_frame.max() < 60.0, per_frame.round(1)
 
 
+@pytest.mark.slow
 def test_initialisation_does_not_pick_the_flipped_heading_on_a_jog(jog_capture, tmp_path):
     records, per_frame, _ = _track(jog_capture, tmp_path / "result", TrackerConfig(seed=0))
     # the flipped heading (pelvis turned by pi) is about 300 mm off and stays so
@@ -83,6 +85,7 @@ def test_initialisation_does_not_pick_the_flipped_heading_on_a_jog(jog_capture, 
     assert abs(turn) < np.pi / 2, turn
 
 
+@pytest.mark.slow
 def test_first_frames_locate_a_subject_who_starts_at_the_side_of_the_room(tmp_path):
     # A 100-frame jog starts about 1.5 m from the middle of the room: the calibration's default
     # box (below the point nearest all optical axes) cut off the legs in two views (recall 0.62

@@ -46,6 +46,8 @@ __all__ = [
     "random_body",
     "segment_lengths",
     "ShapeTables",
+    "shape_from_body",
+    "fitted_body",
 ]
 
 _SIDES = ("l_", "r_")
@@ -407,3 +409,59 @@ class BodySpec:
     def to_toml(self, comment: str = "") -> str:
         """BODY.toml text (``hmcpso track --body`` reads it back)."""
         return toml_text(self.to_dict(), comment)
+
+
+def shape_from_body(body: BodySpec) -> tuple[np.ndarray, list[str]]:
+    """The shape vector of a (partial) body, and the parameters it sets by hand.
+
+    A dimension given in ``body.segments`` fixes the parameter that moves it
+    (a length, a joint placement, or a radius scale read from the given radii
+    against the average's); the rest start at the height's average.
+
+    Returns
+    -------
+    shape : np.ndarray, (26,)
+    fixed : list[str]
+    """
+    model = body.model()
+    average = BodyModel(body.height)
+    shape = base_shape(body.height)
+    fixed = []
+    given = body.segments
+    for i, p in enumerate(SHAPE_PARAMETERS):
+        if p.kind == "length":
+            parts = [part for part in (p.target, f"l_{p.target}", f"r_{p.target}") if part in given]
+            if any("length" in given[part] for part in parts):
+                shape[i] = float(np.mean([model.part_lengths[_part_index(part)] for part in parts
+                                          if "length" in given[part]]))
+                fixed.append(p.name)
+        elif p.kind == "extra":
+            owner = "pelvis" if p.target.startswith("hip") else "torso"
+            if p.target in given.get(owner, {}):
+                shape[i] = float(getattr(model, p.target))
+                fixed.append(p.name)
+        else:
+            parts = [part for part in (p.target, f"l_{p.target}", f"r_{p.target}") if part in given]
+            if any("radii" in given[part] for part in parts):
+                part = next(part for part in parts if "radii" in given[part])
+                k = _part_index(part)
+                axes = {"radius_a": [0], "radius_b": [1], "radius": [0, 1]}[p.kind]
+                shape[i] = float(np.mean(model.part_radii[k][:, axes] / average.part_radii[k][:, axes]))
+                fixed.append(p.name)
+    return shape, fixed
+
+
+def fitted_body(start: BodySpec, shape: np.ndarray, source: str = "calibrated") -> BodySpec:
+    """The body of a shape vector, with every dimension ``start`` gives by hand kept exactly.
+
+    (A hand-set radius pair need not be a scale of the average's; the shape
+    vector holds its mean scale for the search, and the body keeps the values.)
+    """
+    segments = shape_overrides(start.height, shape)
+    for part, given in start.segments.items():
+        segments.setdefault(part, {}).update(given)
+    return BodySpec(start.height, segments, source)
+
+
+def _part_index(part: str) -> int:
+    return PART_NAMES.index(part)

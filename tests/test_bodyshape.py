@@ -16,7 +16,8 @@ from hmcpso_dist.bodyshape import (
     shape_overrides,
 )
 from hmcpso_dist.errors import HmcpsoError
-from hmcpso_dist.trackers.shape_fit import choose_key_frames, fitted_body, shape_from_body
+from hmcpso_dist.bodyshape import fitted_body, shape_from_body
+from hmcpso_dist.trackers.key_frames import choose_key_frames
 
 
 def _same_model(a: BodyModel, b: BodyModel) -> None:

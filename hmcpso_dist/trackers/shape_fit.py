@@ -44,24 +44,23 @@ from hmcpso_dist import swarm
 from hmcpso_dist.body import BodyModel
 from hmcpso_dist.bodyshape import (
     SHAPE_NAMES,
-    SHAPE_PARAMETERS,
     BodySpec,
     ShapeTables,
     base_shape,
+    fitted_body,
     shape_bounds,
-    shape_overrides,
+    shape_from_body,
 )
 from hmcpso_dist.errors import HmcpsoError
 from hmcpso_dist.layouts import BodyLayout, layout_by_name
 from hmcpso_dist.likelihood.reference import WORST_COST
+from hmcpso_dist.trackers.key_frames import KeyFrames, choose_key_frames, follow_window
 
 __all__ = ["ShapeFitSettings", "ShapeFit", "KeyFrames", "fit_shape", "follow_window", "choose_key_frames",
            "shape_from_body", "fitted_body", "start_body", "resolve_body"]
 
 log = logging.getLogger(__name__)
 
-# The limb and trunk angles whose spread makes a frame informative (not the root).
-_ANGLE_PREFIXES = ("torso_", "l_shoulder", "r_shoulder", "l_elbow", "r_elbow", "l_hip", "r_hip", "l_knee", "r_knee")
 
 
 @dataclass(frozen=True)
@@ -160,95 +159,6 @@ class ShapeFit:
             "settings": self.settings.to_dict(),
             "fixed": list(self.fixed),
         }
-
-
-def shape_from_body(body: BodySpec) -> tuple[np.ndarray, list[str]]:
-    """The shape vector of a (partial) body, and the parameters it sets by hand.
-
-    A dimension given in ``body.segments`` fixes the parameter that moves it
-    (a length, a joint placement, or a radius scale read from the given radii
-    against the average's); the rest start at the height's average.
-
-    Returns
-    -------
-    shape : np.ndarray, (26,)
-    fixed : list[str]
-    """
-    model = body.model()
-    average = BodyModel(body.height)
-    shape = base_shape(body.height)
-    fixed = []
-    given = body.segments
-    for i, p in enumerate(SHAPE_PARAMETERS):
-        if p.kind == "length":
-            parts = [part for part in (p.target, f"l_{p.target}", f"r_{p.target}") if part in given]
-            if any("length" in given[part] for part in parts):
-                shape[i] = float(np.mean([model.part_lengths[_part_index(part)] for part in parts
-                                          if "length" in given[part]]))
-                fixed.append(p.name)
-        elif p.kind == "extra":
-            owner = "pelvis" if p.target.startswith("hip") else "torso"
-            if p.target in given.get(owner, {}):
-                shape[i] = float(getattr(model, p.target))
-                fixed.append(p.name)
-        else:
-            parts = [part for part in (p.target, f"l_{p.target}", f"r_{p.target}") if part in given]
-            if any("radii" in given[part] for part in parts):
-                part = next(part for part in parts if "radii" in given[part])
-                k = _part_index(part)
-                axes = {"radius_a": [0], "radius_b": [1], "radius": [0, 1]}[p.kind]
-                shape[i] = float(np.mean(model.part_radii[k][:, axes] / average.part_radii[k][:, axes]))
-                fixed.append(p.name)
-    return shape, fixed
-
-
-def fitted_body(start: BodySpec, shape: np.ndarray, source: str = "calibrated") -> BodySpec:
-    """The body of a shape vector, with every dimension ``start`` gives by hand kept exactly.
-
-    (A hand-set radius pair need not be a scale of the average's; the shape
-    vector holds its mean scale for the search, and the body keeps the values.)
-    """
-    segments = shape_overrides(start.height, shape)
-    for part, given in start.segments.items():
-        segments.setdefault(part, {}).update(given)
-    return BodySpec(start.height, segments, source)
-
-
-def _part_index(part: str) -> int:
-    from hmcpso_dist.anthropometry import PART_NAMES
-
-    return PART_NAMES.index(part)
-
-
-def choose_key_frames(poses: np.ndarray, costs: np.ndarray, dof_names, n: int) -> np.ndarray:
-    """Frames spread over the joint-angle space (farthest-point sampling).
-
-    Parameters
-    ----------
-    poses : np.ndarray, (n_frames, n_dof)
-    costs : np.ndarray, (n_frames,)
-        Frames costing over 1.5 times the median are not chosen (a lost track).
-    dof_names : sequence of str
-    n : int
-
-    Returns
-    -------
-    np.ndarray, (min(n, usable),) int
-        Row indices into ``poses``, in ascending order. Row 0 is always among
-        them: the track starts from its calibrated pose (:attr:`ShapeFit.first_pose`).
-    """
-    costs = np.asarray(costs, dtype=np.float64)
-    usable = np.union1d([0], np.flatnonzero(costs <= 1.5 * np.median(costs)))
-    cols = [i for i, name in enumerate(dof_names) if name.startswith(_ANGLE_PREFIXES)]
-    angles = np.asarray(poses, dtype=np.float64)[usable][:, cols]
-    # Start from the first frame; then always the frame farthest from those chosen.
-    chosen = [0]
-    distance = np.linalg.norm(angles - angles[0], axis=1)
-    while len(chosen) < min(n, len(usable)):
-        k = int(np.argmax(distance))
-        chosen.append(k)
-        distance = np.minimum(distance, np.linalg.norm(angles - angles[k], axis=1))
-    return np.sort(usable[chosen])
 
 
 #: The shape step's regions: the shape parameters fitted together, and the pose
@@ -350,61 +260,6 @@ def _region_step(objective: _RegionObjective, lower, upper, settings: ShapeFitSe
         omega = swarm.omega_for_iteration(t, g_max=settings.iterations)
         state, _ = swarm.subswarm_step(state, omega, rng(t), bounds, objective)
     return objective.shape_of(state.best_position)
-
-
-@dataclass
-class KeyFrames:
-    """The key frames a shape is fitted on.
-
-    Attributes
-    ----------
-    frames : list[int]
-        Capture frame indices.
-    poses : np.ndarray, (n_key, n_dof)
-        Their poses from the follow pass.
-    maps : list of FitnessMaps
-        Their likelihood maps.
-    evaluations : int
-        What the follow pass cost.
-    """
-
-    frames: list[int]
-    poses: np.ndarray
-    maps: list
-    evaluations: int
-
-
-def follow_window(capture, config, start: BodySpec, frames: range, settings: ShapeFitSettings,
-                  say: Callable[[str], None] = lambda message: None) -> KeyFrames:
-    """Track the calibration window with ``start`` and choose its key frames (steps 1-2)."""
-    from hmcpso_dist.trackers.loop import FrameSource, LocalRunner, reference_cost, search_frame
-
-    layout = layout_by_name(capture.model_name)
-    window = range(frames.start, min(frames.stop, frames.start + settings.window * frames.step), frames.step)
-    model = start.model(layout)
-    source = FrameSource(capture, model, config.fitness)
-    runner = LocalRunner(config.seed)
-    evaluations = 0
-    poses, costs, maps, records = [], [], [], []
-    pose = None
-    say(f"calibration: following {len(window)} frames with the starting body")
-    for k in window:
-        prepared = source.prepare(k)
-        runner.begin_frame(k, prepared.maps, prepared.fitness)
-        outcome = search_frame(config, model, capture.cameras, prepared, pose, runner,
-                               reference_cost(records, config.lost_history))
-        pose = model.wrap_yaw(outcome.pose[None])[0]
-        source.observe(k, pose)
-        records.append(_Cost(outcome.cost, outcome.lost, outcome.initialised))
-        evaluations += outcome.evaluations
-        poses.append(pose)
-        costs.append(outcome.cost)
-        maps.append(prepared.fitness.maps)
-    source.close()
-    rows = choose_key_frames(np.array(poses), np.array(costs), layout.dof_names, settings.key_frames)
-    say(f"calibration: key frames {[window[r] for r in rows]}")
-    return KeyFrames([window[r] for r in rows], np.array([poses[r] for r in rows]), [maps[r] for r in rows],
-                     evaluations)
 
 
 def fit_shape(capture, config, start: BodySpec, *, frames: range | None = None,
@@ -605,15 +460,6 @@ class _SilhouetteCost:
     def __call__(self, poses: np.ndarray) -> np.ndarray:
         costs, terms, valid = self.fitness.evaluate(poses)
         return np.where(valid, 0.5 * (terms[:, 2] + terms[:, 3]), costs)
-
-
-@dataclass
-class _Cost:
-    """The part of a frame record that the lost-track rule reads."""
-
-    cost: float
-    lost: bool
-    initialised: bool
 
 
 @dataclass

@@ -23,6 +23,7 @@ process's CPU share and, where the capture has ground truth, the eq-15 error.
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import statistics
@@ -177,7 +178,7 @@ def run_point(capture: Path, frames: range, out: Path, keys: Path, point: Point,
         The point (mode, workers, delay_s, subswarms, particles, name); ``frames``, one dict per frame
         (search, maps and wall seconds, bytes up and down per worker, CPU and core-wait seconds per
         process); medians over the frames after frame 0 (``frame_s``, bytes per worker, CPU); the
-        master's split (``split_mean_later_frames``); each process's CPU share; ``accuracy`` (eq 15,
+        master's split (``split_later_frames``); each process's CPU share; ``accuracy`` (eq 15,
         None without ground truth).
     """
     result = out / point.name
@@ -292,11 +293,23 @@ def _figures(capture: Path, result: Path, point: Point, samples: list[dict],
         "master_runq_s_per_frame": statistics.median(f["master_runq_s"] for f in later) if later else float("nan"),
         "maps_cpu_s_per_frame": statistics.median(f["maps_cpu_s"] for f in later) if later else float("nan"),
         "cpu_share_after_frame0": cpu_share,
-        "split_mean_later_frames": info.get("distributed", {}).get("timing_mean_later_frames", {}),
+        "split_later_frames": _split(later, info),
         "poses_csv": str(result / "poses.csv"),
     }
     figures["accuracy"] = _accuracy(capture, result)
     return figures
+
+
+def _split(later: list[dict], info: dict) -> dict:
+    """The master's split of a frame, medians over the frames after frame 0 of the journal's per-frame
+    figures (the workers' evaluation seconds summed over the workers); run.json's means where a
+    journal has none (a master older than the per-frame split)."""
+    means = dict(info.get("distributed", {}).get("timing_mean_later_frames", {}))
+    if not later or any(math.isnan(f["barrier_wait_s"]) for f in later):
+        return means
+    return {**means, "worker_eval_s": statistics.median(sum(f["worker_eval_s"]) for f in later),
+            "master_work_s": statistics.median(f["master_work_s"] for f in later),
+            "barrier_wait_s": statistics.median(f["barrier_wait_s"] for f in later)}
 
 
 def _cpu_share(samples: list[dict]) -> dict:

@@ -123,7 +123,7 @@ def fit(point: dict, iterations: int, stages: int, report_every: int, cores: flo
     its own evaluations over its reports; ``maps`` the maps child's CPU; ``sigma`` what is left of the
     frame time per stage once the other terms are taken out.
     """
-    split = point["split_mean_later_frames"]
+    split = point["split_later_frames"]
     k, p = point["subswarms"], 5
     pm = point["particles"] - k * p
     c = split["worker_eval_s"] / (stages * k * p * iterations)

@@ -17,14 +17,6 @@ TARGET_MODEL_ERROR = 0.15
 TARGET_STRONG_EFFICIENCY_2 = 0.80
 TARGET_WEAK_EFFICIENCY_32 = 0.90
 
-#: Per-frame counters the master does not write yet; until it does, the run means stand in.
-MISSING_COUNTERS = (
-    "per-frame split (eval_s, worker_eval_s, barrier_wait_s, master_work_s): master/runner.py "
-    "DistributedRunner.end_frame computes it as `spent` but keeps only sums; the journal record "
-    "(frame_NNNNNN.json) would need it",
-    "per-worker evaluation seconds per frame: master/runner.py adds every report's meta eval_s into "
-    "RunnerStats.worker_eval_s without the sender; a per-identity sum, written per frame, would do",
-)
 
 
 def efficiencies(points: list[dict]) -> dict[str, float]:
@@ -166,7 +158,7 @@ def _round_trip_lines(round_trips: dict) -> list[str]:
 
 
 def _measured_lines(results: dict, plots: list[str]) -> list[str]:
-    """The "Measured" section: a row per point, whether the poses agree, the missing counters, the plots."""
+    """The "Measured" section: a row per point, whether the poses agree, the plots."""
     lines = ["", "## Measured", "",
              "Compute and communication apart: `eval` is the workers' fitness seconds per frame (summed over "
              "workers), `master` the master's own swarm and checks, `wait` the master blocked on reports; "
@@ -181,16 +173,15 @@ def _measured_lines(results: dict, plots: list[str]) -> list[str]:
         lines += ["", "poses.csv byte for byte identical between points with the same swarms (every strong "
                   "point; the weak points of one worker count), whatever the workers and the delay: "
                   + ("yes" if results["poses_identical"] else "**no**") + "."]
-    lines += ["", "The eval, master and wait seconds are run means over the frames after frame 0 (run.json): "
-              "the master does not journal them per frame yet. Missing counters:", ""]
-    lines += [f"- {c}" for c in MISSING_COUNTERS]
+    lines += ["", "The eval, master and wait seconds are medians over the frames after frame 0 of each "
+              "journal record's split (`runtime`, docs/formats.md)."]
     lines += [""] + [f"![{name}]({name})" for name in plots]
     return lines
 
 
 def _measured_row(p: dict, efficiency: dict[str, float]) -> str:
     """One measured point's row of the "Measured" table."""
-    split, cpu = p["split_mean_later_frames"], p["cpu_share_after_frame0"]
+    split, cpu = p["split_later_frames"], p["cpu_share_after_frame0"]
     down = statistics.median(p["bytes_down_per_worker_frame"]) / 1e3
     up = statistics.median(p["bytes_up_per_worker_frame"]) / 1e3
     workers_cpu = ", ".join(f"{c:.2f}" for c in cpu["workers"])

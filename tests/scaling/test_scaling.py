@@ -187,7 +187,7 @@ def test_the_model_fits_its_constants_back_from_a_point_it_made():
     point = {"name": "strong-w1-d0ms", "mode": "strong", "workers": 1, "delay_s": 0.0, "subswarms": 3,
              "particles": 20, "frame_s": model.frame_s(MACHINE, config), "maps_cpu_s_per_frame": 10e-3,
              "bytes_down_per_worker_frame": [1e6], "bytes_up_per_worker_frame": [1e4],
-             "split_mean_later_frames": {"worker_eval_s": 6 * 15 * 30 * 100e-6, "master_work_s": t["master"]}}
+             "split_later_frames": {"worker_eval_s": 6 * 15 * 30 * 100e-6, "master_work_s": t["master"]}}
     fitted = model.fit(point, 30, 6, 10, 2)
     for name in ("eval_s", "master_report_s", "sync_stage_s", "maps_cpu_s"):
         assert getattr(fitted, name) == pytest.approx(getattr(MACHINE, name)), name

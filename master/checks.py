@@ -41,6 +41,7 @@ from hmcpso_dist.bounds import Bounds
 from hmcpso_dist.fitness import WORST_COST
 from hmcpso_dist.protocol import Message
 from hmcpso_dist.run_messages import TRAIL_COSTS, TRAIL_POSITIONS
+from hmcpso_dist.swarm import lowest_cost_index
 
 #: The costs a fitness can give (lower is better): [0, 2] for a scored pose, WORST_COST for the rest.
 COST_RANGE = (0.0, float(WORST_COST))
@@ -91,7 +92,7 @@ def report_rejection(plan, message: Message, sender: bytes, owners: Mapping[int,
     # one reduction each: a NaN (min is NaN) or a -inf fails it
     if not costs.min() > -np.inf or not trail_costs.min() > -np.inf:
         return "schema", "report with NaN or -inf costs"
-    if trail_costs[-1] != costs[int(costs.argmin())]:
+    if trail_costs[-1] != costs[int(lowest_cost_index(costs))]:
         return "schema", "report whose trail does not end at its state's best"
     fault = report_fault(plan.bounds, message.arrays)
     if fault is not None:

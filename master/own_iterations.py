@@ -18,7 +18,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from hmcpso_dist.swarm import best_of_states, sanitize_costs
+from hmcpso_dist.swarm import best_of_states, lowest_cost_index, sanitize_costs
 from hmcpso_dist.trackers.stages import advance_master_span, init_state, subswarm_iterations
 from master.reevaluation import BestReevaluator
 from master.stage_state import ReportedState, StageState, TrailBest
@@ -64,7 +64,7 @@ class OwnIterations:
         winners = []
         for k, bests in enumerate(reports):
             costs[k], positions[k] = best_of_states(bests)
-            winner = int(np.argmin(sanitize_costs([b.best_cost for b in bests])))  # = best_of_states's pick
+            winner = int(lowest_cost_index(sanitize_costs([b.best_cost for b in bests])))  # = best_of_states's pick
             winners.append((winner, costs[k], positions[k], bests[winner].by))
         if not self.reevaluator.verify_bests(stage, winners):
             for t, bests in zip(range(first, last + 1), reports):

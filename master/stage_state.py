@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hmcpso_dist.protocol import Expectations
-from hmcpso_dist.swarm import STATE_FIELDS, SwarmState
+from hmcpso_dist.swarm import STATE_FIELDS, SwarmState, lowest_cost_index
 from hmcpso_dist.trackers.stages import StagePlan
 from master.barrier import StageBarrier
 
@@ -48,11 +48,11 @@ class ReportedState:
     @property
     def best_cost(self) -> float:
         costs = self.arrays["pbest_costs"]
-        return float(costs[int(costs.argmin())])  # = np.argmin: ties to the lowest index
+        return float(costs[int(lowest_cost_index(costs))])
 
     @property
     def best_position(self) -> np.ndarray:
-        return self.arrays["pbest_positions"][int(self.arrays["pbest_costs"].argmin())]
+        return self.arrays["pbest_positions"][int(lowest_cost_index(self.arrays["pbest_costs"]))]
 
     def state(self) -> SwarmState:
         return SwarmState.unpack({name: self.arrays[name] for name in STATE_FIELDS})

@@ -11,7 +11,6 @@ from __future__ import annotations
 import contextlib
 import importlib
 import logging
-import signal
 import sys
 import time
 import tomllib
@@ -22,6 +21,7 @@ from typing import TYPE_CHECKING
 import click
 
 from hmcpso_dist.errors import HmcpsoError, Interrupted
+from hmcpso_dist.interrupts import Terminated, interrupt_on_signals
 
 if TYPE_CHECKING:  # only named in annotations: the worker's start-up does not load the results module
     from hmcpso_dist.results import FrameRecord
@@ -118,17 +118,10 @@ def _config_callback(ctx: click.Context, _param, value):
     return value
 
 
-class Terminated(KeyboardInterrupt):
-    """SIGTERM, raised where the program is, so that ``finally`` blocks run (workers stop)."""
-
-
-def _raise_terminated(signum, _frame):
-    raise Terminated(signal.Signals(signum).name)
-
-
 def interrupt_on_sigterm() -> None:
-    """Let SIGTERM stop a run like Ctrl-C: clean-up runs and a message says what was kept."""
-    signal.signal(signal.SIGTERM, _raise_terminated)
+    """Let SIGTERM stop a run like Ctrl-C: clean-up runs and a message says what was kept;
+    neither signal is lost (:mod:`hmcpso_dist.interrupts`)."""
+    interrupt_on_signals()
 
 
 @contextlib.contextmanager

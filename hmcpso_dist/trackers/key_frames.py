@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from hmcpso_dist.interrupts import raise_if_pending
 from hmcpso_dist.layouts import layout_by_name
 
 if TYPE_CHECKING:
@@ -95,6 +96,7 @@ def follow_window(capture, config, start: BodySpec, frames: range, settings: Sha
     pose = None
     say(f"calibration: following {len(window)} frames with the starting body")
     for k in window:
+        raise_if_pending()  # a stop signal whose exception a C callback swallowed (hmcpso_dist.interrupts)
         prepared = source.prepare(k)
         runner.begin_frame(k, prepared.maps, prepared.fitness)
         outcome = search_frame(config, model, capture.cameras, prepared, pose, runner,

@@ -21,6 +21,7 @@ import numpy as np
 
 from hmcpso_dist.bodyshape import BodySpec
 from hmcpso_dist.body import BodyModel
+from hmcpso_dist.interrupts import raise_if_pending
 from hmcpso_dist.layouts import layout_by_name
 from hmcpso_dist.capture import Capture
 from hmcpso_dist.results import FrameRecord, ResultFolder
@@ -273,6 +274,7 @@ def track(capture: Capture, config: TrackerConfig, out, *, frames: range | None 
     for k in frames:
         if k in done:
             continue
+        raise_if_pending()  # a stop signal whose exception a C callback swallowed (hmcpso_dist.interrupts)
         prepared = source.prepare(k)
         runner.begin_frame(k, prepared.maps, prepared.fitness)
         if inject and k in inject:

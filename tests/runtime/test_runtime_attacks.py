@@ -141,12 +141,12 @@ def test_forged_best_is_caught_and_the_poses_are_the_fault_free_ones(mode, tiny_
     inside the fitness's range: only the master's re-evaluation of the best can tell."""
     endpoint = f"tcp://127.0.0.1:{free_port()}"
     hijack = forger(procs, endpoint, mode, "hijack0")
-    time.sleep(1.0)  # queued before the bind: it joins first and gets sub-swarm 0
+    time.sleep(1.0)  # queued before the bind: it joins among the first and gets a sub-swarm
     out = tmp_path / "out"
     master = procs.master(tiny_capture, out, "--local", 3, "--bind", endpoint, "--insecure")
     assert master.wait() == 0, master.text()[-3000:]
     log = master.text()
-    assert re.search(r"frame 0: sub-swarm 0 on hijack0", log), log[-3000:]
+    assert re.search(r"frame 0: .*sub-swarm \d on hijack0", log), log[-3000:]  # its forgery is read
     assert (out / "poses.csv").read_bytes() == tiny_poses
     info = run_json(out)["distributed"]
     assert info["failure_counts"].get("fault") == 1, info

@@ -184,7 +184,8 @@ def decode_frame_maps(description: Mapping, arrays: Mapping[str, np.ndarray],
             plain_specs.append(spec)
             rebuilt[name] = arrays[name]
             continue
-        camera = int(name.rsplit("_", 1)[1]) if name.rsplit("_", 1)[1].isdigit() else -1
+        suffix = name.rsplit("_", 1)[1]
+        camera = int(suffix) if suffix.isdigit() else -1
         size = None
         if image_sizes is not None:
             if not 0 <= camera < len(image_sizes):

@@ -16,14 +16,13 @@ its own work, each worker's evaluation seconds and the maps' bytes sent to
 each), the bytes each link carried and the CPU seconds of
 every process and the time it waited for a core (``scaling.sched``, sampled as each journal
 record appears); per
-run, the master's split (run.json's ``timing_mean_later_frames``), each
+run, the medians of the master's split over the frames after frame 0, each
 process's CPU share and, where the capture has ground truth, the eq-15 error.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import os
 import re
 import statistics
@@ -255,22 +254,22 @@ def _figures(capture: Path, result: Path, point: Point, samples: list[dict],
     """The point's figures; ``link_bytes``: per link, ``(up, down)`` per frame (``Relay.between``)."""
     records = sorted((json.loads(p.read_text()) for p in (result / "journal").glob("frame_*.json")),
                      key=lambda r: r["frame"])
-    info = json.loads((result / "run.json").read_text())
     frames = []
     names = [f"w{i}" for i in range(point.workers)]
     for k, record in enumerate(records):
         before, after = samples[min(k, len(samples) - 1)], samples[min(k + 1, len(samples) - 1)]
-        runtime = record.get("runtime", {})  # the master's split of the frame (docs/formats.md, journal)
+        runtime = record["runtime"]  # the master's split of the frame (docs/formats.md, journal)
         frames.append({
             "frame": record["frame"], "search_s": record["wall_s"], "maps_s": record["maps_s"],
             "wall_s": record["wall_s"] + record["maps_s"], "evaluations": record["evaluations"],
             "initialised": record["initialised"],
             "bytes_up": [link[k][0] for link in link_bytes],
             "bytes_down": [link[k][1] for link in link_bytes],
-            "worker_eval_s": [runtime.get("worker_eval_s", {}).get(n, 0.0) for n in names],
-            "map_bytes": [runtime.get("map_bytes", {}).get(n, 0) for n in names],
-            "barrier_wait_s": runtime.get("barrier_wait_s", float("nan")),
-            "master_work_s": runtime.get("master_work_s", float("nan")),
+            # a standby owns no sub-swarm, so reports no evaluations
+            "worker_eval_s": [runtime["worker_eval_s"].get(n, 0.0) for n in names],
+            "map_bytes": [runtime["map_bytes"].get(n, 0) for n in names],
+            "barrier_wait_s": runtime["barrier_wait_s"],
+            "master_work_s": runtime["master_work_s"],
             **{key: after[key] - before[key] for key in ("master_cpu_s", "master_runq_s", "maps_cpu_s",
                                                           "maps_runq_s")},
             **{key: [a - b for a, b in zip(after[key], before[key])] for key in ("worker_cpu_s", "worker_runq_s")},
@@ -293,21 +292,19 @@ def _figures(capture: Path, result: Path, point: Point, samples: list[dict],
         "master_runq_s_per_frame": statistics.median(f["master_runq_s"] for f in later) if later else float("nan"),
         "maps_cpu_s_per_frame": statistics.median(f["maps_cpu_s"] for f in later) if later else float("nan"),
         "cpu_share_after_frame0": cpu_share,
-        "split_later_frames": _split(later, info),
+        "split_later_frames": _split(later),
         "poses_csv": str(result / "poses.csv"),
     }
     figures["accuracy"] = _accuracy(capture, result)
     return figures
 
 
-def _split(later: list[dict], info: dict) -> dict:
-    """The master's split of a frame, medians over the frames after frame 0 of the journal's per-frame
-    figures (the workers' evaluation seconds summed over the workers); run.json's means where a
-    journal has none (a master older than the per-frame split)."""
-    means = dict(info.get("distributed", {}).get("timing_mean_later_frames", {}))
-    if not later or any(math.isnan(f["barrier_wait_s"]) for f in later):
-        return means
-    return {**means, "worker_eval_s": statistics.median(sum(f["worker_eval_s"]) for f in later),
+def _split(later: list[dict]) -> dict:
+    """The master's split of a frame: medians over the frames after frame 0 of the journal's per-frame
+    figures (the workers' evaluation seconds summed over the workers)."""
+    if not later:
+        return {}
+    return {"worker_eval_s": statistics.median(sum(f["worker_eval_s"]) for f in later),
             "master_work_s": statistics.median(f["master_work_s"] for f in later),
             "barrier_wait_s": statistics.median(f["barrier_wait_s"] for f in later)}
 

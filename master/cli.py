@@ -91,7 +91,7 @@ class LocalWorkersType(click.ParamType):
 @common_options
 def command(capture_path, out, local, expect_workers, bind, algorithm, seed, particles, subswarms, iterations,
             fitness_kind, evidence, silhouettes, frames_text, body_path, calibrate, follow_subject, keypoint_bones,
-            shape_search, calibration_frames, force, resume, marker_set, trc_style, keys, insecure, heartbeat_timeout,
+            keypoint_offsets, shape_search, calibration_frames, force, resume, marker_set, trc_style, keys, insecure, heartbeat_timeout,
             stall_timeout, join_timeout, prefetch, report_every, map_codec, verbose, quiet):
     """Track CAPTURE with sub-swarm workers and write the result folder OUT.
 
@@ -124,7 +124,8 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
             capture, config, out, body_path=body_path, calibrate=should_calibrate(calibrate, keypoints),
             frames=frames, resume=resume,
             progress=say, settings=ShapeFitSettings(window=calibration_frames),
-            keypoints=keypoints if keypoint_bones else None, shape_search=shape_search)
+            keypoints=keypoints if keypoint_bones else None, shape_search=shape_search,
+            definitions=keypoints if keypoint_offsets else None)
         # With the run's own keys only the workers started here can join: their reports are checked,
         # but not re-evaluated (master.reevaluation).
         own_workers_only = keys is None and local is not None and not insecure

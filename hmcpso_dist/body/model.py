@@ -281,6 +281,11 @@ class BodyModel:
         ``l_foot``/``r_foot`` ``ankle_height`` (ankle above the sole).
     capture_volume : ((x, y, z), (x, y, z)), optional
         Root translation bounds in metres (default ``DEFAULT_CAPTURE_VOLUME``).
+    keypoint_offsets : mapping, optional
+        Keypoint name -> ``(x, y, z)`` m: where a detector's point of that name
+        sits from the body's own point, in the frame of the joint it hangs off
+        (the keypoint term's anchors, :func:`hmcpso_dist.likelihood.keypoint_term.keypoint_anchors`;
+        docs/body.md, "Keypoint definitions"). Checked by :class:`~hmcpso_dist.body.shape.BodySpec`.
 
     Attributes
     ----------
@@ -289,6 +294,8 @@ class BodyModel:
     part_lengths : np.ndarray, (15,) m
     part_radii : np.ndarray, (15, 2, 2) m; ``[part, proximal|distal, a|b]``
     ankle_height : np.ndarray, (2,) m, left and right
+    keypoint_offsets : dict[str, tuple[float, float, float]]
+        m, in joint frames (the parameter; empty: the detector's points are the body's own)
     hip_width, hip_drop, shoulder_width, shoulder_drop : float, m
     sphere_counts : dict[str, int]
         Spheres per part in the inter-penetration chains.
@@ -300,7 +307,9 @@ class BodyModel:
         layout: BodyLayout | str = LAYOUT_34,
         segment_overrides: Mapping[str, Mapping[str, object]] | None = None,
         capture_volume=None,
+        keypoint_offsets: Mapping[str, tuple[float, float, float]] | None = None,
     ):
+        self.keypoint_offsets = {str(k): tuple(float(x) for x in v) for k, v in (keypoint_offsets or {}).items()}
         try:
             height = float(height)
         except (TypeError, ValueError):

@@ -327,20 +327,26 @@ class BodySpec:
         ``ankle_height``)}.
     source : str
         Where it came from (a file, "calibrated", "height"), for messages and run.json.
+    keypoint_offsets : dict
+        Keypoint name (:data:`~hmcpso_dist.body.markers.KEYPOINT_MARKERS`) -> ``[x, y, z]`` m: where
+        the detector's point of that name sits from the body's own, in the frame of the joint it
+        hangs off (``BODY.toml``'s ``[keypoint_offsets]``; docs/body.md, "Keypoint definitions").
     """
 
     height: float
     segments: dict = field(default_factory=dict)
     source: str = "height"
+    keypoint_offsets: dict = field(default_factory=dict)
 
     def __post_init__(self):
+        object.__setattr__(self, "keypoint_offsets", _checked_offsets(self.keypoint_offsets, self.source))  # frozen
         self.model()  # validates: a bad dimension fails here, with its name
 
     def model(self, layout="34dof", capture_volume=None) -> BodyModel:
         """The :class:`BodyModel` of this body."""
         try:
             return BodyModel(self.height, layout=layout, segment_overrides=self.segments,
-                             capture_volume=capture_volume)
+                             capture_volume=capture_volume, keypoint_offsets=self.keypoint_offsets)
         except HmcpsoError as exc:
             raise HmcpsoError(f"{self.source}: {exc}") from None
 
@@ -359,7 +365,8 @@ class BodySpec:
             elif part in ("l_foot", "r_foot"):
                 entry["ankle_height"] = float(model.ankle_height[0 if part == "l_foot" else 1])
             segments[part] = entry
-        return cls(float(model.height), segments, source)
+        return cls(float(model.height), segments, source,
+                   {name: list(offset) for name, offset in model.keypoint_offsets.items()})
 
     @classmethod
     def from_mapping(cls, table: Mapping, source: str, default_height: float | None = None) -> "BodySpec":
@@ -372,9 +379,10 @@ class BodySpec:
         """
         if not isinstance(table, Mapping):
             raise HmcpsoError(f"{source}: the body must be a table with height and [segments.PART] tables")
-        unknown = sorted(set(table) - {"height", "segments"})
+        unknown = sorted(set(table) - {"height", "segments", "keypoint_offsets"})
         if unknown:
-            raise HmcpsoError(f"{source}: unknown body key {unknown[0]!r} (allowed: height, segments)")
+            raise HmcpsoError(f"{source}: unknown body key {unknown[0]!r} (allowed: height, segments, "
+                              "keypoint_offsets)")
         height = table.get("height", default_height)
         if height is None:
             raise HmcpsoError(f"{source}: the body has no height (m)")
@@ -384,7 +392,7 @@ class BodySpec:
         if not isinstance(segments, Mapping):
             raise HmcpsoError(f"{source}: body segments must be [segments.PART] tables")
         return cls(float(height), {k: dict(v) if isinstance(v, Mapping) else v for k, v in segments.items()},
-                   source)
+                   source, table.get("keypoint_offsets", {}))
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "BodySpec":
@@ -403,12 +411,45 @@ class BodySpec:
         return cls.from_mapping(table, str(path))
 
     def to_dict(self) -> dict:
-        """``{"height": m, "segments": {...}}``: the TOML tables, and run.json's ``body``."""
-        return {"height": float(self.height), "segments": {part: dict(spec) for part, spec in self.segments.items()}}
+        """``{"height": m, "segments": {...}}`` (and ``"keypoint_offsets"`` when there are any): the TOML
+        tables, and run.json's ``body``."""
+        out = {"height": float(self.height), "segments": {part: dict(spec) for part, spec in self.segments.items()}}
+        if self.keypoint_offsets:
+            out["keypoint_offsets"] = {name: list(offset) for name, offset in self.keypoint_offsets.items()}
+        return out
 
     def to_toml(self, comment: str = "") -> str:
         """BODY.toml text (``hmcpso track --body`` reads it back)."""
         return toml_text(self.to_dict(), comment)
+
+
+#: The largest keypoint definition offset a body may state, m: a detector's point further than
+#: this from the body's own is a wrong detection or a wrong body, not another definition.
+MAX_KEYPOINT_OFFSET_M = 0.15
+
+
+def _checked_offsets(table, source: str) -> dict[str, list[float]]:
+    """``[keypoint_offsets]`` checked: known keypoint names, three finite metres each, within the bound."""
+    from hmcpso_dist.body.markers import KEYPOINT_MARKERS
+
+    if not isinstance(table, Mapping):
+        raise HmcpsoError(f"{source}: keypoint_offsets must be a table of NAME = [x, y, z] metres")
+    out = {}
+    for name, value in table.items():
+        if name not in KEYPOINT_MARKERS:
+            raise HmcpsoError(f"{source}: keypoint_offsets names {name!r}, not a keypoint "
+                              f"(known: {', '.join(KEYPOINT_MARKERS)})")
+        try:
+            offset = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            offset = np.empty(0)
+        if offset.shape != (3,) or not np.isfinite(offset).all():
+            raise HmcpsoError(f"{source}: keypoint_offsets.{name} must be [x, y, z] metres, got {value!r}")
+        if np.linalg.norm(offset) > MAX_KEYPOINT_OFFSET_M:
+            raise HmcpsoError(f"{source}: keypoint_offsets.{name} is {np.linalg.norm(offset):.3f} m long, "
+                              f"more than {MAX_KEYPOINT_OFFSET_M} m")
+        out[str(name)] = [float(x) for x in offset]
+    return out
 
 
 def shape_from_body(body: BodySpec) -> tuple[np.ndarray, list[str]]:

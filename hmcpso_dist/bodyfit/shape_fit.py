@@ -53,6 +53,7 @@ from hmcpso_dist.body.shape import (
 )
 from hmcpso_dist.bodyfit.key_frames import KeyFrames, follow_window
 from hmcpso_dist.bodyfit.keypoint_body import body_from_keypoints
+from hmcpso_dist.bodyfit.keypoint_offsets import estimate_keypoint_offsets
 from hmcpso_dist.bodyfit.settings import ShapeFitSettings
 from hmcpso_dist.errors import HmcpsoError
 from hmcpso_dist.likelihood.reference import WORST_COST
@@ -440,8 +441,8 @@ def start_body(capture) -> BodySpec:
 
 def resolve_body(capture, config, out, *, body_path=None, calibrate: bool = True, frames: range | None = None,
                  resume: bool = False, settings: ShapeFitSettings | None = None,
-                 progress: Callable[[str], None] | None = None, keypoints=None, shape_search: bool = True
-                 ) -> tuple[BodySpec, dict | None, np.ndarray | None]:
+                 progress: Callable[[str], None] | None = None, keypoints=None, shape_search: bool = True,
+                 definitions=None) -> tuple[BodySpec, dict | None, np.ndarray | None]:
     """The body to track ``capture`` with, as ``hmcpso track`` and ``hmcpso-master`` choose it.
 
     In order: a resumed result's own body (``OUT/journal/body.toml``); the
@@ -452,7 +453,11 @@ def resolve_body(capture, config, out, *, body_path=None, calibrate: bool = True
     triangulated over the calibration window
     (:func:`~hmcpso_dist.bodyfit.keypoint_body.body_from_keypoints`), and the
     shape search (:func:`fit_shape`, when ``shape_search``) fits only the rest:
-    the flesh, the trunk and the head.
+    the flesh, the trunk and the head. With ``definitions`` (the subject
+    keypoints again, ``--keypoint-offsets``), whatever body that gives then
+    gets the detector's keypoint definition offsets
+    (:func:`~hmcpso_dist.bodyfit.keypoint_offsets.estimate_keypoint_offsets`);
+    a resumed result's or a ``--body`` file's body is used as it is.
 
     Returns
     -------
@@ -473,7 +478,21 @@ def resolve_body(capture, config, out, *, body_path=None, calibrate: bool = True
         return BodySpec.load(journaled), None, None
     if body_path is not None:
         return BodySpec.load(body_path), None, None
-    start = start_body(capture)
+    body, record, first_pose = _calibrated(capture, config, start_body(capture), calibrate=calibrate, frames=frames,
+                                           settings=settings, progress=progress, keypoints=keypoints,
+                                           shape_search=shape_search)
+    if definitions is not None:
+        settings = settings or ShapeFitSettings()
+        frames = frames if frames is not None else range(capture.start, capture.stop)
+        body, offsets = estimate_keypoint_offsets(capture, config, body, definitions, frames, settings, first_pose,
+                                                  progress or (lambda message: None))
+        record = dict(record or {}, keypoint_offsets=offsets)
+    return body, record, first_pose
+
+
+def _calibrated(capture, config, start: BodySpec, *, calibrate, frames, settings, progress, keypoints, shape_search
+                ) -> tuple[BodySpec, dict | None, np.ndarray | None]:
+    """The capture's stated body, calibrated as :func:`resolve_body` says."""
     if not calibrate or config.algorithm not in ("hmcpso", "pso", "mcpso", "hpso"):
         return start, None, None
     from_keypoints = None

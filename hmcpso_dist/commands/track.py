@@ -73,6 +73,10 @@ def tracker_options(function):
                      help="Calibrating with 2D keypoints, take the bone lengths and widths from them "
                           "triangulated (the shape search then fits only the rest; docs/body.md, 'From "
                           "keypoints'). Off by default: a detector's joints are its own definition."),
+        click.option("--keypoint-offsets", is_flag=True,
+                     help="With 2D keypoints, measure where the detector's points sit from the body's over the "
+                          "calibration window, record them in body.toml and score the keypoints there "
+                          "(docs/body.md, 'Keypoint definitions')."),
         click.option("--shape-search/--no-shape-search", default=True, show_default=True,
                      help="Calibrating, search the body's shape against the silhouettes (docs/body.md); "
                           "--no-shape-search keeps what the keypoints do not give as the capture states it."),
@@ -138,8 +142,8 @@ def say(message: str) -> None:
 @tracker_options
 @output_options
 def command(capture_path, out, algorithm, seed, particles, subswarms, iterations, fitness_kind, evidence, silhouettes,
-            frames_text, body_path, calibrate, follow_subject, keypoint_bones, shape_search, calibration_frames,
-            force, resume, marker_set, trc_style):
+            frames_text, body_path, calibrate, follow_subject, keypoint_bones, keypoint_offsets, shape_search,
+            calibration_frames, force, resume, marker_set, trc_style):
     """Track CAPTURE in this process and write the result folder OUT.
 
     Writes OUT/joints.trc (Pose2Sim TRC), OUT/poses.csv, OUT/body.toml (the body
@@ -164,7 +168,8 @@ def command(capture_path, out, algorithm, seed, particles, subswarms, iterations
             capture, config, out, body_path=body_path, calibrate=should_calibrate(calibrate, keypoints),
             frames=frames, resume=resume,
             progress=say, settings=ShapeFitSettings(window=calibration_frames),
-            keypoints=keypoints if keypoint_bones else None, shape_search=shape_search)
+            keypoints=keypoints if keypoint_bones else None, shape_search=shape_search,
+            definitions=keypoints if keypoint_offsets else None)
         summary = track(capture, config, out, frames=frames, force=force, resume=resume, body=body,
                         start_pose=start_pose, progress=progress, keypoints=keypoints,
                         run_record={"command": sys.argv, "calibration": calibration, "markers": marker_set,

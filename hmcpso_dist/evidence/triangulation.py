@@ -17,13 +17,19 @@ As Pose2Sim's triangulation does, for each keypoint of each frame:
 Steps 1-4 run at once for every keypoint of every frame given (the DLT is a
 batched SVD).
 
-When a camera sees several people, the subject is chosen per frame as
-Pose2Sim's person association does: every combination of one person per
-camera is triangulated, and the combination most consistent across the
-cameras (lowest median reprojection error) is the subject; where several
-combinations are consistent (two people in full view), the one nearest the
-subject's previous position is kept, so that the track does not jump to the
-other person.
+The subject is chosen per frame as Pose2Sim's person association does
+(:func:`associate`): every combination of one person per camera is
+triangulated, and the combination most consistent across the cameras (lowest
+median reprojection error) is the subject; where several combinations are
+consistent (two people in full view), the one nearest the subject's previous
+position is kept, so that the track does not jump to the other person. A
+camera may also give nobody to the combination: a detector that finds one
+person an image (MediaPipe Pose) gives the other person where that one is the
+plainer, and such a camera then disagrees with the rest. Among the consistent
+combinations the one with the most cameras wins, then the lowest error; a
+camera so left out gets its person back if that person lies near the points
+the others agree on (a noisy view of the subject, not someone else). When no
+combination is consistent, every camera's likeliest person is taken as it is.
 """
 
 from __future__ import annotations
@@ -58,6 +64,16 @@ MIN_CAMERAS = 2
 MIN_CONFIDENCE = 0.3
 """Detections less confident than this are not used (Pose2Sim's default likelihood threshold)."""
 MAX_PEOPLE_PER_CAMERA = 4
+#: Most combinations of people (one or nobody per camera) :func:`associate` weighs; beyond it,
+#: every camera that saw someone keeps one of its people.
+MAX_COMBINATIONS = 4096
+#: A camera's person further than this fraction of the image diagonal from the subject the other
+#: cameras agree on (median over keypoints) is someone else: 96 px at 1088x1920, 41 px at 656x490,
+#: about 0.25 m at 4 m from a HumanEva-like camera.
+OTHER_PERSON_FRACTION = 0.05
+#: Consistent combinations whose points lie within this of the nearest one to the subject's last
+#: position (mean over keypoints, m) are the same person seen by other cameras.
+SAME_PERSON_M = 0.1
 """Association tries the most confident this many people of each camera (bounds the combinations)."""
 
 
@@ -235,11 +251,14 @@ def associate(cameras: Sequence[Camera], people: Sequence[np.ndarray], previous:
     Returns
     -------
     choice : list of (int or None)
-        Per camera the chosen person's index, None where the camera saw nobody.
+        Per camera the chosen person's index; None where the camera saw nobody,
+        or only people further than :data:`OTHER_PERSON_FRACTION` of its diagonal
+        from the subject the other cameras agree on.
     points : np.ndarray
         ``(K, 3)`` the chosen combination's plain (not robust) triangulation, NaN
-        where not found; all NaN when no camera needed a choice.
+        where not found; all NaN when fewer than two cameras saw anyone.
     """
+    seen = [group.shape[0] > 0 for group in people]
     candidates = []
     for group in people:
         if group.shape[0] == 0:
@@ -247,10 +266,15 @@ def associate(cameras: Sequence[Camera], people: Sequence[np.ndarray], previous:
             continue
         score = np.where(group[..., 2] >= min_confidence, group[..., 2], 0.0).sum(axis=1)
         candidates.append([int(i) for i in np.argsort(-score, kind="stable")[:MAX_PEOPLE_PER_CAMERA]])
-    combos = list(itertools.product(*candidates))
+    # A camera may also have seen only someone else (a detector that finds one person an image
+    # gives the plainer one): its detection can be left out, while the combinations stay few.
+    if np.prod([len(c) + 1 for c, s in zip(candidates, seen) if s]) <= MAX_COMBINATIONS:
+        candidates = [c + [None] if s else c for c, s in zip(candidates, seen)]
+    combos = [combo for combo in itertools.product(*candidates) if sum(p is not None for p in combo) >= 2]
+    full = [all(p is not None for p, s in zip(combo, seen) if s) for combo in combos]
     n_kp = people[0].shape[1]
-    if len(combos) == 1:
-        return list(combos[0]), np.full((n_kp, 3), np.nan)
+    if not combos:  # fewer than two cameras saw anyone: nothing to check
+        return [0 if s else None for s in seen], np.full((n_kp, 3), np.nan)
     stacked = np.full((len(combos), len(cameras), n_kp, 3), np.nan)
     for i, combo in enumerate(combos):
         for c, person in enumerate(combo):
@@ -268,17 +292,46 @@ def associate(cameras: Sequence[Camera], people: Sequence[np.ndarray], previous:
         warnings.simplefilter("ignore", RuntimeWarning)  # a combination with no point seen twice
         score = np.nanmedian(err, axis=1)
     score = np.where(np.isfinite(score), score, np.inf)
-    best = int(np.argmin(score))
     pts = pts.reshape(len(combos), n_kp, 3)
-    if previous is not None and np.isfinite(previous).any():
-        consistent = np.flatnonzero(score <= threshold_px)
-        if consistent.size > 1:
+    n_used = np.array([sum(p is not None for p in combo) for combo in combos])
+    consistent = np.flatnonzero(score <= threshold_px)
+    if consistent.size == 0:  # nobody is consistent: every camera's likeliest person, as they are
+        best = min(np.flatnonzero(full), key=lambda i: score[i])
+    else:
+        if previous is not None and np.isfinite(previous).any():
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)
                 distance = np.nanmean(np.linalg.norm(pts[consistent] - previous[None], axis=2), axis=1)
             distance = np.where(np.isfinite(distance), distance, np.inf)
-            best = int(consistent[np.argmin(distance)])
-    return list(combos[best]), np.where(np.isfinite(err[best])[:, None], pts[best], np.nan)
+            if np.isfinite(distance).any():  # the subject is the consistent person nearest where it was
+                consistent = consistent[distance <= distance.min() + SAME_PERSON_M]
+        # The most cameras that agree, then the closest agreement.
+        best = min(consistent, key=lambda i: (-n_used[i], score[i]))
+    points = np.where(np.isfinite(err[best])[:, None], pts[best], np.nan)
+    return _put_back_the_subject(cameras, people, list(combos[best]), points, min_confidence), points
+
+
+def _put_back_the_subject(cameras, people, choice: list[int | None], points: np.ndarray,
+                          min_confidence: float) -> list[int | None]:
+    """A camera left out whose likeliest person lies within :data:`OTHER_PERSON_FRACTION` of the image
+    diagonal of the chosen points (median over the keypoints) is given that person back: a noisy
+    detection of the subject, not someone else (on the real balancing capture, leaving such
+    cameras out took the tracker from 50.8 to 55.0 mm)."""
+    if not np.isfinite(points).any():
+        return choice
+    out = list(choice)
+    for c, (camera, group) in enumerate(zip(cameras, people)):
+        if out[c] is not None or group.shape[0] == 0:
+            continue
+        uv, _ = camera.project(np.nan_to_num(points))
+        seen = (np.nan_to_num(group[..., 2]) >= min_confidence) & np.isfinite(group[..., :2]).all(axis=2)
+        seen &= np.isfinite(points).all(axis=1)[None]
+        distance = np.linalg.norm(np.nan_to_num(group[..., :2]) - uv[None], axis=2)
+        median = np.array([np.median(d[m]) if m.any() else np.inf for d, m in zip(distance, seen)])
+        nearest = int(np.argmin(median))
+        if median[nearest] <= OTHER_PERSON_FRACTION * float(np.hypot(*camera.size)):
+            out[c] = nearest
+    return out
 
 
 @dataclass

@@ -154,7 +154,9 @@ def keypoint_anchors(model) -> tuple[np.ndarray, np.ndarray]:
     """Where each keypoint sits on the body: a joint and an offset in its frame.
 
     The keypoint ``k`` of a pose is ``joint_positions[joint[k]] + joint_rotations[joint[k]] @ local[k]``
-    (``BodyModel.forward``), the marker :func:`hmcpso_dist.body.markers.marker_positions` places.
+    (``BodyModel.forward``): the marker :func:`hmcpso_dist.body.markers.marker_positions` places,
+    moved by the body's definition offset of that keypoint where it has one
+    (``model.keypoint_offsets``, docs/body.md "Keypoint definitions").
 
     Parameters
     ----------
@@ -175,8 +177,10 @@ def keypoint_anchors(model) -> tuple[np.ndarray, np.ndarray]:
     local = np.zeros((N_KEYPOINTS, 3))
     for k, name in enumerate(KEYPOINT_MARKERS):
         _, segment, offset = rows[name]
+        definition = np.asarray(model.keypoint_offsets.get(name, (0.0, 0.0, 0.0)), dtype=np.float64)
         if offset is None:
             joint[k] = JOINT_NAMES.index(segment)
+            local[k] = definition
             continue
         # As markers._on_part: (t, u, v) in the part's frame, then into its joint's frame.
         p = PART_NAMES.index(segment)
@@ -187,7 +191,7 @@ def keypoint_anchors(model) -> tuple[np.ndarray, np.ndarray]:
             a_radius = float(model.ankle_height[0 if segment == "l_foot" else 1])
         in_part = np.array([u * a_radius, v * b_radius, t * float(model.part_lengths[p])])
         joint[k] = int(tables.part_joint[p])
-        local[k] = tables.part_frame[p] @ in_part
+        local[k] = tables.part_frame[p] @ in_part + definition
     joint.setflags(write=False)
     local.setflags(write=False)
     return joint, local

@@ -107,8 +107,11 @@ def test_after_a_tracked_frame_a_camera_that_saw_only_the_other_person_gives_not
     cap, subject = _subject(copy, follow_body=True)
     model = BodySpec.load(copy / "gt" / "body.toml").model("34dof")
     _, _, _, truth = read_poses_csv(copy / "gt" / "poses.csv")
-    ungated = subject.keypoints_for(1)  # no tracked body yet: camera 1's only person is taken
-    assert ungated[0, :, 2].max() > 0
+    ungated = subject.keypoints_for(1)  # no tracked body yet: the other cameras disagree with camera 1's person
+    assert np.all(ungated[0, :, 2] == 0)
+    for c, camera in enumerate(cap.cameras[1:], start=1):
+        uv, _ = camera.project(points[1])
+        assert np.abs(ungated[c, :, :2] - uv).max() < 3.0
     unfollowing.observe(0, truth[0], model)
     assert np.array_equal(unfollowing.keypoints_for(1), ungated)  # by default the body is not followed
     subject.observe(0, truth[0], model)
@@ -119,4 +122,5 @@ def test_after_a_tracked_frame_a_camera_that_saw_only_the_other_person_gives_not
         uv, _ = camera.project(points[1])
         assert np.abs(gated[c, :, :2] - uv).max() < 3.0  # the subject, not the other
     subject.observe(2, truth[2], model)  # a pose of another frame than the one before: no gate
-    assert subject.keypoints_for(1)[0, :, 2].max() > 0
+    subject.keypoints_for(1)
+    assert subject.frames_gated == 1

@@ -16,6 +16,7 @@ _COMMANDS = {
     "body": "hmcpso_dist.commands.body:command",
     "eval": "hmcpso_dist.commands.eval:command",
     "triangulate": "hmcpso_dist.commands.triangulate:command",
+    "compare": "hmcpso_dist.commands.compare:command",
     "sync": "hmcpso_dist.commands.sync:command",
     "export": "hmcpso_dist.commands.export:command",
     "kinematics": "hmcpso_dist.commands.kinematics:command",

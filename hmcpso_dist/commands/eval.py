@@ -16,13 +16,33 @@ POSE2SIM_JOINTS = ("RShoulder", "RElbow", "RWrist", "LShoulder", "LElbow", "LWri
                    "RHip", "RKnee", "RAnkle", "LHip", "LKnee", "LAnkle")
 
 
-def evaluate_result(result: Path, truth: Path, joints=None, plot: bool = True):
-    """Compare the result's body markers with ``truth``; write eval.json and the per-frame plot.
+def result_markers(result: Path):
+    """The markers a result is scored on.
 
-    The estimate is the body's own 15 markers (Head = top of the head), rebuilt
-    from ``poses.csv`` on ``body.toml`` whatever marker set ``joints.trc`` holds
-    (:func:`hmcpso_dist.results.export.body_markers`); a folder without them is
-    read from ``joints.trc`` as it is.
+    A tracked result's are the body's own 15 markers (Head = top of the head),
+    rebuilt from ``poses.csv`` on ``body.toml`` whatever marker set
+    ``joints.trc`` holds (:func:`hmcpso_dist.results.export.body_markers`); a
+    folder without them (``hmcpso triangulate``'s) is read from ``joints.trc``
+    as it is.
+
+    Returns
+    -------
+    hmcpso_dist.formats.trc.TrcData
+        ``positions`` ``(n_frames, n_markers, 3)``, metres; NaN where missing.
+    """
+    from hmcpso_dist.formats.trc import read_trc
+    from hmcpso_dist.results.export import body_markers, load_result
+
+    trc = result / "joints.trc"
+    if (result / "poses.csv").is_file() and ((result / "body.toml").is_file() or (result / "run.json").is_file()):
+        return body_markers(load_result(result))
+    if trc.is_file():
+        return read_trc(trc)
+    raise ResultError(f"{trc}: not found; is {result} a finished result folder?")
+
+
+def evaluate_result(result: Path, truth: Path, joints=None, plot: bool = True):
+    """Compare the result's markers (:func:`result_markers`) with ``truth``; write eval.json and the per-frame plot.
 
     Returns
     -------
@@ -31,16 +51,8 @@ def evaluate_result(result: Path, truth: Path, joints=None, plot: bool = True):
     from hmcpso_dist._util.atomic_files import atomic_write_text
     from hmcpso_dist.evaluation.figures import line_plot
     from hmcpso_dist.evaluation.metrics import error_table
-    from hmcpso_dist.results.export import body_markers, load_result
 
-    trc = result / "joints.trc"
-    if (result / "poses.csv").is_file() and ((result / "body.toml").is_file() or (result / "run.json").is_file()):
-        estimate = body_markers(load_result(result))
-    elif trc.is_file():
-        estimate = trc
-    else:
-        raise ResultError(f"{trc}: not found; is {result} a finished result folder?")
-    table = error_table(estimate, truth, joints=joints)
+    table = error_table(result_markers(result), truth, joints=joints)
     report = {"result": str(result), "truth": str(truth), **table.to_dict()}
     atomic_write_text(result / "eval.json", json.dumps(report, indent=1))
     if plot:

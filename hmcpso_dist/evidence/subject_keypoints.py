@@ -15,17 +15,20 @@ reduced to one ``(n_cams, K, 3)`` array, per camera one person or none:
   wrong, and the choice falls back to the next rule;
 * otherwise (by default, at the first frame, or when nothing passed) the combination most
   consistent across the cameras (:func:`~hmcpso_dist.evidence.triangulation.associate`,
-  as Pose2Sim's person association does).
+  as Pose2Sim's person association does), in which a camera that saw only someone
+  else gives nobody.
 
 Both runtimes, and a resumed run, tell the provider the same finished poses in
 the same order before each frame's keypoints are asked for, so a frame's
 evidence is the same whichever process builds it.
 
-Following the body is an option: measured with a gate of a tenth of the
-diagonal, it took a render with a second walker crossing the subject from
-149 to 116 mm, and the real balancing capture (whose subject MediaPipe finds
-in every image) from 50.2 to 50.9 mm, as it drops a camera's right detection
-where the tracked body strays; at a fifth of the diagonal it changed neither.
+Following the body is an option: with the association's own rule for a
+camera that disagrees, a render with a second walker crossing the subject
+gave 42.4 mm by default and 42.3 mm following the body (docs/keypoints.md, "A
+second person in view"); before that rule, 141 and 116 mm. On the real
+balancing capture (whose subject MediaPipe finds in every image) following the
+body cost 0.7 mm, as it drops a camera's right detection where the tracked
+body strays.
 
 :func:`start_pose_from_keypoints` triangulates one frame's keypoints and fits
 the body's pose to them (:func:`~hmcpso_dist.body.marker_fit.poses_from_keypoints`):

@@ -42,6 +42,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from hmcpso_dist.body.markers import KEYPOINT_MIRROR
 from hmcpso_dist.capture.camera import Camera
 
 __all__ = [
@@ -314,8 +315,8 @@ def associate(cameras: Sequence[Camera], people: Sequence[np.ndarray], previous:
 def _put_back_the_subject(cameras, people, choice: list[int | None], points: np.ndarray,
                           min_confidence: float) -> list[int | None]:
     """A camera left out whose likeliest person lies within :data:`OTHER_PERSON_FRACTION` of the image
-    diagonal of the chosen points (median over the keypoints) is given that person back: a noisy
-    detection of the subject, not someone else (on the real balancing capture, leaving such
+    diagonal of the chosen points (median over the keypoints, as labelled or left/right swapped) is
+    given that person back: a noisy or swapped detection of the subject, not someone else (on the real balancing capture, leaving such
     cameras out took the tracker from 50.8 to 55.0 mm)."""
     if not np.isfinite(points).any():
         return choice
@@ -324,10 +325,14 @@ def _put_back_the_subject(cameras, people, choice: list[int | None], points: np.
         if out[c] is not None or group.shape[0] == 0:
             continue
         uv, _ = camera.project(np.nan_to_num(points))
-        seen = (np.nan_to_num(group[..., 2]) >= min_confidence) & np.isfinite(group[..., :2]).all(axis=2)
-        seen &= np.isfinite(points).all(axis=1)[None]
-        distance = np.linalg.norm(np.nan_to_num(group[..., :2]) - uv[None], axis=2)
-        median = np.array([np.median(d[m]) if m.any() else np.inf for d, m in zip(distance, seen)])
+        found = np.isfinite(points).all(axis=1)
+        # A detector's left/right swap in this view is still the subject (the keypoint term takes it so).
+        views = [group, group[:, KEYPOINT_MIRROR]] if group.shape[1] == len(KEYPOINT_MIRROR) else [group]
+        median = np.full(group.shape[0], np.inf)
+        for view in views:
+            seen = (np.nan_to_num(view[..., 2]) >= min_confidence) & np.isfinite(view[..., :2]).all(axis=2) & found
+            distance = np.linalg.norm(np.nan_to_num(view[..., :2]) - uv[None], axis=2)
+            median = np.minimum(median, [np.median(d[m]) if m.any() else np.inf for d, m in zip(distance, seen)])
         nearest = int(np.argmin(median))
         if median[nearest] <= OTHER_PERSON_FRACTION * float(np.hypot(*camera.size)):
             out[c] = nearest

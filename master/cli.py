@@ -37,6 +37,24 @@ from hmcpso_dist.trackers.config import PSO_FAMILY
 log = logging.getLogger("hmcpso.master")
 
 DEFAULT_BIND = "tcp://127.0.0.1:5750"  # = master.server.DEFAULT_BIND (not imported: keeps --help light)
+DEFAULT_SPOT_CHECK = 1.0  # = master.reevaluation.DEFAULT_SPOT_CHECK (tests/master/test_spot_checks.py)
+
+
+class HexKey(click.ParamType):
+    """``--spot-check-key``: 1 to 64 bytes in hex."""
+
+    name = "HEX"
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, bytes):
+            return value
+        try:
+            key = bytes.fromhex(str(value))
+        except ValueError:
+            self.fail(f"{value!r} is not hex", param, ctx)
+        if not 1 <= len(key) <= 64:
+            self.fail(f"{len(key)} bytes: expected 1 to 64", param, ctx)
+        return key
 
 
 class LocalWorkersType(click.ParamType):
@@ -88,11 +106,20 @@ class LocalWorkersType(click.ParamType):
               help="How each view's box of the maps travels to the workers: compressed (up-zlib), or as it "
                    "is (raw: less master CPU, ~5x the bytes); auto = raw for --local, else up-zlib. The "
                    "poses do not depend on it.")
+@click.option("--spot-check", type=click.FloatRange(0.0, 1.0), default=DEFAULT_SPOT_CHECK, show_default=True,
+              metavar="FRACTION",
+              help="Fraction of the workers' reports whose bests the master re-evaluates when they become the "
+                   "sub-swarms' best (a seeded, keyed sample); every stage's final bests always are. 1: every "
+                   "report. Not used with the run's own --local workers, which are not re-evaluated. The poses "
+                   "do not depend on it.")
+@click.option("--spot-check-key", type=HexKey(), default=None,
+              help="The spot check's secret key, hex (default: a fresh one; run.json records it): the same key "
+                   "and seed draw the same reports.")
 @common_options
 def command(capture_path, out, local, expect_workers, bind, algorithm, seed, particles, subswarms, iterations,
             fitness_kind, evidence, silhouettes, frames_text, body_path, calibrate, follow_subject, keypoint_bones,
             shape_search, calibration_frames, force, resume, marker_set, trc_style, keys, insecure, heartbeat_timeout,
-            stall_timeout, join_timeout, prefetch, report_every, map_codec, verbose, quiet):
+            stall_timeout, join_timeout, prefetch, report_every, map_codec, spot_check, spot_check_key, verbose, quiet):
     """Track CAPTURE with sub-swarm workers and write the result folder OUT.
 
     OUT holds the files `hmcpso track` writes (joints.trc, poses.csv, body.toml,
@@ -126,7 +153,7 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
             progress=say, settings=ShapeFitSettings(window=calibration_frames),
             keypoints=keypoints if keypoint_bones else None, shape_search=shape_search)
         # With the run's own keys only the workers started here can join: their reports are checked,
-        # but not re-evaluated (master.reevaluation).
+        # but not re-evaluated (master.reevaluation); any other worker's are spot-checked.
         own_workers_only = keys is None and local is not None and not insecure
         master_subswarms = 0
         if local == "auto":
@@ -137,7 +164,8 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
         settings = RunnerSettings(local=local, expect_workers=expect_workers, keys=keys, insecure=insecure,
                                   heartbeat_timeout=heartbeat_timeout, stall_timeout=stall_timeout,
                                   join_timeout=join_timeout, prefetch=prefetch, report_every=report_every,
-                                  reevaluate=not own_workers_only, master_subswarms=master_subswarms,
+                                  reevaluate=not own_workers_only, spot_check=spot_check,
+                                  spot_check_key=spot_check_key, master_subswarms=master_subswarms,
                                   quiet_workers=verbose == 0, map_codec=resolve_map_codec(map_codec, local))
         run_json = {"command": sys.argv, "calibration": calibration, "markers": marker_set, "trc_style": trc_style}
         summary, runner, server = track_over_workers(
@@ -166,6 +194,8 @@ class RunnerSettings:
     master_subswarms: int
     quiet_workers: bool
     map_codec: str
+    spot_check: float = DEFAULT_SPOT_CHECK
+    spot_check_key: bytes | None = None
 
 
 def resolve_map_codec(choice: str, local: int | None) -> str:
@@ -203,7 +233,8 @@ def track_over_workers(capture, config, out, bind: str, settings: RunnerSettings
                                    expect_workers=s.local or s.expect_workers, join_timeout=s.join_timeout,
                                    stall_timeout=s.stall_timeout, run_json=run_json,
                                    report_every=s.report_every or DEFAULT_REPORT_EVERY,
-                                   reevaluate=s.reevaluate, master_subswarms=s.master_subswarms,
+                                   reevaluate=s.reevaluate, spot_check=s.spot_check,
+                                   spot_check_key=s.spot_check_key, master_subswarms=s.master_subswarms,
                                    map_codec=s.map_codec)
         if s.local:
             workers = LocalWorkers(s.local, server.endpoint, keys=s.keys, heartbeat_timeout=s.heartbeat_timeout,

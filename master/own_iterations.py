@@ -4,10 +4,11 @@ The master swarm's iteration ``t`` (eq 3-5) reads p^S_g, the best of the
 sub-swarms' bests after ``t``; the runner computes it as soon as every
 sub-swarm's trail reaches ``t`` (:mod:`master.barrier`), as one span over
 every iteration that has become due, after re-evaluating the reported bests
-that make p^S_g (:mod:`master.reevaluation`). A sub-swarm with no worker
-(kept by ``master_subswarms``, or left after a loss with no worker to take
-it) runs here one report interval at a time, so that the master's own swarm
-and the messages are served in between. The numbers are those of
+that make p^S_g (those of the reports the spot check drew,
+:mod:`master.reevaluation`). A sub-swarm with no worker (kept by
+``master_subswarms``, or left after a loss with no worker to take it) runs
+here one report interval at a time, so that the master's own swarm and the
+messages are served in between. The numbers are those of
 ``trackers.stages.run_stage``, bit for bit.
 """
 
@@ -65,7 +66,8 @@ class OwnIterations:
         for k, bests in enumerate(reports):
             costs[k], positions[k] = best_of_states(bests)
             winner = int(lowest_cost_index(sanitize_costs([b.best_cost for b in bests])))  # = best_of_states's pick
-            winners.append((winner, costs[k], positions[k], bests[winner].by))
+            if bests[winner].drawn:  # the spot check's sample; a stage's final bests are all checked later
+                winners.append((winner, costs[k], positions[k], bests[winner].by))
         if not self.reevaluator.verify_bests(stage, winners):
             for t, bests in zip(range(first, last + 1), reports):
                 stage.pending[t] = bests  # not consumed: the stage starts again

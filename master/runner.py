@@ -56,9 +56,10 @@ iterations are the next ones, the trail and the evaluation count agree with
 the state. Anything else is counted by kind (``MasterServer.drops``) and
 dropped.
 
-A well-formed report can still lie: the master re-evaluates the bests it
-reads (:mod:`master.reevaluation`), and a lie is a *fault*: the worker is
-dropped and the stage starts again from its plan without it.
+A well-formed report can still lie: the master re-evaluates every stage's
+final bests and a spot-checked sample of the other bests it reads
+(:mod:`master.reevaluation`), and a lie is a *fault*: the worker is dropped
+and the stage starts again from its plan without it.
 """
 
 from __future__ import annotations
@@ -80,7 +81,7 @@ from master.checks import report_rejection
 from master.failures import BoundedList
 from master.own_iterations import OwnIterations
 from master.pool import BASE_SPECS, POLL_MS, WorkerPool
-from master.reevaluation import BestReevaluator
+from master.reevaluation import BestReevaluator, SpotSample
 from master.registry import WorkerInfo, assign_frame, takeover_owner
 from master.server import MasterServer
 from master.stage_state import ReportedState, StageState, TrailBest
@@ -130,6 +131,11 @@ class DistributedRunner:
     reevaluate : bool
         Re-evaluate the reported bests the master's swarm and the outcome read
         (False only when every worker that can join is one this master started).
+    spot_check : float
+        With ``reevaluate``, the fraction of reports whose bests that become p^S_g are re-evaluated
+        (:class:`master.reevaluation.SpotSample`); every stage's final bests always are. 1: all.
+    spot_check_key : bytes, optional
+        The spot check's key (default: a fresh one); the same key and seed draw the same reports.
     master_subswarms : int
         Sub-swarms the master runs itself every frame, the last ones (``--local auto`` on
         fewer cores than swarms: the master's process has a core of its own to fill).
@@ -140,7 +146,8 @@ class DistributedRunner:
     def __init__(self, server: MasterServer, config, cameras, model_name: str, body, *,
                  expect_workers: int = 0, join_timeout: float = 60.0, stall_timeout: float = 60.0,
                  report_every: int = DEFAULT_REPORT_EVERY, run_json: dict | None = None, reevaluate: bool = True,
-                 master_subswarms: int = 0, map_codec: str = DEFAULT_MAP_CODEC):
+                 spot_check: float = 1.0, spot_check_key: bytes | None = None, master_subswarms: int = 0,
+                 map_codec: str = DEFAULT_MAP_CODEC):
         if report_every < 1:
             raise ValueError("report_every must be >= 1")
         self.report_every = int(report_every)
@@ -183,7 +190,9 @@ class DistributedRunner:
         self.frame_map_bytes: dict[str, int] = {}  # worker name -> bytes of the frame message sent
         #: Report checks: best costs re-evaluated, mismatches, faults, stages started again.
         self.checks: Counter = Counter()
-        self.reevaluator = BestReevaluator(reevaluate, self.checks, self._fault)
+        self.reevaluator = BestReevaluator(reevaluate, self.checks, self._fault,
+                                           SpotSample(spot_check, self.seed, spot_check_key))
+        self._frame_reevaluated = 0  # checks["reevaluated"] at the frame's start
         self.own_iterations = OwnIterations(self.seed, self.report_every, self.stats, self.reevaluator)
         self._waited_for_workers = False
 
@@ -206,6 +215,7 @@ class DistributedRunner:
         self.frame_workers = set()
         self.frame_worker_eval_s = Counter()
         self.frame_map_bytes = {}
+        self._frame_reevaluated = self.checks["reevaluated"]
         self.timings.begin_frame()
         self._send_frame(frame, maps)
         workers = [w for w in self.pool.workers if w.ready_frame == frame]
@@ -254,7 +264,7 @@ class DistributedRunner:
         while True:
             stage = self._start(plan)
             self._drive(stage)
-            if not stage.restart and self.reevaluator.verify_final(stage):
+            if not stage.restart and self._verify_final(stage):
                 break
             # a fault: the worker is gone and its sub-swarms have new owners; every sub-swarm
             # starts again from the plan (the last verified state), so the outcome is the fault-free one
@@ -294,6 +304,13 @@ class DistributedRunner:
                 stall_check = now
                 self._check_stalls(stage)
 
+    def _verify_final(self, stage: StageState) -> bool:
+        """The stage's final bests re-evaluated (:meth:`BestReevaluator.verify_final`), timed as the master's work."""
+        started = time.perf_counter()
+        verified = self.reevaluator.verify_final(stage)
+        self.stats.master_s += time.perf_counter() - started
+        return verified
+
     def _fault(self, identity: bytes, detail: str) -> None:
         """A worker's report is false: it is lost (kind ``fault``) and the stage starts again without it."""
         self.checks["faults"] += 1
@@ -316,6 +333,7 @@ class DistributedRunner:
             "master_eval_s": spent["eval_s"] - spent["worker_eval_s"],
             "worker_eval_s": dict(sorted(self.frame_worker_eval_s.items())),
             "map_bytes": dict(sorted(self.frame_map_bytes.items())),
+            "reevaluations": self.checks["reevaluated"] - self._frame_reevaluated,
         }
         return FrameEnd(sorted(self.frame_workers), self.frame_failures.as_list(), runtime)
 
@@ -347,6 +365,7 @@ class DistributedRunner:
             "failed_sends": self.server.send_failure_summary(),
             "checks": dict(sorted(self.checks.items())),
             "reevaluated_reports": self.reevaluate,
+            "spot_check": self.reevaluator.record(),
             "master_subswarms": self.master_subswarms,
             "map_codec": self.map_codec,
             **self.timings.record(),
@@ -474,8 +493,9 @@ class DistributedRunner:
         if isinstance(eval_s, float) and 0 <= eval_s < 1e6:
             self.stats.worker_eval_s += eval_s
             self.frame_worker_eval_s[self.pool.name(identity)] += eval_s
+        drawn = self.reevaluator.draws(plan.frame, plan.stage, s, t)
         stage.hold_state(s, ReportedState(message.arrays, t, identity),
-                         [TrailBest(float(c), p, identity) for c, p in zip(trail_costs, trail_positions)])
+                         [TrailBest(float(c), p, identity, drawn) for c, p in zip(trail_costs, trail_positions)])
         stage.barrier.record(s, first, t)
         stage.evaluations += covered * plan.subswarm_particles
 

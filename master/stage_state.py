@@ -60,14 +60,16 @@ class ReportedState:
 
 class TrailBest:
     """One entry of a report's trail: a sub-swarm's best after one iteration (what
-    ``best_of_states`` reads), and who reported it (None: the master)."""
+    ``best_of_states`` reads), who reported it (None: the master), and whether its report was
+    drawn by the spot check (:mod:`master.reevaluation`: re-evaluated if it becomes p^S_g)."""
 
-    __slots__ = ("best_cost", "best_position", "by")
+    __slots__ = ("best_cost", "best_position", "by", "drawn")
 
-    def __init__(self, best_cost: float, best_position: np.ndarray, by: bytes | None = None):
+    def __init__(self, best_cost: float, best_position: np.ndarray, by: bytes | None = None, drawn: bool = True):
         self.best_cost = best_cost
         self.best_position = best_position
         self.by = by
+        self.drawn = drawn
 
 
 @dataclass

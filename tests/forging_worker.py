@@ -8,7 +8,11 @@ is replaced by
 
 * ``negative``: -1.0 (outside the fitness's range, which the master's report checks reject);
 * ``better``: half the true cost (inside the range, well formed: only the
-  master's re-evaluation of the best can tell).
+  master's re-evaluation of the best can tell);
+* ``steer``: half the true cost, but only in the reports that are neither a stage's first (its
+  initialisation) nor its last: a lie that can steer the master's swarm (p^S_g) and that only the
+  master's spot check can catch (``--spot-check``), since every stage's final bests are honest;
+* ``final``: half the true cost in a stage's last report alone, which the outcome reads.
 """
 
 from __future__ import annotations
@@ -23,18 +27,21 @@ from hmcpso_dist.optim.swarm import SwarmState  # noqa: E402
 from workers.cli import main  # noqa: E402
 from workers.host import SubswarmHost  # noqa: E402
 
-MODES = ("negative", "better")
+MODES = ("negative", "better", "steer", "final")
 
 
 class ForgingHost(SubswarmHost):
     mode = "better"
 
     def _report(self, swarm, t, state, n, trail=None):
+        last = t == self.plan.iterations - 1
+        if (self.mode == "steer" and (t == 0 or last)) or (self.mode == "final" and not last):
+            return super()._report(swarm, t, state, n, trail)  # an honest report
         trail = list(trail or [(state.best_cost, state.best_position)])
         arrays = state.pack()
         costs = arrays["pbest_costs"].copy()
         best = int(costs.argmin())
-        forged = -1.0 if self.mode == "negative" else costs[best] * 0.5
+        forged = -1.0 if self.mode == "negative" else costs[best] * 0.5  # better, steer, final: half
         costs[best] = forged
         arrays["pbest_costs"] = costs
         trail[-1] = (forged, trail[-1][1])

@@ -8,14 +8,23 @@ R`` reports a stage, ``R = 1 + ceil((I - 1) / r)`` at ``report_every = r``
 one evaluation, a frame's terms are
 
 * busiest worker: ``S * (ceil(K / W) * p * I * c + tail)`` (a worker beyond ``K`` stands by), where
-  ``tail = p_m * l * c + K * m`` is the master's last span, which can only start once the
+  ``tail = p_m * l * c + K * m_q`` is the master's last span, which can only start once the
   slowest sub-swarm's last report is in: ``l = ((I - 2) mod r) + 1`` iterations (a worker runs
   its sub-swarms by turns, one report interval each, so the master's earlier spans overlap
   the workers' work; workers/host.py);
-* master: ``S * (p_m * I * c + K * R * m)``, ``m`` the master's work per report
-  beyond its own evaluations (decoding, checks, bookkeeping);
+* master: ``S * (p_m * I * c + K * R * m_q)``, ``m_q`` the master's work per report
+  beyond its own swarm's evaluations: a fixed part ``m`` (bookkeeping, the
+  span's set-up) and its re-evaluations of reported bests,
+  ``m_q = m + c (K + q (V - K)) / (K R)``. A stage re-evaluates ``K`` final
+  bests whatever ``q`` (one a sub-swarm) and, of the ``V - K`` others, the
+  drawn ones, ``q`` of them (docs/protocol.md, "What the master checks"),
+  ``q`` being the spot check's fraction. ``V = min(K R v, I - 1 + K)`` is a
+  stage's re-evaluations when every report is drawn (``--spot-check 1``):
+  ``v`` a report, as fitted, but never more than one p^S_g a master
+  iteration and one final best a sub-swarm, so they grow with ``K`` by one a
+  sub-swarm, not by ``R v``;
 * cores: everything's CPU over the ``C`` cores,
-  ``(S * ((K p + p_m) I c + K R m) + maps) / C``, ``maps`` the maps child's CPU per frame;
+  ``(S * ((K p + p_m) I c + K R m_q) + maps) / C``, ``maps`` the maps child's CPU per frame;
 * synchronisation: ``S * (sigma + rtt)``: at every stage's end the last report
   has to come back and the next stage message go out, ``sigma`` being what
   that costs with no delay;
@@ -25,10 +34,11 @@ one evaluation, a frame's terms are
   before its maps have arrived, and the master's link carries every copy.
 
 frame = max(busiest worker, master, cores) + synchronisation + bytes. The
-term that dominates a configuration is its wall. ``c``, ``m``, ``sigma`` and
-``maps`` are this machine's constants, fitted from one measured point (the
-1-worker strong run with the smallest delay, :func:`fit`); every other point
-is predicted and compared (:func:`check`).
+term that dominates a configuration is its wall. ``c``, ``m``, ``v``, ``sigma``
+and ``maps`` are this machine's constants, fitted from one measured point (the
+1-worker strong run with the smallest delay, measured with every report
+re-evaluated, :func:`fit`); every other point is predicted and compared
+(:func:`check`).
 """
 
 from __future__ import annotations
@@ -43,9 +53,10 @@ class Machine:
     """Per-machine constants, seconds."""
 
     eval_s: float  # c: one evaluation
-    master_report_s: float  # m: the master's work per report beyond its evaluations
+    master_report_s: float  # m: the master's work per report beyond its evaluations and re-evaluations
     sync_stage_s: float  # sigma: a stage's end with no delay
     maps_cpu_s: float  # the maps child's CPU per frame
+    reevaluations_per_report: float = 0.0  # v: the master's re-evaluations a report when every report is drawn
 
 
 @dataclass(frozen=True)
@@ -65,6 +76,7 @@ class Config:
     master_link_bit_s: float = math.inf  # the master's link, shared by every worker
     stages: int = 6
     report_every: int = 10
+    spot_check: float = 1.0  # q: the fraction of reports drawn for re-evaluation (--spot-check)
 
     @property
     def last_interval(self) -> int:
@@ -77,10 +89,29 @@ class Config:
         return 1 + math.ceil((self.iterations - 1) / self.report_every)
 
 
+#: The spot-check fractions predicted: hmcpso-master's default, every report re-evaluated
+#: (``master.reevaluation.DEFAULT_SPOT_CHECK``, which this core package cannot import; a test holds them
+#: equal), and a 5 % sample, about the most a sample can save (docs/scaling.md, "Spot checks").
+PREDICTED_SPOT_CHECKS = (1.0, 0.05)
+
 #: Names of the terms, as the report prints them.
 WALLS = {"worker": "evaluation on the busiest worker (then the master's last span)", "master": "the master's own work",
          "cores": "cores (CPU of all processes over the cores)", "sync": "per-stage synchronisation",
          "rtt": "round trip", "bytes": "bytes on the links"}
+
+
+def stage_reevaluations(machine: Machine, config: Config) -> float:
+    """The master's re-evaluations a stage at the spot check's ``q``: ``K + q (V - K)`` (module docstring)."""
+    k = config.subswarms
+    every = min(k * config.reports_per_stage * machine.reevaluations_per_report, config.iterations - 1 + k)
+    return k + config.spot_check * (every - k)
+
+
+def report_work_s(machine: Machine, config: Config) -> float:
+    """``m_q``, the master's seconds per report beyond its own swarm's evaluations: the fixed part and
+    the re-evaluations at the spot check's ``q`` (module docstring)."""
+    reports = config.subswarms * config.reports_per_stage
+    return machine.master_report_s + machine.eval_s * stage_reevaluations(machine, config) / reports
 
 
 def terms(machine: Machine, config: Config) -> dict[str, float]:
@@ -88,11 +119,11 @@ def terms(machine: Machine, config: Config) -> dict[str, float]:
     ``rtt``, ``bytes``."""
     c, k, s = machine.eval_s, config.subswarms, config.stages
     p, pm, i = config.subswarm_particles, config.master_particles, config.iterations
-    reports = k * config.reports_per_stage
-    tail = pm * config.last_interval * c + k * machine.master_report_s
+    reports, m = k * config.reports_per_stage, report_work_s(machine, config)
+    tail = pm * config.last_interval * c + k * m
     worker = s * (math.ceil(k / config.workers) * p * i * c + tail)
-    master = s * (pm * i * c + reports * machine.master_report_s)
-    cpu = s * ((k * p + pm) * i * c + reports * machine.master_report_s) + machine.maps_cpu_s
+    master = s * (pm * i * c + reports * m)
+    cpu = s * ((k * p + pm) * i * c + reports * m) + machine.maps_cpu_s
     down_bits, up_bits = 8 * config.bytes_down, 8 * config.bytes_up
     link = max(down_bits / config.link_bit_s, config.workers * down_bits / config.master_link_bit_s)
     return {"worker": worker, "master": master, "cores": cpu / config.cores, "sync": s * machine.sync_stage_s,
@@ -119,17 +150,21 @@ def fit(point: dict, iterations: int, stages: int, report_every: int, cores: flo
     """This machine's constants from one measured point (a dict of ``experiment.run_point``) whose
     links had the round trip ``rtt_s`` added (measured).
 
-    ``c`` is the workers' evaluation seconds over their evaluations; ``m`` the master's work beyond
-    its own evaluations over its reports; ``maps`` the maps child's CPU; ``sigma`` what is left of the
-    frame time per stage once the other terms are taken out.
+    ``c`` is the workers' evaluation seconds over their evaluations; ``v`` the master's re-evaluations
+    over its reports (the point's ``reevaluations_per_frame``, every report drawn; 0 when the point has
+    none); ``m`` the master's work beyond its own swarm's evaluations and ``v c`` over its reports;
+    ``maps`` the maps child's CPU; ``sigma`` what is left of the frame time per stage once the other
+    terms are taken out.
     """
     split = point["split_later_frames"]
     k, p = point["subswarms"], 5
     pm = point["particles"] - k * p
     c = split["worker_eval_s"] / (stages * k * p * iterations)
     reports = stages * k * (1 + math.ceil((iterations - 1) / report_every))
-    m = max(0.0, (split["master_work_s"] - stages * pm * iterations * c) / reports)
-    base = Machine(c, m, 0.0, point["maps_cpu_s_per_frame"])
+    reevaluations = point.get("reevaluations_per_frame", 0.0)
+    v = reevaluations / reports if math.isfinite(reevaluations) else 0.0
+    m = max(0.0, (split["master_work_s"] - stages * pm * iterations * c) / reports - v * c)
+    base = Machine(c, m, 0.0, point["maps_cpu_s_per_frame"], v)
     config = config_of(point, iterations, stages, report_every, cores, rtt_s)
     sigma = max(0.0, (point["frame_s"] - frame_s(base, config)) / stages)
     return replace(base, sync_stage_s=sigma)
@@ -166,16 +201,17 @@ def check(machine: Machine, points: list[dict], iterations: int, stages: int, re
 
 
 def scaled(mode: str, workers: int, iterations: int, rtt_s: float, rate_bit_s: float, bytes_down: float,
-           bytes_up_per_subswarm: float, stages: int = 6, report_every: int = 10) -> Config:
+           bytes_up_per_subswarm: float, stages: int = 6, report_every: int = 10, spot_check: float = 1.0) -> Config:
     """A cluster configuration: each worker on a core of its own, the master on two (its loop and the
-    maps child), every link and the master's at ``rate_bit_s``. Strong: the paper's 3 x 5 + 5; weak:
-    one sub-swarm of 5 per worker."""
+    maps child), every link and the master's at ``rate_bit_s``, a fraction ``spot_check`` of the reports
+    drawn for re-evaluation. Strong: the paper's 3 x 5 + 5; weak: one sub-swarm of 5 per worker."""
     k = 3 if mode == "strong" else workers
     owned = math.ceil(k / workers)
     return Config(workers=workers, subswarms=k, subswarm_particles=5, master_particles=5, iterations=iterations,
                   cores=workers + 2, rtt_s=rtt_s, bytes_down=bytes_down,
                   bytes_up=bytes_up_per_subswarm * owned,
-                  link_bit_s=rate_bit_s, master_link_bit_s=rate_bit_s, stages=stages, report_every=report_every)
+                  link_bit_s=rate_bit_s, master_link_bit_s=rate_bit_s, stages=stages, report_every=report_every,
+                  spot_check=spot_check)
 
 
 def efficiency(machine: Machine, mode: str, config: Config, one: Config) -> float:
@@ -185,19 +221,23 @@ def efficiency(machine: Machine, mode: str, config: Config, one: Config) -> floa
 
 
 def predictions(machine: Machine, iterations: int, bytes_down: float, bytes_up_per_subswarm: float,
-                workers=(8, 32, 128, 512), rtts_s=(1e-4, 1e-3), rates_bit_s=(1e9, 1e10)) -> list[dict]:
-    """Predicted frame time, efficiency and wall for every mode x workers x round trip x rate."""
+                workers=(8, 32, 128, 512), rtts_s=(1e-4, 1e-3), rates_bit_s=(1e9, 1e10),
+                spot_checks=PREDICTED_SPOT_CHECKS) -> list[dict]:
+    """Predicted frame time, efficiency and wall for every spot check x mode x workers x round trip x
+    rate; a configuration's efficiency is against 1 worker at the same spot check."""
     rows = []
-    for mode in ("strong", "weak"):
-        for rtt in rtts_s:
-            for rate in rates_bit_s:
-                one = scaled(mode, 1, iterations, rtt, rate, bytes_down, bytes_up_per_subswarm)
-                for w in workers:
-                    config = scaled(mode, w, iterations, rtt, rate, bytes_down, bytes_up_per_subswarm)
-                    rows.append({"mode": mode, "workers": w, "rtt_s": rtt, "rate_bit_s": rate,
-                                 "frame_s": frame_s(machine, config),
-                                 "efficiency": efficiency(machine, mode, config, one),
-                                 "wall": wall(machine, config), "terms": terms(machine, config)})
+    for q in spot_checks:
+        for mode in ("strong", "weak"):
+            for rtt in rtts_s:
+                for rate in rates_bit_s:
+                    one = scaled(mode, 1, iterations, rtt, rate, bytes_down, bytes_up_per_subswarm, spot_check=q)
+                    for w in workers:
+                        config = scaled(mode, w, iterations, rtt, rate, bytes_down, bytes_up_per_subswarm,
+                                        spot_check=q)
+                        rows.append({"spot_check": q, "mode": mode, "workers": w, "rtt_s": rtt, "rate_bit_s": rate,
+                                     "frame_s": frame_s(machine, config),
+                                     "efficiency": efficiency(machine, mode, config, one),
+                                     "wall": wall(machine, config), "terms": terms(machine, config)})
     return rows
 
 

@@ -55,8 +55,8 @@ def analyse(results: dict) -> dict:
     up_per_subswarm = statistics.median(sum(p["bytes_up_per_worker_frame"]) / p["subswarms"] for p in points)
     predicted = model.predictions(machine, iterations, down, up_per_subswarm)
     eff = efficiencies(points)
-    weak32 = [r for r in predicted if r["mode"] == "weak" and r["workers"] == 32 and r["rtt_s"] == 1e-4
-              and r["rate_bit_s"] == 1e10]
+    weak32 = {r["spot_check"]: r["efficiency"] for r in predicted if r["mode"] == "weak" and r["workers"] == 32
+              and r["rtt_s"] == 1e-4 and r["rate_bit_s"] == 1e10}
     strong2 = [eff[p["name"]] for p in points if p["mode"] == "strong" and p["workers"] == 2 and p["name"] in eff]
     accuracy = {p["subswarms"]: p["accuracy"]["mean_mm"] for p in points
                 if p["mode"] == "weak" and p["accuracy"] and p["delay_s"] == min(q["delay_s"] for q in points)}
@@ -71,7 +71,9 @@ def analyse(results: dict) -> dict:
     results["targets"] = {
         "model_median_error": results["model"]["median_error"],
         "strong_efficiency_2_workers": min(strong2) if strong2 else math.nan,
-        "predicted_weak_efficiency_32": weak32[0]["efficiency"] if weak32 else math.nan,
+        # at hmcpso-master's default spot check (every report re-evaluated); by spot check beside it
+        "predicted_weak_efficiency_32": weak32.get(model.PREDICTED_SPOT_CHECKS[0], math.nan),
+        "predicted_weak_efficiency_32_by_spot_check": {f"{q:g}": e for q, e in weak32.items()},
         "accuracy_gain_2_to_8_subswarms_mm": (accuracy[2] - accuracy[8]) if {2, 8} <= set(accuracy) else math.nan,
     }
     return results
@@ -211,7 +213,8 @@ def _model_lines(m: dict) -> list[str]:
     lines = ["", "## Model", "", "frame = max(busiest worker, master, cores) + S (sigma + rtt) + bytes "
              "(`hmcpso_dist/scaling/model.py`). Constants fitted on "
              f"`{m['fitted_on']}`: c = {c['eval_s'] * 1e6:.1f} us per evaluation, m = "
-             f"{c['master_report_s'] * 1e6:.1f} us per report, sigma = {c['sync_stage_s'] * 1e3:.2f} ms per stage, "
+             f"{c['master_report_s'] * 1e6:.1f} us per report beyond its evaluations, v = "
+             f"{c.get('reevaluations_per_report', 0.0):.2f} re-evaluations per report (every report drawn), sigma = {c['sync_stage_s'] * 1e3:.2f} ms per stage, "
              f"maps = {c['maps_cpu_s'] * 1e3:.1f} ms CPU per frame. The round trip given to the model is the one "
              "measured above.", "",
              "| point | measured ms | predicted ms | error | core wait / frame | wall |",
@@ -233,13 +236,14 @@ def _prediction_lines(m: dict) -> list[str]:
              f"{m['bytes_up_per_subswarm_frame'] / 1e3:.1f} kB from it per sub-swarm. Each worker on a core of its "
              "own, the master on two, every link at the rate given.", "",
              "Compute is max(busiest worker, master, cores); communication is the synchronisation, the round "
-             "trips and the bytes.", "",
-             "| mode | workers | rtt ms | Gbit/s | frame ms | compute ms | communication ms | efficiency | wall |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "trips and the bytes. q is the spot check's fraction of reports re-evaluated (1: all; "
+             "every stage's final bests always are); efficiency is against 1 worker at the same q.", "",
+             "| q | mode | workers | rtt ms | Gbit/s | frame ms | compute ms | communication ms | efficiency | wall |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in m["predictions"]:
         t = r["terms"]
         compute, communication = max(t["worker"], t["master"], t["cores"]), t["sync"] + t["rtt"] + t["bytes"]
-        lines.append(f"| {r['mode']} | {r['workers']} | {r['rtt_s'] * 1e3:g} | {r['rate_bit_s'] / 1e9:g} | "
+        lines.append(f"| {r['spot_check']:g} | {r['mode']} | {r['workers']} | {r['rtt_s'] * 1e3:g} | {r['rate_bit_s'] / 1e9:g} | "
                      f"{_ms(r['frame_s'])} | {_ms(compute)} | {_ms(communication)} | {_pct(r['efficiency'])} | "
                      f"{_wall_name(r['wall'])} |")
     return lines
@@ -248,12 +252,15 @@ def _prediction_lines(m: dict) -> list[str]:
 def _target_lines(t: dict) -> list[str]:
     """The "Targets" section: each target against what this experiment got."""
     gain = t["accuracy_gain_2_to_8_subswarms_mm"]
+    by_q = t.get("predicted_weak_efficiency_32_by_spot_check", {})
+    others = "; ".join(f"q = {q}: {_pct(e)}" for q, e in by_q.items() if float(q) != model.PREDICTED_SPOT_CHECKS[0])
     return ["", "## Targets", "", "| target | goal | got |", "| --- | --- | --- |",
             f"| model median error | <= {TARGET_MODEL_ERROR * 100:.0f} % | {_pct(t['model_median_error'])} |",
             f"| strong efficiency, 2 workers, here | >= {TARGET_STRONG_EFFICIENCY_2 * 100:.0f} % | "
             f"{_pct(t['strong_efficiency_2_workers'])} |",
-            f"| predicted weak efficiency, 32 workers, 0.1 ms, 10 Gbit/s | >= {TARGET_WEAK_EFFICIENCY_32 * 100:.0f} % | "
-            f"{_pct(t['predicted_weak_efficiency_32'])} |",
+            f"| predicted weak efficiency, 32 workers, 0.1 ms, 10 Gbit/s, spot check "
+            f"q = {model.PREDICTED_SPOT_CHECKS[0]:g} | >= {TARGET_WEAK_EFFICIENCY_32 * 100:.0f} % | "
+            f"{_pct(t['predicted_weak_efficiency_32'])}{f' ({others})' if others else ''} |",
             f"| accuracy gain, 2 -> 8 sub-swarms | measured | "
             f"{'-' if math.isnan(gain) else f'{gain:.1f} mm'} |", ""]
 

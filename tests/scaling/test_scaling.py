@@ -196,8 +196,52 @@ def test_the_model_fits_its_constants_back_from_a_point_it_made():
     assert abs(rows[0]["error"]) < 1e-9
 
 
+CHECKING = model.Machine(eval_s=100e-6, master_report_s=50e-6, sync_stage_s=2e-3, maps_cpu_s=10e-3,
+                         reevaluations_per_report=6.0)  # the bound holds: K R v > I - 1 + K
+FEW = model.Machine(eval_s=100e-6, master_report_s=50e-6, sync_stage_s=2e-3, maps_cpu_s=10e-3,
+                    reevaluations_per_report=1.5)  # under the bound
+
+
+def test_the_spot_check_scales_the_re_evaluations_of_a_report():
+    """A stage re-evaluates K + q (V - K): its K final bests whatever q, and q of the others; V = K R v at
+    q = 1, but never more than one p^S_g an iteration after the first and one final best a sub-swarm."""
+    config = _config(spot_check=1.0)  # K = 3, R = 4: 12 reports a stage
+    assert model.stage_reevaluations(FEW, config) == pytest.approx(18)  # 3 x 4 x 1.5, under 29 + 3
+    assert model.stage_reevaluations(CHECKING, config) == pytest.approx(32)  # 3 x 4 x 6 = 72, bounded by 29 + 3
+    assert model.stage_reevaluations(FEW, _config(spot_check=0.0)) == pytest.approx(3)  # the final bests
+    assert model.stage_reevaluations(FEW, _config(spot_check=0.5)) == pytest.approx((18 + 3) / 2)
+    full, none = (model.report_work_s(FEW, _config(spot_check=q)) for q in (1.0, 0.0))
+    assert full == pytest.approx(50e-6 + 100e-6 * 18 / 12) and none == pytest.approx(50e-6 + 100e-6 * 3 / 12)
+    assert model.report_work_s(MACHINE, _config()) == pytest.approx(50e-6)  # v = 0: a fit of an older point
+    t = model.terms(FEW, _config(spot_check=0.0))
+    assert t["master"] == pytest.approx(6 * (5 * 30 * 100e-6 + 12 * none))
+    assert t["worker"] == pytest.approx(6 * (2 * 5 * 30 * 100e-6 + 5 * 9 * 100e-6 + 3 * none))
+
+
+def test_the_fit_splits_the_masters_report_work_into_its_fixed_part_and_re_evaluations():
+    config = _config(workers=1, cores=2, rtt_s=0.0, link_bit_s=math.inf, master_link_bit_s=math.inf)
+    t = model.terms(FEW, config)
+    point = {"name": "strong-w1-d0ms", "mode": "strong", "workers": 1, "delay_s": 0.0, "subswarms": 3,
+             "particles": 20, "frame_s": model.frame_s(FEW, config), "maps_cpu_s_per_frame": 10e-3,
+             "bytes_down_per_worker_frame": [1e6], "bytes_up_per_worker_frame": [1e4],
+             "reevaluations_per_frame": 1.5 * 6 * 3 * 4,
+             "split_later_frames": {"worker_eval_s": 6 * 15 * 30 * 100e-6, "master_work_s": t["master"]}}
+    fitted = model.fit(point, 30, 6, 10, 2)
+    for name in ("eval_s", "master_report_s", "sync_stage_s", "maps_cpu_s", "reevaluations_per_report"):
+        assert getattr(fitted, name) == pytest.approx(getattr(FEW, name)), name
+
+
+def test_weak_scaling_gains_from_a_smaller_spot_check():
+    rows = model.predictions(CHECKING, 30, 1e6, 1e4, spot_checks=(1.0, 0.05))
+    at = {(r["spot_check"], r["mode"], r["workers"]): r["efficiency"] for r in rows
+          if r["rtt_s"] == 1e-4 and r["rate_bit_s"] == 1e10}
+    assert at[(0.05, "weak", 32)] > at[(1.0, "weak", 32)]
+    assert {r["spot_check"] for r in rows} == {1.0, 0.05}
+
+
 def test_weak_scaling_efficiency_falls_with_the_masters_link():
-    fast = [r for r in model.predictions(MACHINE, 30, 1e6, 1e4) if r["mode"] == "weak" and r["rtt_s"] == 1e-4]
+    fast = [r for r in model.predictions(MACHINE, 30, 1e6, 1e4, spot_checks=(1.0,))
+            if r["mode"] == "weak" and r["rtt_s"] == 1e-4]
     at = {(r["workers"], r["rate_bit_s"]): r["efficiency"] for r in fast}
     assert at[(32, 1e10)] > at[(32, 1e9)] and at[(512, 1e10)] < at[(8, 1e10)]
 

@@ -23,10 +23,11 @@ What is re-evaluated (docs/protocol.md, "What the master checks"):
   an escaped lie can do is steer the master's swarm (eq 3-5 read p^S_g), never
   change the cost of a pose the run writes. ``q = 1`` re-evaluates every p^S_g.
 
-The re-evaluation of every p^S_g costs the master about one evaluation in ten
-of the frame's (the bests change most iterations), and it grows with the
-reports, which is what held weak scaling back (docs/scaling.md). It is left out
-where no stranger can join: ``hmcpso-master --local`` with the run's own CURVE
+Re-evaluating costs the master about one evaluation in 60 of a frame's (62 of
+3,600 at the paper's sizes: one p^S_g an iteration at most, 7 to 10 a stage
+measured, and the final bests), so the default draws every report
+(:data:`DEFAULT_SPOT_CHECK`). It is left out altogether where no stranger can
+join: ``hmcpso-master --local`` with the run's own CURVE
 keys, whose allow-list holds only the key of the workers it started
 (``reevaluate=False``; run.json says ``reevaluated_reports``). Every other
 check of a report still runs there.
@@ -47,10 +48,11 @@ from master.stage_state import ReportedState, StageState
 
 #: ``--spot-check`` default: every report's p^S_g bests re-evaluated. A sample buys little: a stage
 #: re-evaluates at most one p^S_g an iteration (measured: 7 to 10 a stage of 30 iterations) beside the
-#: final bests, which are re-evaluated whatever the sample, so at 32 workers the model puts weak
-#: efficiency at 100 % with every report checked and 101 % with 5 % of them (docs/scaling.md, "Spot
-#: checks"), while at 5 % a forger lying in one report that p^S_g reads would escape with 95 %.
-#: A smaller fraction is for a master whose own evaluations are its bottleneck.
+#: final bests, which are re-evaluated whatever the sample, and the master's intake of the reports
+#: costs more; at 32 workers the model puts weak efficiency 1 to 4 points higher with 5 % of the
+#: reports drawn than with all (docs/scaling.md, "Spot checks"), while at 5 % a forger lying in one
+#: report that p^S_g reads would escape with 95 %. A smaller fraction is for a master whose own
+#: evaluations are its bottleneck.
 DEFAULT_SPOT_CHECK = 1.0
 
 _DRAW_BYTES = 8  # a draw is a 64-bit fraction of the keyed hash

@@ -294,15 +294,22 @@ class DistributedRunner:
             if self.own_iterations.advance_unowned(stage, self.owners, self.fitness):
                 worked = True
             if worked:
-                self.pool.handle_traffic(0)
+                self._traffic(0)
                 continue
-            started = time.perf_counter()
-            self.pool.handle_traffic(POLL_MS)
-            self.stats.wait_s += time.perf_counter() - started
+            self._traffic(POLL_MS)
             now = time.monotonic()
             if now - stall_check > 0.1:
                 stall_check = now
                 self._check_stalls(stage)
+
+    def _traffic(self, timeout_ms: float) -> None:
+        """Handle the workers' traffic: the seconds blocked waiting for it are the barrier's wait, the
+        rest (receiving, decoding and checking reports) the master's work, which grows with the reports."""
+        started, blocked = time.perf_counter(), self.server.poll_blocked_s
+        self.pool.handle_traffic(timeout_ms)
+        waited = self.server.poll_blocked_s - blocked
+        self.stats.wait_s += waited
+        self.stats.master_s += time.perf_counter() - started - waited
 
     def _verify_final(self, stage: StageState) -> bool:
         """The stage's final bests re-evaluated (:meth:`BestReevaluator.verify_final`), timed as the master's work."""

@@ -31,6 +31,7 @@ admits only the public keys of the allow-list and logs every refusal.
 from __future__ import annotations
 
 import logging
+import time
 from collections import Counter
 from dataclasses import dataclass
 from urllib.parse import urlsplit
@@ -195,6 +196,8 @@ class MasterServer:
         self.heartbeat_timeout = float(heartbeat_timeout)
         self.context = context or zmq.Context.instance()
         self.drops: Counter = Counter()
+        #: Seconds :meth:`poll` spent blocked, waiting for traffic (the rest of it receives and decodes).
+        self.poll_blocked_s = 0.0
         #: Sends that failed, by kind: ``full`` (the peer's queue is full: it does not read),
         #: ``gone`` (no such peer), ``outgoing`` (the message failed the protocol's outgoing check).
         self.send_failures: Counter = Counter()
@@ -279,7 +282,9 @@ class MasterServer:
         Monitor events are read before messages, so that a disconnect of a
         descriptor is seen before a message of a new connection that reuses it.
         """
+        started = time.perf_counter()
         events = dict(self.poller.poll(timeout_ms))
+        self.poll_blocked_s += time.perf_counter() - started
         closed = self._monitor_events() if events else []
         messages: list[Incoming] = []
         if self.sock in events:

@@ -18,7 +18,7 @@ class RunnerStats:
     """Seconds spent by the master, summed over the run (the frame benchmark's split)."""
 
     wait_s: float = 0.0  # blocked at the barrier, waiting for reports
-    master_s: float = 0.0  # the master's own swarm steps and any sub-swarm it runs itself
+    master_s: float = 0.0  # its own swarm, any sub-swarm it runs itself, report intake and re-evaluations
     eval_s: float = 0.0  # of master_s: the fitness evaluations
     worker_eval_s: float = 0.0  # the workers' evaluations, as they report them
     stages: int = 0

@@ -214,7 +214,8 @@ def _model_lines(m: dict) -> list[str]:
              "(`hmcpso_dist/scaling/model.py`). Constants fitted on "
              f"`{m['fitted_on']}`: c = {c['eval_s'] * 1e6:.1f} us per evaluation, m = "
              f"{c['master_report_s'] * 1e6:.1f} us per report beyond its evaluations, v = "
-             f"{c.get('reevaluations_per_report', 0.0):.2f} re-evaluations per report (every report drawn), sigma = {c['sync_stage_s'] * 1e3:.2f} ms per stage, "
+             f"{c.get('reevaluations_per_report', 0.0):.2f} re-evaluations per report (every report drawn), "
+             f"sigma = {c['sync_stage_s'] * 1e3:.2f} ms per stage, "
              f"maps = {c['maps_cpu_s'] * 1e3:.1f} ms CPU per frame. The round trip given to the model is the one "
              "measured above.", "",
              "| point | measured ms | predicted ms | error | core wait / frame | wall |",
@@ -243,7 +244,8 @@ def _prediction_lines(m: dict) -> list[str]:
     for r in m["predictions"]:
         t = r["terms"]
         compute, communication = max(t["worker"], t["master"], t["cores"]), t["sync"] + t["rtt"] + t["bytes"]
-        lines.append(f"| {r['spot_check']:g} | {r['mode']} | {r['workers']} | {r['rtt_s'] * 1e3:g} | {r['rate_bit_s'] / 1e9:g} | "
+        lines.append(f"| {r['spot_check']:g} | {r['mode']} | {r['workers']} | {r['rtt_s'] * 1e3:g} | "
+                     f"{r['rate_bit_s'] / 1e9:g} | "
                      f"{_ms(r['frame_s'])} | {_ms(compute)} | {_ms(communication)} | {_pct(r['efficiency'])} | "
                      f"{_wall_name(r['wall'])} |")
     return lines

@@ -37,6 +37,8 @@ def test_local_auto_equals_in_process_byte_for_byte(tiny_capture, tiny_poses, ti
     used = {f"local-{i}" for i in range(n)} | ({"master"} if kept else set())
     assert all(set(f["workers"]) == used for f in journal_records(out))
     assert info["distributed"]["reevaluated_reports"] is False  # only its own workers could join
+    assert info["distributed"]["spot_check"] is None
+    assert all(f["runtime"]["reevaluations"] == 0 for f in journal_records(out))
     assert info["distributed"]["map_codec"] == "raw"  # --map-codec auto: its own workers, over loopback
     assert info["distributed"]["dropped_messages"] == {}
     assert [f["evaluations"] for f in journal_records(out)] == \

@@ -50,7 +50,10 @@ def test_spot_checked_keyed_workers_give_the_in_process_poses_and_draw_the_same_
         code, log = keyed_run(procs, tiny_capture, out, keys, n, "--spot-check", 0.5, "--spot-check-key", SPOT_KEY)
         assert code == 0, log[-3000:]
         assert (out / "poses.csv").read_bytes() == tiny_poses
-        records.append(run_json(out)["distributed"])
+        info = run_json(out)["distributed"]
+        # the journal's per-frame count (what the scaling model fits v on) sums to the run's
+        assert sum(f["runtime"]["reevaluations"] for f in journal_records(out)) == info["checks"]["reevaluated"]
+        records.append(info)
     for info in records:
         assert info["reevaluated_reports"] is True and info["checks"].get("faults", 0) == 0, info
         spot = info["spot_check"]

@@ -14,6 +14,7 @@ from collections import Counter
 
 import numpy as np
 import pytest
+from click.testing import CliRunner
 
 from hmcpso_dist.optim.bounds import Bounds
 from hmcpso_dist.scaling import model
@@ -122,3 +123,11 @@ def test_the_run_record_counts_reports_seen_and_drawn():
     assert record == {"fraction": 0.5, "key": KEY.hex(), "reports": len(IDS), "drawn": sum(answers)}
     unchecked = BestReevaluator(False, Counter(), lambda by, detail: None, SpotSample(0.5, 7, KEY))
     assert not unchecked.draws(0, 0, 0, 0) and unchecked.record() is None
+
+
+@pytest.mark.parametrize("option, value, says", [("--spot-check", "1.5", "1.5"), ("--spot-check-key", "zz", "not hex"),
+                                                 ("--spot-check-key", "00" * 65, "65 bytes")])
+def test_the_command_refuses_a_bad_fraction_or_key(tmp_path, option, value, says):
+    result = CliRunner().invoke(cli.command, [str(tmp_path), "--out", str(tmp_path / "out"), "--local", "1",
+                                              option, value])
+    assert result.exit_code == 2 and says in result.output, result.output

@@ -117,8 +117,8 @@ class LocalWorkersType(click.ParamType):
                    "and seed draw the same reports.")
 @common_options
 def command(capture_path, out, local, expect_workers, bind, algorithm, seed, particles, subswarms, iterations,
-            fitness_kind, evidence, silhouettes, frames_text, body_path, calibrate, follow_subject, keypoint_bones,
-            keypoint_offsets, shape_search, calibration_frames, force, resume, marker_set, trc_style, keys, insecure,
+            fitness_kind, evidence, keypoint_weight, silhouettes, frames_text, body_path, calibrate, follow_subject,
+            keypoint_bones, keypoint_offsets, shape_search, calibration_frames, force, resume, marker_set, trc_style, keys, insecure,
             heartbeat_timeout, stall_timeout, join_timeout, prefetch, report_every, map_codec, spot_check, spot_check_key,
             verbose, quiet):
     """Track CAPTURE with sub-swarm workers and write the result folder OUT.
@@ -131,7 +131,8 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
     if (local is None) == (expect_workers is None):
         raise click.UsageError("give exactly one of --local N and --expect-workers N")
     interrupt_on_sigterm()
-    config = make_config(algorithm, seed, particles, subswarms, iterations, fitness_kind, evidence, silhouettes)
+    config = make_config(algorithm, seed, particles, subswarms, iterations, fitness_kind, evidence, silhouettes,
+                         keypoint_weight)
 
     from hmcpso_dist.bodyfit.settings import ShapeFitSettings
     from hmcpso_dist.bodyfit.shape_fit import resolve_body

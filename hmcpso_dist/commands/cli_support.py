@@ -169,8 +169,10 @@ def run_main(command: click.Command, args=None, prog_name: str | None = None) ->
 class ProgressLine:
     """A one-line progress display on stderr: frames, frames per second, cost."""
 
-    def __init__(self, stream=sys.stderr, extra: Callable[[], str] | None = None):
-        self.stream = stream
+    def __init__(self, stream=None, extra: Callable[[], str] | None = None):
+        # sys.stderr when the line is made, not when this module was imported (a test runner may
+        # have swapped it for a stream it has closed since).
+        self.stream = sys.stderr if stream is None else stream
         self.started = time.perf_counter()
         self.extra = extra
         self._open = False  # a line without its newline is on screen

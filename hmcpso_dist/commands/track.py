@@ -9,7 +9,7 @@ import click
 from hmcpso_dist.commands.cli_support import ProgressLine, interrupt_on_sigterm, resume_hint
 from hmcpso_dist.errors import HmcpsoError
 from hmcpso_dist.imaging.person_masks import DEFAULT_SILHOUETTES, SILHOUETTE_SOURCES
-from hmcpso_dist.likelihood.keypoint_term import DEFAULT_EVIDENCE, EVIDENCE_MODES
+from hmcpso_dist.likelihood.keypoint_term import DEFAULT_EVIDENCE, DEFAULT_KEYPOINT_WEIGHT, EVIDENCE_MODES
 from hmcpso_dist.trackers.config import ALGORITHMS, TrackerConfig
 
 
@@ -52,6 +52,11 @@ def tracker_options(function):
                           "(those + the 2D keypoint term), keypoints (the keypoint term, silhouettes at a "
                           "tenth), auto (all on a frame with keypoints, else silhouettes: a capture without "
                           "pose/ is tracked with the silhouettes alone); docs/method.md."),
+        click.option("--keypoint-weight", type=click.FloatRange(min=0.0, min_open=True), default=DEFAULT_KEYPOINT_WEIGHT,
+                     show_default=True,
+                     help="w, the keypoint term's weight against BiS+E (docs/method.md, 5b: chosen on synthetic "
+                          "renders; 2 was 2 mm nearer the reference on the real balancing capture and 3 mm "
+                          "further on a rendered random body)."),
         click.option("--silhouettes", type=click.Choice(list(SILHOUETTE_SOURCES)), default=DEFAULT_SILHOUETTES,
                      show_default=True,
                      help="Each view's silhouette: subtracted (background subtraction), learned (the capture's "
@@ -66,9 +71,10 @@ def tracker_options(function):
                           "--no-calibrate tracks with the capture's stated body (height or [body] table). "
                           "Default: calibrate, unless the run scores 2D keypoints (the fit then made the "
                           "track worse; docs/body.md)."),
-        click.option("--follow-subject", is_flag=True,
+        click.option("--follow-subject/--no-follow-subject", default=True, show_default=True,
                      help="With 2D keypoints, take each camera's person nearest the tracked body of the frame "
-                          "before (for another person in view whom the detector may pick; docs/keypoints.md)."),
+                          "before (for another person in view whom the detector may pick; docs/keypoints.md); "
+                          "--no-follow-subject chooses by the cameras' agreement alone."),
         click.option("--keypoint-bones", is_flag=True,
                      help="Calibrating with 2D keypoints, take the bone lengths and widths from them "
                           "triangulated (the shape search then fits only the rest; docs/body.md, 'From "
@@ -121,11 +127,12 @@ def should_calibrate(calibrate: bool | None, keypoints) -> bool:
 
 def make_config(algorithm: str, seed: int, particles: int, subswarms: int, iterations: int,
                 fitness_kind: str, evidence: str = DEFAULT_EVIDENCE,
-                silhouettes: str = DEFAULT_SILHOUETTES) -> TrackerConfig:
+                silhouettes: str = DEFAULT_SILHOUETTES,
+                keypoint_weight: float = DEFAULT_KEYPOINT_WEIGHT) -> TrackerConfig:
     try:
         return TrackerConfig(algorithm=algorithm, seed=seed, particles=particles, subswarms=subswarms,
                              iterations=iterations, fitness=fitness_kind, evidence=evidence,
-                             silhouettes=silhouettes)
+                             silhouettes=silhouettes, keypoint_weight=keypoint_weight)
     except ValueError as exc:
         raise HmcpsoError(str(exc)) from None
 
@@ -141,8 +148,8 @@ def say(message: str) -> None:
 @click.option("--algorithm", type=click.Choice(ALGORITHMS), default="hmcpso", show_default=True)
 @tracker_options
 @output_options
-def command(capture_path, out, algorithm, seed, particles, subswarms, iterations, fitness_kind, evidence, silhouettes,
-            frames_text, body_path, calibrate, follow_subject, keypoint_bones, keypoint_offsets, shape_search,
+def command(capture_path, out, algorithm, seed, particles, subswarms, iterations, fitness_kind, evidence,
+            keypoint_weight, silhouettes, frames_text, body_path, calibrate, follow_subject, keypoint_bones, keypoint_offsets, shape_search,
             calibration_frames, force, resume, marker_set, trc_style):
     """Track CAPTURE in this process and write the result folder OUT.
 
@@ -158,7 +165,8 @@ def command(capture_path, out, algorithm, seed, particles, subswarms, iterations
     from hmcpso_dist.trackers.loop import capture_masks, track
 
     interrupt_on_sigterm()
-    config = make_config(algorithm, seed, particles, subswarms, iterations, fitness_kind, evidence, silhouettes)
+    config = make_config(algorithm, seed, particles, subswarms, iterations, fitness_kind, evidence, silhouettes,
+                         keypoint_weight)
     ResultFolder.check(out, force=force, resume=resume)  # a bad OUT is refused before any decoding
     with resume_hint(out), Capture.open(capture_path) as capture, ProgressLine() as progress:
         frames = parse_frames(frames_text, capture.start, capture.stop)

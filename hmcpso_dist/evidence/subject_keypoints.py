@@ -4,7 +4,7 @@ A capture's detections (:class:`~hmcpso_dist.evidence.capture_keypoints.CaptureK
 hold everyone each camera saw. The tracker fits one person, so every frame is
 reduced to one ``(n_cams, K, 3)`` array, per camera one person or none:
 
-* with ``follow_body`` (``--follow-subject``), once the tracker has a pose of
+* with ``follow_body`` (the default; ``--no-follow-subject`` turns it off), once the tracker has a pose of
   the frame before (:meth:`SubjectKeypoints.observe`), the person whose
   keypoints lie nearest the tracked body's keypoint markers projected into
   that camera, if within :data:`GATE_FRACTION` of the image diagonal (median
@@ -13,7 +13,7 @@ reduced to one ``(n_cams, K, 3)`` array, per camera one person or none:
   one is the plainer, and they must not pull the subject. Where no camera's
   detection passes, the tracked body is more likely lost than every camera
   wrong, and the choice falls back to the next rule;
-* otherwise (by default, at the first frame, or when nothing passed) the combination most
+* otherwise (at the first frame, when nothing passed, or without ``follow_body``) the combination most
   consistent across the cameras (:func:`~hmcpso_dist.evidence.triangulation.associate`,
   as Pose2Sim's person association does), in which a camera that saw only someone
   else gives nobody.
@@ -22,13 +22,13 @@ Both runtimes, and a resumed run, tell the provider the same finished poses in
 the same order before each frame's keypoints are asked for, so a frame's
 evidence is the same whichever process builds it.
 
-Following the body is an option: with the association's own rule for a
-camera that disagrees, a render with a second walker crossing the subject
-gave 42.4 mm by default and 42.3 mm following the body (docs/keypoints.md, "A
-second person in view"); before that rule, 141 and 116 mm. On the real
-balancing capture (whose subject MediaPipe finds in every image) following the
-body cost 0.7 mm, as it drops a camera's right detection where the tracked
-body strays.
+Following the body is the default: a render with a second walker crossing
+the subject gave 42.3 mm following the body and 50.9 mm without
+(docs/keypoints.md, "A second person in view"; 141 and 116 mm before a camera
+that disagrees could give nobody), and the real balancing capture and a
+render with one person gave the same poses, byte for byte, either way. The gate
+takes a camera's view with its labels as given or left/right swapped, as the
+keypoint term does (without that, following cost the real capture 0.9 mm).
 
 :func:`start_pose_from_keypoints` triangulates one frame's keypoints and fits
 the body's pose to them (:func:`~hmcpso_dist.body.marker_fit.poses_from_keypoints`):
@@ -43,7 +43,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from hmcpso_dist.body.marker_fit import poses_from_keypoints
-from hmcpso_dist.body.markers import KEYPOINT_MARKERS, marker_positions
+from hmcpso_dist.body.markers import KEYPOINT_MARKERS, KEYPOINT_MIRROR, marker_positions
 from hmcpso_dist.body.model import BodyModel
 from hmcpso_dist.capture.camera import Camera
 from hmcpso_dist.errors import HmcpsoError
@@ -73,7 +73,7 @@ class SubjectKeypoints:
     cameras : sequence of Camera
         The capture's cameras, in the order of ``detections``' folders.
     follow_body : bool
-        Pick each camera's person by the tracked body of the frame before (module docstring).
+        Pick each camera's person by the tracked body of the frame before (module docstring; the default).
 
     Attributes
     ----------
@@ -81,7 +81,7 @@ class SubjectKeypoints:
         Frames asked for in which some camera had a detection.
     """
 
-    def __init__(self, detections: CaptureKeypoints, cameras: Sequence[Camera], follow_body: bool = False):
+    def __init__(self, detections: CaptureKeypoints, cameras: Sequence[Camera], follow_body: bool = True):
         self.detections = detections
         self.cameras = list(cameras)
         self.follow_body = follow_body
@@ -106,13 +106,24 @@ class SubjectKeypoints:
                 choice.append(None)
                 continue
             uv, _ = camera.project(points)
-            seen = (group[..., 2] >= GATE_MIN_CONFIDENCE) & np.isfinite(group[..., :2]).all(axis=2)
-            distance = np.linalg.norm(group[..., :2] - uv[None], axis=2)
-            median = np.array([np.median(d[s]) if s.any() else np.inf for d, s in zip(distance, seen)])
+            median = np.full(group.shape[0], np.inf)
+            for view in (group, group[:, KEYPOINT_MIRROR]):  # a left/right-swapped view is still the subject
+                seen = (view[..., 2] >= GATE_MIN_CONFIDENCE) & np.isfinite(view[..., :2]).all(axis=2)
+                distance = np.linalg.norm(view[..., :2] - uv[None], axis=2)
+                median = np.minimum(median, [np.median(d[s]) if s.any() else np.inf for d, s in zip(distance, seen)])
             best = int(np.argmin(median))
             gate = GATE_FRACTION * float(np.hypot(*camera.size))
             choice.append(best if median[best] <= gate else None)
         return choice if any(c is not None for c in choice) else None
+
+    def describe(self, frames: range | None = None) -> dict:
+        """run.json's ``keypoints``: the folder, the layout, the files missing per camera (over
+        ``frames``, default the capture's), whether the body was followed and in how many frames."""
+        missing = self.detections.missing if frames is None else self.detections.missing_in(frames)
+        layout = self.detections.layout
+        return {"folder": str(self.detections.folder), "layout": None if layout is None else layout.name,
+                "missing_files": {camera.name: int(n) for camera, n in zip(self.cameras, missing)},
+                "follow_subject": self.follow_body, "frames_gated": self.frames_gated}
 
     def keypoints_for(self, frame: int) -> np.ndarray | None:
         """The subject's keypoints of ``frame``: x, y (px), confidence; confidence 0 where not seen.
@@ -140,7 +151,7 @@ class SubjectKeypoints:
         return out
 
 
-def open_subject_keypoints(capture, evidence: str = "auto", follow_body: bool = False) -> SubjectKeypoints | None:
+def open_subject_keypoints(capture, evidence: str = "auto", follow_body: bool = True) -> SubjectKeypoints | None:
     """The subject keypoints of an open :class:`~hmcpso_dist.capture.reader.Capture` for a run of ``evidence``.
 
     None for ``silhouettes`` (the paper's likelihood reads no keypoints), or

@@ -402,9 +402,18 @@ def track(capture: Capture, config: TrackerConfig, out, *, frames: range | None 
             "seed": config.seed, "algorithm": config.algorithm,
             "runtime": runner.description, "injected_frames": sorted(inject or {}),
             "evidence": {"requested": config.evidence, "keypoint_weight": config.keypoint_weight,
-                         "frames_this_run": dict(sorted(scored_with.items()))}}
+                         "frames_this_run": dict(sorted(scored_with.items()))},
+            "keypoints": _describe_keypoints(keypoints if keypoints is not None else getattr(source, "keypoints", None),
+                                             frames)}
     result.finish(model, result.iter_journal(), capture.fps, info)
     return TrackSummary(result, time.perf_counter() - started, n_done)
+
+
+def _describe_keypoints(provider, frames: range) -> dict | None:
+    """run.json's ``keypoints``: what the provider says of itself (the capture's files: folder, layout,
+    missing files, whether the body was followed), None without one or for one that says nothing."""
+    describe = getattr(provider, "describe", None)
+    return None if describe is None else describe(frames)
 
 
 def _check_evidence(capture: Capture, config: TrackerConfig, keypoints, source=None) -> None:

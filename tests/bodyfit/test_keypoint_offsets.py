@@ -111,19 +111,24 @@ def test_a_bad_offsets_table_is_one_line_naming_the_file(tmp_path, table, messag
 @pytest.mark.slow
 def test_track_measures_the_offsets_records_them_and_the_master_gets_the_same_body(tmp_path) -> None:
     """`hmcpso track --keypoint-offsets` on a capture whose keypoints are the truth's: offsets of a few
-    millimetres (the track's own error), in body.toml and run.json; `hmcpso-master --local` the same body."""
+    centimetres at most (the track's own error), in body.toml and run.json, with run.json's record of the
+    keypoint files; `hmcpso-master --local` the same body and poses."""
     from hmcpso_dist.synth.writer import make_capture
 
     capture = make_capture(tmp_path / "cap", n_frames=6, n_cameras=3, size=(240, 180), seed=5, write_masks=False)
-    write_projected_keypoints(capture)
+    write_projected_keypoints(capture, skip={(1, 4)})  # camera 2 has no file for frame 4: no detection there
     common = ["--frames", "0:6", "--calibration-frames", "6", "--keypoint-offsets", "--iterations", "6",
               "--particles", "12", "--seed", "2"]
     result = hmcpso("-q", "track", capture, "--out", tmp_path / "track", *common)
     assert result.returncode == 0, result.stderr
     body = BodySpec.load(tmp_path / "track" / "body.toml")
     assert body.keypoint_offsets and all(np.linalg.norm(v) < 0.08 for v in body.keypoint_offsets.values())
-    record = json.loads((tmp_path / "track" / "run.json").read_text())["calibration"]["keypoint_offsets"]
+    run = json.loads((tmp_path / "track" / "run.json").read_text())
+    record = run["calibration"]["keypoint_offsets"]
     assert record["frames"] == 6 and record["offsets_m"] == body.keypoint_offsets
+    keypoints = run["keypoints"]  # what the run read, and the missing file counted
+    assert keypoints["layout"] == "HALPE_26" and keypoints["follow_subject"] is True
+    assert list(keypoints["missing_files"].values()) == [0, 1, 0]
     master = subprocess.run(
         [sys.executable, "-m", "master.cli", str(capture), "--out", str(tmp_path / "master"), "--local", "1",
          *common], capture_output=True, text=True, timeout=300, cwd=REPO, env=clean_env())

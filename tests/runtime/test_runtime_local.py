@@ -173,7 +173,8 @@ def test_no_local_worker_starting_is_a_one_line_error(tiny_capture, procs, tmp_p
 
 def test_keypoints_travel_to_the_workers_and_give_the_in_process_poses(tiny_capture, tiny_poses, tmp_path):
     """``evidence="all"`` with a keypoints provider: the frame's keypoints go to the workers with its
-    maps, and the poses are the in-process tracker's, byte for byte (and not the silhouettes' alone)."""
+    maps, and the poses are the in-process tracker's, byte for byte (and not the silhouettes' alone),
+    with a keypoint weight other than the default (the welcome carries it)."""
     from hmcpso_dist.bench.keypoints import SyntheticKeypoints
     from hmcpso_dist.body.layouts import layout_by_name
     from hmcpso_dist.body.shape import BodySpec
@@ -182,7 +183,7 @@ def test_keypoints_travel_to_the_workers_and_give_the_in_process_poses(tiny_capt
     from hmcpso_dist.trackers.loop import FrameSource, track
     from master.cli import RunnerSettings, track_over_workers
 
-    config = TrackerConfig(seed=SEED, iterations=ITERATIONS, evidence="all")
+    config = TrackerConfig(seed=SEED, iterations=ITERATIONS, evidence="all", keypoint_weight=2.0)
     with Capture.open(tiny_capture) as capture:
         provider = SyntheticKeypoints(tiny_capture, capture.cameras, seed=2)
         body = BodySpec(capture.subject_height, source="subject_height")
@@ -202,6 +203,7 @@ def test_keypoints_travel_to_the_workers_and_give_the_in_process_poses(tiny_capt
     for out in ("ref", "out"):
         evidence = run_json(tmp_path / out)["evidence"]
         assert evidence["requested"] == "all" and evidence["frames_this_run"] == {"all": 3}
+        assert evidence["keypoint_weight"] == 2.0
 
 
 def test_learned_masks_reach_the_maps_child_and_give_the_in_process_poses(synthetic_capture, tiny_capture, tiny_poses,

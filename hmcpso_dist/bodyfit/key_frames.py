@@ -23,7 +23,7 @@ if TYPE_CHECKING:
     from hmcpso_dist.body.shape import BodySpec
     from hmcpso_dist.bodyfit.settings import ShapeFitSettings
 
-__all__ = ["KeyFrames", "choose_key_frames", "follow_window"]
+__all__ = ["KeyFrames", "WindowTrack", "choose_key_frames", "follow_window", "track_window"]
 
 # The limb and trunk angles whose spread makes a frame informative (not the root).
 _ANGLE_PREFIXES = ("torso_", "l_shoulder", "r_shoulder", "l_elbow", "r_elbow", "l_hip", "r_hip", "l_knee", "r_knee")
@@ -87,31 +87,67 @@ def follow_window(capture, config, start: BodySpec, frames: range, settings: Sha
     """Track the calibration window with ``start`` and choose its key frames (steps 1-2)."""
     layout = layout_by_name(capture.model_name)
     window = settings.window_of(frames)
-    model = start.model(layout)
-    source = FrameSource(capture, model, config.fitness, silhouettes=config.silhouettes)
-    runner = LocalRunner(config.seed)
-    evaluations = 0
-    poses, costs, maps, records = [], [], [], []
-    pose = None
     say(f"calibration: following {len(window)} frames with the starting body")
-    for k in window:
-        raise_if_pending()  # a stop signal whose exception a C callback swallowed (hmcpso_dist._util.interrupts)
-        prepared = source.prepare(k)
-        runner.begin_frame(k, prepared.maps, prepared.fitness)
-        outcome = search_frame(config, model, capture.cameras, prepared, pose, runner,
-                               reference_cost(records, config.lost_history))
-        pose = model.wrap_yaw(outcome.pose[None])[0]
-        source.observe(k, pose)
-        records.append(_Cost(outcome.cost, outcome.lost, outcome.initialised))
-        evaluations += outcome.evaluations
-        poses.append(pose)
-        costs.append(outcome.cost)
-        maps.append(prepared.fitness.maps)
-    source.close()
-    rows = choose_key_frames(np.array(poses), np.array(costs), layout.dof_names, settings.key_frames)
+    followed = track_window(capture, config, start.model(layout), window, keep_maps=True)
+    rows = choose_key_frames(followed.poses, followed.costs, layout.dof_names, settings.key_frames)
     say(f"calibration: key frames {[window[r] for r in rows]}")
-    return KeyFrames([window[r] for r in rows], np.array([poses[r] for r in rows]), [maps[r] for r in rows],
-                     evaluations)
+    return KeyFrames([window[r] for r in rows], followed.poses[rows], [followed.maps[r] for r in rows],
+                     followed.evaluations)
+
+
+@dataclass
+class WindowTrack:
+    """A window of frames tracked in one process (:func:`track_window`).
+
+    Attributes
+    ----------
+    poses : np.ndarray, (n_frames, n_dof)
+    costs : np.ndarray, (n_frames,)
+    maps : list
+        Each frame's FrameMaps (empty unless asked to keep them).
+    evaluations : int
+    """
+
+    poses: np.ndarray
+    costs: np.ndarray
+    maps: list
+    evaluations: int
+
+
+def track_window(capture, config, model, window: range, *, keypoints=None, start_pose: np.ndarray | None = None,
+                 keep_maps: bool = False) -> WindowTrack:
+    """Track ``window`` with ``model`` in this process, from ``start_pose`` (None: initialised as usual).
+
+    Without ``keypoints`` the frames are scored by the silhouettes alone, as the shape calibration
+    scores them; with a keypoints provider, by ``config``'s evidence and keypoint weight.
+    """
+    if keypoints is None:
+        source = FrameSource(capture, model, config.fitness, silhouettes=config.silhouettes)
+    else:
+        source = FrameSource(capture, model, config.fitness, keypoints=keypoints, evidence=config.evidence,
+                             keypoint_weight=config.keypoint_weight, silhouettes=config.silhouettes)
+    runner = LocalRunner(config.seed)
+    poses, costs, maps, records = [], [], [], []
+    evaluations = 0
+    pose = start_pose
+    try:
+        for k in window:
+            raise_if_pending()  # a stop signal whose exception a C callback swallowed (hmcpso_dist._util.interrupts)
+            prepared = source.prepare(k)
+            runner.begin_frame(k, prepared.maps, prepared.fitness)
+            outcome = search_frame(config, model, capture.cameras, prepared, pose, runner,
+                                   reference_cost(records, config.lost_history))
+            pose = model.wrap_yaw(outcome.pose[None])[0]
+            source.observe(k, pose)
+            records.append(_Cost(outcome.cost, outcome.lost, outcome.initialised))
+            evaluations += outcome.evaluations
+            poses.append(pose)
+            costs.append(outcome.cost)
+            if keep_maps:
+                maps.append(prepared.fitness.maps)
+    finally:
+        source.close()
+    return WindowTrack(np.array(poses), np.array(costs), maps, evaluations)
 
 
 @dataclass

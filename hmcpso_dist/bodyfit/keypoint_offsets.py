@@ -8,7 +8,7 @@ the joint to where the detector puts its point, against the silhouettes.
 
 :func:`estimate_keypoint_offsets` measures the definitions on the recording
 itself: the calibration window is tracked with the run's own evidence
-(:func:`track_window`), and each keypoint's offset is the median, over the
+(:func:`~hmcpso_dist.bodyfit.key_frames.track_window`), and each keypoint's offset is the median, over the
 frames where it was triangulated, of the detection's 3D point less the body's
 point, in the frame of the joint that point hangs off (the keypoint term's
 anchor, :func:`~hmcpso_dist.likelihood.keypoint_term.keypoint_anchors`). The
@@ -32,17 +32,16 @@ from collections.abc import Callable
 
 import numpy as np
 
-from hmcpso_dist._util.interrupts import raise_if_pending
 from hmcpso_dist.body.layouts import layout_by_name
 from hmcpso_dist.body.markers import KEYPOINT_MARKERS
 from hmcpso_dist.body.model import BodyModel
 from hmcpso_dist.body.shape import MAX_KEYPOINT_OFFSET_M, BodySpec
+from hmcpso_dist.bodyfit.key_frames import track_window
 from hmcpso_dist.bodyfit.keypoint_body import MIN_FRAMES
 from hmcpso_dist.bodyfit.settings import ShapeFitSettings
 from hmcpso_dist.likelihood.keypoint_term import keypoint_anchors, keypoint_points
-from hmcpso_dist.trackers.loop import FrameSource, LocalRunner, reference_cost, search_frame
 
-__all__ = ["keypoint_offsets_from_poses", "track_window", "estimate_keypoint_offsets"]
+__all__ = ["keypoint_offsets_from_poses", "estimate_keypoint_offsets"]
 
 
 def keypoint_offsets_from_poses(model: BodyModel, poses: np.ndarray, points: np.ndarray,
@@ -84,34 +83,6 @@ def keypoint_offsets_from_poses(model: BodyModel, poses: np.ndarray, points: np.
     return offsets
 
 
-def track_window(capture, config, model: BodyModel, keypoints, window: range,
-                 start_pose: np.ndarray | None = None) -> np.ndarray:
-    """Track ``window`` with ``model`` and the run's evidence, in one process.
-
-    Returns
-    -------
-    np.ndarray, (len(window), n_dof)
-    """
-    source = FrameSource(capture, model, config.fitness, keypoints=keypoints, evidence=config.evidence,
-                         keypoint_weight=config.keypoint_weight, silhouettes=config.silhouettes)
-    runner = LocalRunner(config.seed)
-    poses, records, pose = [], [], start_pose
-    try:
-        for k in window:
-            raise_if_pending()  # a stop signal whose exception a C callback swallowed
-            prepared = source.prepare(k)
-            runner.begin_frame(k, prepared.maps, prepared.fitness)
-            outcome = search_frame(config, model, capture.cameras, prepared, pose, runner,
-                                   reference_cost(records, config.lost_history))
-            pose = model.wrap_yaw(outcome.pose[None])[0]
-            source.observe(k, pose)
-            records.append(outcome)
-            poses.append(pose)
-    finally:
-        source.close()
-    return np.array(poses)
-
-
 def estimate_keypoint_offsets(capture, config, body: BodySpec, keypoints, frames: range,
                               settings: ShapeFitSettings, start_pose: np.ndarray | None = None,
                               say: Callable[[str], None] = lambda message: None) -> tuple[BodySpec, dict]:
@@ -144,7 +115,7 @@ def estimate_keypoint_offsets(capture, config, body: BodySpec, keypoints, frames
     window = settings.window_of(frames)
     say(f"keypoint definitions: following {len(window)} frames")
     model = body.model(layout_by_name(capture.model_name))
-    poses = track_window(capture, config, model, keypoints, window, start_pose)
+    poses = track_window(capture, config, model, window, keypoints=keypoints, start_pose=start_pose).poses
     offsets = keypoint_offsets_from_poses(model, poses, triangulate_subject(keypoints, window))
     fitted = BodySpec(body.height, body.segments, body.source, offsets)
     return fitted, {"frames": len(window), "offsets_m": offsets, "seconds": time.perf_counter() - started}

@@ -152,10 +152,11 @@ class BackgroundModel:
         shift = np.float32(math.log(delta) - math.log(self.delta))
         return BackgroundModel(self.means, self.weights, self.thresholds + shift, float(delta), self.source)
 
-    def _excess(self, image: np.ndarray, m: int, roi) -> np.ndarray:
-        """(h, w) float32: ``sum_c w (I - mu)^2 - threshold`` of component m (> 0: unlike it)."""
-        ys, xs = roi
-        d = cv2.absdiff(image[ys, xs], self.means[m, ys, xs]).astype(np.float32)
+    def _excess(self, pixels: np.ndarray, m: int, region) -> np.ndarray:
+        """(h_r, w_r) float32: ``sum_c w (I - mu)^2 - threshold`` of component m (> 0: unlike it);
+        ``pixels`` are the image's pixels in ``region``."""
+        ys, xs = region
+        d = cv2.absdiff(pixels, self.means[m, ys, xs]).astype(np.float32)
         q = cv2.multiply(cv2.multiply(d, d), self.weights[m, ys, xs])
         return cv2.subtract(cv2.transform(q, _ONES3), self.thresholds[m, ys, xs])
 
@@ -186,24 +187,41 @@ class BackgroundModel:
         if fg[roi].size == 0:
             # The capture volume is out of this view (OpenCV returns None for empty arrays).
             return fg, best
+        fg[roi], best[roi] = self.foreground_in(image[roi], roi)
+        return fg, best
+
+    def foreground_in(self, pixels: np.ndarray, region: tuple[slice, slice]) -> tuple[np.ndarray, np.ndarray]:
+        """Eq 11 on one region of the image only (what :meth:`foreground` computes there).
+
+        Parameters
+        ----------
+        pixels : np.ndarray, (h_r, w_r, 3) uint8 BGR
+            The gain-corrected frame's pixels in ``region``.
+        region : (slice, slice)
+            Rows and columns of the model (non-empty, within its shape, step 1).
+
+        Returns
+        -------
+        foreground, best : np.ndarray, (h_r, w_r) bool and uint8
+            As :meth:`foreground`'s, in the region.
+        """
         if self.n_components == 1:
-            fg[roi] = self._excess(image, 0, roi) > 0
-            return fg, best
+            return self._excess(pixels, 0, region) > 0, np.zeros(pixels.shape[:2], np.uint8)
         # log p_m = threshold_m - excess_m - LOG_UNIFORM - log delta; the mixture is
         # foreground iff log((1/m) sum_m exp(log p_m)) < -(LOG_UNIFORM + log delta),
         # i.e. iff logsumexp_m(-excess_m) < log m.
-        scores = np.stack([-self._excess(image, m, roi) for m in range(self.n_components)])
+        scores = np.stack([-self._excess(pixels, m, region) for m in range(self.n_components)])
         top = scores.max(axis=0)
         lse = top + np.log(np.exp(scores - top).sum(axis=0))
-        fg[roi] = lse < math.log(self.n_components)
-        best[roi] = scores.argmax(axis=0).astype(np.uint8)
-        return fg, best
+        return lse < math.log(self.n_components), scores.argmax(axis=0).astype(np.uint8)
 
-    def best_means(self, best: np.ndarray) -> np.ndarray:
-        """(h, w, 3) uint8: per pixel the mean of component ``best`` (from :meth:`foreground`)."""
+    def best_means(self, best: np.ndarray, region: tuple[slice, slice] | None = None) -> np.ndarray:
+        """(h, w, 3) uint8: per pixel the mean of component ``best`` (from :meth:`foreground`);
+        with ``region``, ``best`` is :meth:`foreground_in`'s and so is the result's shape."""
+        means = self.means if region is None else self.means[:, region[0], region[1]]
         if self.n_components == 1:
-            return self.means[0]
-        return np.take_along_axis(self.means, best[None, :, :, None].astype(np.intp), axis=0)[0]
+            return means[0]
+        return np.take_along_axis(means, best[None, :, :, None].astype(np.intp), axis=0)[0]
 
 
 # --------------------------------------------------------------------------- working resolution
@@ -226,11 +244,26 @@ def work_shape(shape: tuple[int, int], long_side: int = WORK_LONG_SIDE) -> tuple
 
 
 def downscale(image: np.ndarray, factor: int) -> np.ndarray:
-    """``image`` reduced by an integer ``factor`` (pixel averaging), to ``(h // f, w // f)``."""
+    """``image`` reduced by an integer ``factor`` (pixel averaging), to ``(h // f, w // f)``.
+
+    Working pixel ``(i, j)`` is the mean of the full-size block ``[i f, (i + 1) f) x [j f, (j + 1) f)``
+    (the last ``h mod f`` rows and ``w mod f`` columns are left out), so a region of the working
+    image is exactly a region of the full one scaled (the silhouette goes back to full size
+    region by region: :mod:`hmcpso_dist.imaging.working_scale`). Even factors are taken as
+    repeated halvings: OpenCV's 2 x 2 area reduction is several times faster than its general
+    one (at 1088 x 1920: 1.3 ms to halve, 9 ms to quarter in one go), at the price of rounding
+    to 8 bits between the steps.
+    """
     if factor == 1:
         return image
     h, w = image.shape[:2]
-    return cv2.resize(image, (w // factor, h // factor), interpolation=cv2.INTER_AREA)
+    out = image[: h - h % factor, : w - w % factor]
+    while factor % 2 == 0:
+        out = cv2.resize(out, (out.shape[1] // 2, out.shape[0] // 2), interpolation=cv2.INTER_AREA)
+        factor //= 2
+    if factor > 1:
+        out = cv2.resize(out, (out.shape[1] // factor, out.shape[0] // factor), interpolation=cv2.INTER_AREA)
+    return out
 
 
 # --------------------------------------------------------------------------- noise and gain
@@ -371,7 +404,8 @@ def gain_field(image: np.ndarray, mean: np.ndarray, cell: int = 16, sigma_px: fl
 
 
 def background_from_plates(plates: Sequence[np.ndarray], delta: float = 1.0,
-                           jitter_px: float = JITTER_PX, work_long_side: int = WORK_LONG_SIDE) -> BackgroundModel:
+                           jitter_px: float = JITTER_PX, work_long_side: int = WORK_LONG_SIDE,
+                           factor: int | None = None) -> BackgroundModel:
     """Eq 11's model from one camera's clean plate(s): one component per plate.
 
     Parameters
@@ -384,6 +418,9 @@ def background_from_plates(plates: Sequence[np.ndarray], delta: float = 1.0,
         Misregistration allowance at background edges, px of the working resolution.
     work_long_side : int
         The model is at the working resolution (:func:`work_shape`).
+    factor : int, optional
+        The working resolution's reduction instead (e.g. the subject's rule,
+        :func:`hmcpso_dist.imaging.working_scale.working_factors`).
 
     Returns
     -------
@@ -394,7 +431,7 @@ def background_from_plates(plates: Sequence[np.ndarray], delta: float = 1.0,
     """
     plates = [np.asarray(p) for p in plates]
     if plates and plates[0].ndim == 3:
-        f = work_factor(plates[0].shape[:2], work_long_side)
+        f = work_factor(plates[0].shape[:2], work_long_side) if factor is None else int(factor)
         plates = [downscale(p, f) for p in plates]
     if not plates:
         raise ValueError("need at least one plate")

@@ -68,24 +68,25 @@ def edge_map(image: np.ndarray, silhouette: np.ndarray, dilate_px: int = 5,
         ``round(255 * blurred / max)``; all zero when there is no edge inside the
         dilated silhouette.
     """
-    grey = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-    h, w = grey.shape
-    sil = np.asarray(silhouette) > 0
+    h, w = image.shape[:2]
+    sil = np.asarray(silhouette)
     out = np.zeros((h, w), np.uint8)
-    if not sil.any():
-        return out
     # Work inside the dilated silhouette's bounding box plus the blur's reach:
     # everything outside is 0 after the AND and stays 0 beyond the kernel.
+    bx, by, bw, bh = cv2.boundingRect(sil if sil.dtype == np.uint8 else (sil > 0).astype(np.uint8))
+    if bw == 0 or bh == 0:
+        return out
     reach = (int(np.ceil(3 * sigma)) if sigma else len(kernel) // 2) + 1
-    rows = np.flatnonzero(sil.any(axis=1))
-    cols = np.flatnonzero(sil.any(axis=0))
     pad = dilate_px + reach + 1
-    y0, y1 = max(0, rows[0] - pad), min(h, rows[-1] + pad + 1)
-    x0, x1 = max(0, cols[0] - pad), min(w, cols[-1] + pad + 1)
-    # One more pixel of image around the box keeps the Sobel exact at its border.
+    y0, y1 = max(0, by - pad), min(h, by + bh + pad)
+    x0, x1 = max(0, bx - pad), min(w, bx + bw + pad)
+    # One more pixel of image around the box keeps the Sobel exact at its border; only that much
+    # of the image is turned grey.
     gy0, gy1, gx0, gx1 = max(0, y0 - 1), min(h, y1 + 1), max(0, x0 - 1), min(w, x1 + 1)
-    edges = gradient_edges(grey[gy0:gy1, gx0:gx1], threshold2)[y0 - gy0:y1 - gy0, x0 - gx0:x1 - gx0]
-    box = sil[y0:y1, x0:x1].astype(np.uint8)
+    patch = image[gy0:gy1, gx0:gx1]
+    grey = patch if patch.ndim == 2 else cv2.cvtColor(np.ascontiguousarray(patch), cv2.COLOR_BGR2GRAY)
+    edges = gradient_edges(grey, threshold2)[y0 - gy0:y1 - gy0, x0 - gx0:x1 - gx0]
+    box = (sil[y0:y1, x0:x1] > 0).astype(np.uint8)
     if dilate_px > 0:
         disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * dilate_px + 1, 2 * dilate_px + 1))
         box = cv2.dilate(box, disk)

@@ -28,6 +28,7 @@ from collections.abc import Iterable, Sequence
 import cv2
 import numpy as np
 
+from hmcpso_dist._util.threads import map_in_threads
 from hmcpso_dist.imaging.background import (
     JITTER_PX,
     WORK_LONG_SIDE,
@@ -39,7 +40,7 @@ from hmcpso_dist.imaging.background import (
     work_factor,
 )
 
-__all__ = ["sample_indices", "learn_backgrounds"]
+__all__ = ["sample_indices", "learn_backgrounds", "learn_background"]
 
 
 def sample_indices(n_frames: int, count: int, start: int = 0) -> np.ndarray:
@@ -112,14 +113,15 @@ def learn_backgrounds(
     work_long_side: int = WORK_LONG_SIDE,
     tolerance: float | None = None,
     jitter_px: float = JITTER_PX,
+    factors: Sequence[int] | None = None,
+    threads: int | None = 1,
 ) -> list[BackgroundModel]:
     """Learn every camera's background from sample frames of the video (no plates).
 
     The frames are reduced to the working resolution (long side at most
-    ``work_long_side``, by an integer factor: averaging pixels lowers the
-    noise, the memory and the cost), the per-pixel mode is chosen there
-    (module docstring), and the mean and variance come from the frames that
-    agree with it.
+    ``work_long_side``, by an integer factor, or by ``factors``: averaging pixels
+    lowers the noise, the memory and the cost), then each camera is learned by
+    :func:`learn_background`.
 
     Parameters
     ----------
@@ -129,10 +131,67 @@ def learn_backgrounds(
         uint8 BGR images at full size; read once.
     delta : float or sequence of float
         Risk factor of eq 11, one for all cameras or one per camera.
-    n_groups : int
-        Candidate values per pixel: medians of this many consecutive groups of samples.
+    n_groups, tolerance, jitter_px
+        As :func:`learn_background`.
     work_long_side : int
         Long side of the working resolution, px.
+    factors : sequence of int, optional
+        Each camera's reduction instead of ``work_long_side``'s
+        (:func:`hmcpso_dist.imaging.working_scale.working_factors`).
+    threads : int or None
+        Cameras learned at once (None: one per core; the models do not depend on it).
+
+    Returns
+    -------
+    list of BackgroundModel
+        One per camera at its working resolution, ``source="learned"``, one component each.
+    """
+    work: list[list[np.ndarray]] | None = None
+    for images in frames:
+        if work is None:
+            work = [[] for _ in images]
+            if factors is None:
+                factors = [work_factor(np.shape(im)[:2], work_long_side) for im in images]
+            if len(factors) != len(work):
+                raise ValueError(f"{len(factors)} working factors for {len(work)} cameras")
+        if len(images) != len(work):
+            raise ValueError("every sample frame needs one image per camera")
+        for c, im in enumerate(images):
+            work[c].append(downscale(np.asarray(im), int(factors[c])))
+    if not work or not work[0]:
+        raise ValueError("need at least one sample frame to learn a background")
+    deltas = [float(delta)] * len(work) if np.ndim(delta) == 0 else [float(d) for d in delta]
+    if len(deltas) != len(work):
+        raise ValueError(f"{len(deltas)} risk factors for {len(work)} cameras")
+
+    def learn(c: int) -> BackgroundModel:
+        frames_c, work[c] = work[c], None  # free as we go
+        return learn_background(frames_c, deltas[c], n_groups, tolerance, jitter_px)
+
+    return map_in_threads(learn, range(len(work)), threads)
+
+
+def learn_background(
+    frames: Sequence[np.ndarray],
+    delta: float = 1.0,
+    n_groups: int = 12,
+    tolerance: float | None = None,
+    jitter_px: float = JITTER_PX,
+) -> BackgroundModel:
+    """Learn one camera's background from its sample frames at the working resolution.
+
+    The per-pixel mode is chosen (module docstring), and the mean and variance
+    come from the frames that agree with it.
+
+    Parameters
+    ----------
+    frames : sequence of np.ndarray, (h, w, 3) uint8 BGR
+        The camera's sample frames in time order, already at the working
+        resolution (:func:`~hmcpso_dist.imaging.background.downscale`); at most 255.
+    delta : float
+        Risk factor of eq 11.
+    n_groups : int
+        Candidate values per pixel: medians of this many consecutive groups of samples.
     tolerance : float, optional
         Agreement tolerance per channel, grey levels at working resolution;
         default ``max(1, 0.8 sigma)`` (rounded) with sigma the temporal noise measured on
@@ -144,58 +203,40 @@ def learn_backgrounds(
 
     Returns
     -------
-    list of BackgroundModel
-        One per camera at its working resolution (:func:`work_shape`),
-        ``source="learned"``, one component each.
+    BackgroundModel
+        At the frames' resolution, ``source="learned"``, one component.
     """
-    work: list[list[np.ndarray]] | None = None
-    for images in frames:
-        if work is None:
-            work = [[] for _ in images]
-        if len(images) != len(work):
-            raise ValueError("every sample frame needs one image per camera")
-        for c, im in enumerate(images):
-            im = np.asarray(im)
-            work[c].append(downscale(im, work_factor(im.shape[:2], work_long_side)))
-    if not work or not work[0]:
+    if len(frames) == 0:
         raise ValueError("need at least one sample frame to learn a background")
-    if len(work[0]) > 255:
-        raise ValueError(f"at most 255 sample frames, got {len(work[0])}")
-    n_cams = len(work)
-    deltas = [float(delta)] * n_cams if np.ndim(delta) == 0 else [float(d) for d in delta]
-    if len(deltas) != n_cams:
-        raise ValueError(f"{len(deltas)} risk factors for {n_cams} cameras")
-    models = []
-    for c in range(n_cams):
-        stack = np.stack(work[c])
-        work[c] = None  # free as we go
-        n, h, w, _ = stack.shape
-        # Light changes first (gain field against a rough median), so that a
-        # background pixel under changing light still agrees with itself.
-        reference = np.median(stack[:: max(1, n // 15)], axis=0).astype(np.uint8)
-        stack = np.stack([apply_gain(im, gain_field(im, reference)) for im in stack])
-        sigma = _temporal_noise_sigma(stack)
-        tol = int(round(max(1.0, 0.8 * sigma))) if tolerance is None else int(round(max(1.0, tolerance)))
-        smooth = 2 * max(1, round(3 * max(h, w) / 1000)) + 1
-        value, _ = _select_mode(stack, n_groups, tol, smooth)
-        # Mean and scatter of the frames that agree with the kept value.
-        lo, hi = cv2.subtract(value, tol), cv2.add(value, tol)
-        sums = np.zeros((h, w, 3), np.float64)
-        sqs = np.zeros((h, w, 3), np.float64)
-        count = np.zeros((h, w), np.uint8)
-        ones = np.ones((h, w), np.uint8)
-        for im in stack:
-            agree = cv2.inRange(im, lo, hi)
-            cv2.accumulate(im, sums, mask=agree)
-            cv2.accumulateSquare(im, sqs, mask=agree)
-            cv2.add(count, ones, dst=count, mask=agree)
-        k = count[..., None].astype(np.float64)
-        mean = np.where(k > 0, sums / np.maximum(k, 1), value)
-        scatter = np.where(k > 1, (sqs - k * mean**2) / np.maximum(k - 1, 1), 0.0)
-        # The scatter of agreeing frames is cut at the tolerance: use it where
-        # larger than the camera's noise, else the noise (measured on all frames);
-        # and a new frame differs from a mean of k frames by noise (1 + 1/k).
-        noise = np.maximum(scatter, sigma**2) * (1.0 + 1.0 / np.maximum(k, 1))
-        variances = pixel_variance(mean.astype(np.float32), noise, jitter_px)
-        models.append(BackgroundModel.from_moments(mean, variances, deltas[c], "learned"))
-    return models
+    if len(frames) > 255:
+        raise ValueError(f"at most 255 sample frames, got {len(frames)}")
+    stack = np.stack(frames)
+    n, h, w, _ = stack.shape
+    # Light changes first (gain field against a rough median), so that a
+    # background pixel under changing light still agrees with itself.
+    reference = np.median(stack[:: max(1, n // 15)], axis=0).astype(np.uint8)
+    stack = np.stack([apply_gain(im, gain_field(im, reference)) for im in stack])
+    sigma = _temporal_noise_sigma(stack)
+    tol = int(round(max(1.0, 0.8 * sigma))) if tolerance is None else int(round(max(1.0, tolerance)))
+    smooth = 2 * max(1, round(3 * max(h, w) / 1000)) + 1
+    value, _ = _select_mode(stack, n_groups, tol, smooth)
+    # Mean and scatter of the frames that agree with the kept value.
+    lo, hi = cv2.subtract(value, tol), cv2.add(value, tol)
+    sums = np.zeros((h, w, 3), np.float64)
+    sqs = np.zeros((h, w, 3), np.float64)
+    count = np.zeros((h, w), np.uint8)
+    ones = np.ones((h, w), np.uint8)
+    for im in stack:
+        agree = cv2.inRange(im, lo, hi)
+        cv2.accumulate(im, sums, mask=agree)
+        cv2.accumulateSquare(im, sqs, mask=agree)
+        cv2.add(count, ones, dst=count, mask=agree)
+    k = count[..., None].astype(np.float64)
+    mean = np.where(k > 0, sums / np.maximum(k, 1), value)
+    scatter = np.where(k > 1, (sqs - k * mean**2) / np.maximum(k - 1, 1), 0.0)
+    # The scatter of agreeing frames is cut at the tolerance: use it where
+    # larger than the camera's noise, else the noise (measured on all frames);
+    # and a new frame differs from a mean of k frames by noise (1 + 1/k).
+    noise = np.maximum(scatter, sigma**2) * (1.0 + 1.0 / np.maximum(k, 1))
+    variances = pixel_variance(mean.astype(np.float32), noise, jitter_px)
+    return BackgroundModel.from_moments(mean, variances, delta, "learned")

@@ -21,6 +21,13 @@ shadows; refine (opening, closing, components near the largest, small holes
 filled); the edge map of the raw image masked by the dilated silhouette; a
 fixed-size subsample of the silhouette's pixels for the bidirectional term.
 
+The subtraction runs at a working resolution chosen from the subject's size
+in the view (:mod:`~hmcpso_dist.imaging.working_scale`) and only around the
+volume's image (:mod:`~hmcpso_dist.imaging.subtraction`); the silhouette and
+the edge map come back at the camera's size, computed only in the
+silhouette's bounding box. The cameras of a frame are built in a few threads
+(OpenCV releases the GIL); the maps do not depend on how many.
+
 A :class:`FrameMaps` travels to the workers as raw buffers
 (:meth:`FrameMaps.to_buffers` / :meth:`FrameMaps.from_buffers`), never pickled.
 """
@@ -34,22 +41,21 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
-from hmcpso_dist.imaging.background import (
-    WORK_LONG_SIDE,
-    BackgroundModel,
-    apply_gain,
-    background_from_plates,
-    downscale,
-    frame_gain,
-    gain_field,
-    work_factor,
-)
+from hmcpso_dist._util.threads import map_in_threads
+from hmcpso_dist.imaging.background import WORK_LONG_SIDE, BackgroundModel, background_from_plates, downscale
 from hmcpso_dist.imaging.edges import PB_KERNEL, edge_map
-from hmcpso_dist.imaging.learned import learn_backgrounds, sample_indices
+from hmcpso_dist.imaging.learned import learn_background, learn_backgrounds, sample_indices
 from hmcpso_dist.imaging.person_masks import DEFAULT_SILHOUETTES, check_silhouette_source, person_silhouette
-from hmcpso_dist.imaging.shadows import ShadowParams, shadow_mask
-from hmcpso_dist.imaging.silhouette import FILL_HOLES_LEARNED, RefineParams, refine_silhouette
+from hmcpso_dist.imaging.shadows import ShadowParams
+from hmcpso_dist.imaging.silhouette import FILL_HOLES_LEARNED, RefineParams
+from hmcpso_dist.imaging.subtraction import subtracted_silhouette
 from hmcpso_dist.imaging.volume import CaptureVolume, volume_mask
+from hmcpso_dist.imaging.working_scale import (
+    WORK_VOLUME_PX,
+    silhouette_factors,
+    silhouette_to_full,
+    working_factors,
+)
 
 # The fitness defines the bidirectional term's foreground sample; the builder draws it once per frame.
 from hmcpso_dist.likelihood.inputs import FG_SAMPLES, subsample_points
@@ -284,6 +290,12 @@ class MapParams:
         resolution (long side at most this, an integer reduction); the
         silhouette is scaled back up to the camera's size and the edge map is
         made at full size.
+    work_volume_px : int or None
+        And reduced further while the capture volume's height in the view stays
+        at least this many px (:mod:`~hmcpso_dist.imaging.working_scale`; None:
+        the long side's rule alone, the maps of earlier versions). Read when the
+        backgrounds are made (:meth:`MapBuilder.from_capture` and the other
+        constructors): a builder takes the factor its backgrounds were made at.
     silhouettes : {"subtracted", "learned", "joined"}
         Where a view's silhouette comes from when the frame has a person mask for it
         (:mod:`~hmcpso_dist.imaging.person_masks`); without one, always the subtraction.
@@ -299,10 +311,15 @@ class MapParams:
     fg_samples: int = FG_SAMPLES
     n_learn: int = 50
     work_long_side: int = WORK_LONG_SIDE
+    work_volume_px: int | None = WORK_VOLUME_PX
     silhouettes: str = DEFAULT_SILHOUETTES
 
     def __post_init__(self):
         check_silhouette_source(self.silhouettes)
+
+    def work_factors(self, cameras, volume: CaptureVolume | None = None) -> list[int]:
+        """Each camera's working-resolution factor for a subject in ``volume`` (default: the cameras')."""
+        return working_factors(cameras, volume, self.work_long_side, self.work_volume_px)
 
     def deltas(self, n_cams: int) -> list[float]:
         """The risk factor of each camera."""
@@ -319,8 +336,8 @@ class MapBuilder:
     ----------
     cameras : sequence of Camera
     backgrounds : sequence of BackgroundModel
-        One per camera, at its working resolution (``imaging.background.work_shape``
-        of the calibrated size with ``params.work_long_side``).
+        One per camera, at its working resolution: the calibrated size reduced by
+        an integer factor (:meth:`MapParams.work_factors` for the constructors below).
     volume : CaptureVolume, optional
         The box the subject is in (default :meth:`CaptureVolume.from_cameras`:
         2.5 x 2.5 x 2.2 m on the floor below the point nearest to every optical
@@ -329,29 +346,28 @@ class MapBuilder:
         moves the box with :meth:`set_volume` (``CaptureVolume.around`` the tracked
         root). ``set_volume(None)`` or ``MapParams(use_volume=False)``: no volume.
     params : MapParams
+    threads : int or None
+        Cameras built at once (None: one per usable core; 1: serially).
 
     Attributes
     ----------
+    factors : list of int
+        Each camera's working-resolution factor (that of its background).
     last_timings : dict of str to float
-        ms spent per step in the last :meth:`build` (summed over cameras).
+        ms spent per step in the last :meth:`build`, summed over cameras (with
+        threads, more than the wall time ``total``).
     """
 
     def __init__(self, cameras, backgrounds: Sequence[BackgroundModel], volume: CaptureVolume | None = None,
-                 params: MapParams | None = None):
+                 params: MapParams | None = None, threads: int | None = None):
         self.cameras = list(cameras)
         self.params = params or MapParams()
+        self.threads = threads
         if len(backgrounds) != len(self.cameras):
             raise ValueError(f"{len(backgrounds)} background models for {len(self.cameras)} cameras")
         deltas = self.params.deltas(len(self.cameras))
-        self.backgrounds = []
-        self.factors = []
-        for cam, bg, d in zip(self.cameras, backgrounds, deltas):
-            f = work_factor((cam.size[1], cam.size[0]), self.params.work_long_side)
-            if bg.shape != (cam.size[1] // f, cam.size[0] // f):
-                raise ValueError(f"camera {cam.name} is {tuple(cam.size)} px, so its background must be "
-                                 f"{(cam.size[0] // f, cam.size[1] // f)} (working resolution), got {bg.shape[::-1]}")
-            self.backgrounds.append(bg if bg.delta == d else bg.with_delta(d))
-            self.factors.append(f)
+        self.factors = silhouette_factors(self.cameras, [bg.shape for bg in backgrounds])
+        self.backgrounds = [bg if bg.delta == d else bg.with_delta(d) for bg, d in zip(backgrounds, deltas)]
         # fill_holes=None: fill the holes a learned background leaves, not those of plates.
         r = self.params.refine
         self._refine = [r if r.fill_holes is not None else
@@ -368,37 +384,52 @@ class MapBuilder:
 
     @classmethod
     def from_plates(cls, cameras, plates, volume: CaptureVolume | None = None,
-                    params: MapParams | None = None) -> MapBuilder:
-        """A builder from clean plates: ``plates[c]`` is one image or a list of images of camera c."""
+                    params: MapParams | None = None, threads: int | None = None) -> MapBuilder:
+        """A builder from clean plates: ``plates[c]`` is one image or a list of images of camera c.
+
+        The working resolutions are :meth:`MapParams.work_factors` for ``volume``.
+        """
         params = params or MapParams()
         per_cam = [[p] if isinstance(p, np.ndarray) else list(p) for p in plates]
-        models = [background_from_plates(p, d, work_long_side=params.work_long_side)
-                  for p, d in zip(per_cam, params.deltas(len(per_cam)))]
-        return cls(cameras, models, volume, params)
+        factors = params.work_factors(cameras, volume)
+        models = map_in_threads(lambda c: background_from_plates(per_cam[c], params.deltas(len(per_cam))[c],
+                                                                 factor=factors[c]), range(len(per_cam)), threads)
+        return cls(cameras, models, volume, params, threads)
 
     @classmethod
     def from_frames(cls, cameras, frames, volume: CaptureVolume | None = None,
-                    params: MapParams | None = None) -> MapBuilder:
+                    params: MapParams | None = None, threads: int | None = None) -> MapBuilder:
         """A builder whose backgrounds are learned from sample frames: an iterable of
-        per-camera image lists (:func:`~hmcpso_dist.imaging.background.learn_backgrounds`)."""
+        per-camera image lists (:func:`~hmcpso_dist.imaging.learned.learn_backgrounds`)."""
         params = params or MapParams()
-        models = learn_backgrounds(frames, delta=params.deltas(len(cameras)), work_long_side=params.work_long_side)
-        return cls(cameras, models, volume, params)
+        models = learn_backgrounds(frames, delta=params.deltas(len(cameras)),
+                                   factors=params.work_factors(cameras, volume), threads=threads)
+        return cls(cameras, models, volume, params, threads)
 
     @classmethod
     def from_capture(cls, capture, volume: CaptureVolume | None = None, params: MapParams | None = None,
-                     use_plates: bool = True) -> MapBuilder:
+                     use_plates: bool = True, threads: int | None = None) -> MapBuilder:
         """A builder for a :class:`~hmcpso_dist.capture.reader.Capture`: its plates, or a background learned once.
 
         Without plates (or with ``use_plates=False``), ``params.n_learn`` frames
         spread over the whole footage are read once, in increasing order, to
-        learn the backgrounds.
+        learn the backgrounds: each camera's decoded, reduced and learned in a
+        thread of its own (up to ``threads``), as the cameras' videos are
+        independent files.
         """
         params = params or MapParams()
         if use_plates and capture.background is not None:
-            return cls.from_plates(capture.cameras, capture.background, volume, params)
+            return cls.from_plates(capture.cameras, capture.background, volume, params, threads)
         indices = sample_indices(capture.n_frames, params.n_learn)
-        return cls.from_frames(capture.cameras, (capture.frame(int(k)) for k in indices), volume, params)
+        factors = params.work_factors(capture.cameras, volume)
+        deltas = params.deltas(len(capture.cameras))
+
+        def learned(c: int) -> BackgroundModel:
+            frames = [downscale(capture.image(int(k), c), factors[c]) for k in indices]
+            return learn_background(frames, deltas[c])
+
+        models = map_in_threads(learned, range(len(capture.cameras)), threads)
+        return cls(capture.cameras, models, volume, params, threads)
 
     # ----------------------------------------------------------------- volume
 
@@ -457,8 +488,16 @@ class MapBuilder:
             ``silhouette`` and ``edge``: (h, w) uint8 levels; with ``stages``,
             also, at the working resolution (h', w'): ``foreground`` (eq 11),
             ``shadow`` (eq 12), ``volume`` (bool masks) and ``gain`` (a 0-d or
-            (h', w') float32 array).
+            (h', w') float32 array). Its step times are added to :attr:`last_timings`.
         """
+        out, timings = self._view(c, image, stages, mask)
+        for key, ms in timings.items():
+            self.last_timings[key] = self.last_timings.get(key, 0.0) + ms
+        return out
+
+    def _view(self, c: int, image: np.ndarray, stages: bool,
+              mask: np.ndarray | None) -> tuple[dict[str, np.ndarray], dict[str, float]]:
+        """:meth:`view` and its step times, ms (touches no state: the cameras run in threads)."""
         image = np.asarray(image)
         cam = self.cameras[c]
         full = (int(cam.size[1]), int(cam.size[0]))
@@ -471,54 +510,26 @@ class MapBuilder:
         else:
             mask = None
         clock = time.perf_counter
-        out, sil = {}, None
+        out, sil, timings = {}, None, {}
         if mask is None or source != "learned" or stages:  # "learned" with a mask needs no subtraction
-            out = self._subtracted(c, image, full)
-            sil = out.pop("silhouette")
+            out, timings = subtracted_silhouette(image, self.backgrounds[c], self.factors[c], self._rois[c],
+                                                 self._masks[c], self._floors[c], self.params.gain,
+                                                 self.params.shadows, self._refine[c], stages)
+            t0 = clock()
+            # Back to full size: bilinear then threshold at half, a smoother outline than repeating pixels.
+            sil = silhouette_to_full(out.pop("silhouette"), self.factors[c], full)
+            timings["refine"] += 1e3 * (clock() - t0)
         t0 = clock()
         if mask is not None:
             # The capture volume clears the mask as it clears the subtraction: its working-resolution
             # image, scaled up.
             volume = self._masks[c]
             sil = person_silhouette(mask, None if volume is None else _mask_resized_to(volume, full), source, sil)
-            self.last_timings["masks"] = self.last_timings.get("masks", 0.0) + 1e3 * (clock() - t0)
+            timings["masks"] = 1e3 * (clock() - t0)
             t0 = clock()
         edge = edge_map(image, sil, self.params.edge_dilate_px, PB_KERNEL, self.params.edge_sigma)
-        self.last_timings["edges"] = self.last_timings.get("edges", 0.0) + 1e3 * (clock() - t0)
-        return {**(out if stages else {}), "silhouette": sil, "edge": edge}
-
-    def _subtracted(self, c: int, image: np.ndarray, full: tuple[int, int]) -> dict[str, np.ndarray]:
-        """Camera ``c``'s background-subtraction silhouette (full size) and its stages (working size)."""
-        bg, f = self.backgrounds[c], self.factors[c]
-        clock = time.perf_counter
-        t0 = clock()
-        small = downscale(image, f)
-        mode = self.params.gain
-        gain = (gain_field(small, bg.mean_image) if mode == "field" else
-                frame_gain(small, bg.mean_image) if mode == "global" else 1.0)
-        corrected = apply_gain(small, gain)
-        roi = self._rois[c]
-        fg, best = bg.foreground(corrected, roi)
-        t1 = clock()
-        mask = self._masks[c]
-        if mask is not None:
-            fg &= mask
-        floor = self._floors[c]
-        shadow = shadow_mask(corrected, bg.best_means(best), fg & floor if floor is not None else fg,
-                             self.params.shadows)
-        raw = fg & ~shadow
-        t2 = clock()
-        sil = refine_silhouette(raw, self._refine[c])
-        if f != 1:
-            # Back to full size: bilinear then threshold at half, a smoother
-            # outline than repeating pixels.
-            sil = np.where(cv2.resize(sil, full[::-1], interpolation=cv2.INTER_LINEAR) >= 128,
-                           np.uint8(255), np.uint8(0))
-        t3 = clock()
-        for key, dt in (("background", t1 - t0), ("shadows", t2 - t1), ("refine", t3 - t2)):
-            self.last_timings[key] = self.last_timings.get(key, 0.0) + 1e3 * dt
-        return {"silhouette": sil, "foreground": fg, "shadow": shadow, "gain": np.asarray(gain, np.float32),
-                "volume": mask if mask is not None else np.ones(fg.shape, bool)}
+        timings["edges"] = 1e3 * (clock() - t0)
+        return {**(out if stages else {}), "silhouette": sil, "edge": edge}, timings
 
     # ----------------------------------------------------------------- one frame
 
@@ -545,25 +556,38 @@ class MapBuilder:
             raise ValueError(f"{len(images)} images for {len(self.cameras)} cameras")
         if masks is not None and len(masks) != len(self.cameras):
             raise ValueError(f"{len(masks)} person masks for {len(self.cameras)} cameras")
-        self.last_timings = {}
-        sils, edges = [], []
         k = int(self.params.fg_samples)
+
+        def one_view(c: int):
+            maps, timings = self._view(c, images[c], False, None if masks is None else masks[c])
+            return maps, timings, _foreground_sample(maps["silhouette"], k)
+
+        views = map_in_threads(one_view, range(len(self.cameras)), self.threads)
         points = np.full((len(self.cameras), k, 2), -1, np.int32)
         counts = np.zeros(len(self.cameras), np.int32)
         pixels = np.zeros(len(self.cameras), np.int64)
-        for c, image in enumerate(images):
-            v = self.view(c, image, mask=None if masks is None else masks[c])
-            sils.append(_frozen(v["silhouette"]))
-            edges.append(_frozen(v["edge"]))
-            pts, n = subsample_points(v["silhouette"], k)
+        self.last_timings = {}
+        for c, (_, timings, (pts, n)) in enumerate(views):
+            for key, ms in timings.items():
+                self.last_timings[key] = self.last_timings.get(key, 0.0) + ms
             points[c, : len(pts)] = pts
             counts[c] = len(pts)
             pixels[c] = n
         ms = 1e3 * (time.perf_counter() - started)
         self.last_timings["total"] = ms
         return FrameMaps(frame=int(frame_index), camera_names=tuple(cam.name for cam in self.cameras),
-                         silhouettes=tuple(sils), edges=tuple(edges), fg_points=_frozen(points),
+                         silhouettes=tuple(_frozen(v["silhouette"]) for v, _, _ in views),
+                         edges=tuple(_frozen(v["edge"]) for v, _, _ in views), fg_points=_frozen(points),
                          fg_counts=_frozen(counts), fg_pixels=_frozen(pixels), build_ms=ms)
+
+
+def _foreground_sample(silhouette: np.ndarray, k: int) -> tuple[np.ndarray, int]:
+    """:func:`~hmcpso_dist.likelihood.inputs.subsample_points` of a 0 / 255 silhouette, looked for in its
+    bounding box only: the same points (the box holds every foreground pixel, in the same raster order)."""
+    x, y, w, h = cv2.boundingRect(silhouette)
+    pts, n = subsample_points(silhouette[y:y + h, x:x + w], k)
+    pts += np.array([x, y], np.int32)
+    return pts, n
 
 
 def _mask_resized_to(mask: np.ndarray, shape: tuple[int, int]) -> np.ndarray:

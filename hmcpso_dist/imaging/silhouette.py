@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-__all__ = ["FILL_HOLES_LEARNED", "RefineParams", "refine_silhouette", "fill_small_holes"]
+__all__ = ["FILL_HOLES_LEARNED", "RefineParams", "refine_silhouette", "refine_reach", "fill_small_holes"]
 
 #: ``RefineParams.fill_holes`` for learned backgrounds (None resolves to it or to 0).
 FILL_HOLES_LEARNED = 0.10
@@ -73,6 +73,23 @@ class RefineParams:
     fill_holes: float | None = None
 
 
+def _radii(params: RefineParams, shape: tuple[int, int]) -> tuple[int, int]:
+    """The opening's and the closing's disk radii, px, for an image of ``shape`` (h, w)."""
+    scale = max(shape) / 1000.0
+    return int(round(params.open_px * scale)), int(round(params.close_px * scale))
+
+
+def refine_reach(params: RefineParams, shape: tuple[int, int]) -> int:
+    """How far, px, the opening and closing can carry a change (each op reaches twice its radius).
+
+    A region of the mask bordered by at least this many background pixels on every side
+    that is not the image's edge refines to what the whole mask gives in it
+    (:func:`refine_silhouette` with ``image_shape``).
+    """
+    r_open, r_close = _radii(params, shape)
+    return 2 * (r_open + r_close)
+
+
 def _disk(radius: int) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
 
@@ -106,7 +123,8 @@ def fill_small_holes(mask: np.ndarray, max_area: float) -> np.ndarray:
     return out
 
 
-def refine_silhouette(raw: np.ndarray, params: RefineParams = RefineParams()) -> np.ndarray:
+def refine_silhouette(raw: np.ndarray, params: RefineParams = RefineParams(),
+                      image_shape: tuple[int, int] | None = None) -> np.ndarray:
     """The subject's silhouette from a raw foreground mask (steps in the module docstring).
 
     Parameters
@@ -114,6 +132,10 @@ def refine_silhouette(raw: np.ndarray, params: RefineParams = RefineParams()) ->
     raw : np.ndarray, (h, w) bool or uint8
         Foreground where nonzero.
     params : RefineParams
+    image_shape : (int, int), optional
+        ``(H, W)`` of the whole image when ``raw`` is a region of it (the sizes in
+        ``params`` are relative to the image, not to the region; see :func:`refine_reach`
+        for the margin a region needs). Default: ``raw``'s own shape.
 
     Returns
     -------
@@ -122,9 +144,8 @@ def refine_silhouette(raw: np.ndarray, params: RefineParams = RefineParams()) ->
     """
     m = (np.asarray(raw) > 0).astype(np.uint8)
     h, w = m.shape
-    scale = max(h, w) / 1000.0
-    r_open = int(round(params.open_px * scale))
-    r_close = int(round(params.close_px * scale))
+    image_h, image_w = (h, w) if image_shape is None else image_shape
+    r_open, r_close = _radii(params, (image_h, image_w))
     if r_open > 0:
         m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disk(r_open))
     if r_close > 0:
@@ -142,7 +163,7 @@ def refine_silhouette(raw: np.ndarray, params: RefineParams = RefineParams()) ->
     if n <= 1:
         return out_full
     area = stats[1:, cv2.CC_STAT_AREA].astype(np.float64)
-    keep = area >= params.min_area * h * w
+    keep = area >= params.min_area * image_h * image_w
     if not params.keep_all and keep.any():
         big = int(np.argmax(area))
         x0, y0, w0, h0 = (stats[1 + big, i] for i in range(4))

@@ -1,0 +1,55 @@
+"""Per-camera work in a few threads: the cameras of a frame are independent, and OpenCV and
+numpy release the GIL in their loops, so a small pool over cameras uses the cores that are free.
+
+The results come back in the items' order whatever the threads' timing, so a caller's output
+does not depend on how many threads ran it.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterable
+from concurrent.futures import ThreadPoolExecutor
+from typing import TypeVar
+
+__all__ = ["map_in_threads", "thread_count", "usable_cores"]
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+
+def usable_cores() -> int:
+    """Cores this process may run on (its CPU affinity, not the machine's count)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def thread_count(threads: int | None, items: int) -> int:
+    """How many threads run ``items`` jobs: ``threads`` (None: one per usable core), at most one per job.
+
+    Parameters
+    ----------
+    threads : int or None
+        1 runs serially (in the caller's thread).
+    items : int
+    """
+    wanted = usable_cores() if threads is None else int(threads)
+    if wanted < 1:
+        raise ValueError(f"threads must be at least 1, got {threads}")
+    return max(1, min(wanted, items))
+
+
+def map_in_threads(function: Callable[[T], R], items: Iterable[T], threads: int | None = None) -> list[R]:
+    """``[function(item) for item in items]``, run in up to ``threads`` threads (see :func:`thread_count`).
+
+    An exception in any call is raised here, after every call has finished.
+    """
+    items = list(items)
+    count = thread_count(threads, len(items))
+    if count == 1:
+        return [function(item) for item in items]
+    with ThreadPoolExecutor(max_workers=count, thread_name_prefix="hmcpso-camera") as pool:
+        futures = [pool.submit(function, item) for item in items]
+        return [future.result() for future in futures]

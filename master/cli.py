@@ -90,7 +90,7 @@ class LocalWorkersType(click.ParamType):
                    "poses do not depend on it.")
 @common_options
 def command(capture_path, out, local, expect_workers, bind, algorithm, seed, particles, subswarms, iterations,
-            fitness_kind, evidence, silhouettes, frames_text, body_path, calibrate, follow_subject, keypoint_bones,
+            fitness_kind, evidence, silhouettes, map_scale, frames_text, body_path, calibrate, follow_subject, keypoint_bones,
             shape_search, calibration_frames, force, resume, marker_set, trc_style, keys, insecure, heartbeat_timeout,
             stall_timeout, join_timeout, prefetch, report_every, map_codec, verbose, quiet):
     """Track CAPTURE with sub-swarm workers and write the result folder OUT.
@@ -103,7 +103,8 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
     if (local is None) == (expect_workers is None):
         raise click.UsageError("give exactly one of --local N and --expect-workers N")
     interrupt_on_sigterm()
-    config = make_config(algorithm, seed, particles, subswarms, iterations, fitness_kind, evidence, silhouettes)
+    config = make_config(algorithm, seed, particles, subswarms, iterations, fitness_kind, evidence, silhouettes,
+                         map_scale)
 
     from hmcpso_dist.bodyfit.settings import ShapeFitSettings
     from hmcpso_dist.bodyfit.shape_fit import resolve_body
@@ -213,10 +214,11 @@ def track_over_workers(capture, config, out, bind: str, settings: RunnerSettings
         if s.prefetch:  # the maps of frame k+1 are built in a child process while frame k is searched
             source = ProcessFrameSource(capture, model, config.fitness, frames, keypoints=keypoints,
                                         evidence=config.evidence, keypoint_weight=config.keypoint_weight,
-                                        silhouettes=config.silhouettes)
+                                        silhouettes=config.silhouettes, map_scale=config.map_scale)
         else:
             source = FrameSource(capture, model, config.fitness, keypoints=keypoints, evidence=config.evidence,
-                                 keypoint_weight=config.keypoint_weight, silhouettes=config.silhouettes)
+                                 keypoint_weight=config.keypoint_weight, silhouettes=config.silhouettes,
+                                 map_scale=config.map_scale)
         progress = ProgressLine(extra=runner.status)
         summary = track(capture, config, out, frames=frames, runner=runner, source=source, force=force,
                         resume=resume, progress=progress, run_record=run_json, body=body, start_pose=start_pose)

@@ -31,6 +31,7 @@ import time
 from collections.abc import Sequence
 
 from hmcpso_dist.errors import HmcpsoError
+from hmcpso_dist.imaging.map_scales import DEFAULT_MAP_SCALE
 from hmcpso_dist.imaging.person_masks import DEFAULT_SILHOUETTES
 from hmcpso_dist.likelihood.keypoint_term import DEFAULT_EVIDENCE, DEFAULT_KEYPOINT_WEIGHT
 
@@ -42,7 +43,7 @@ _POLL_S = 0.5  # how often a wait for maps checks that the child is still alive
 MAPS_NICENESS = 10
 
 
-def _serve(connection, capture_path: str, body: dict, fitness_kind: str, silhouettes: str) -> None:
+def _serve(connection, capture_path: str, body: dict, fitness_kind: str, silhouettes: str, map_scale: str) -> None:
     """The child: a ``FrameSource`` over the capture (its masks opened here too, as ``silhouettes``
     says), answering ``observe``/``build`` in order."""
     import signal
@@ -59,7 +60,7 @@ def _serve(connection, capture_path: str, body: dict, fitness_kind: str, silhoue
     try:
         capture = Capture.open(capture_path)
         model = BodySpec.from_mapping(body, "master body").model(layout_by_name(capture.model_name))
-        source = FrameSource(capture, model, fitness_kind, silhouettes=silhouettes)
+        source = FrameSource(capture, model, fitness_kind, silhouettes=silhouettes, map_scale=map_scale)
     except Exception as exc:  # noqa: BLE001 (sent to the master, which raises it)
         _send_error(connection, exc)
         return
@@ -123,6 +124,8 @@ class ProcessFrameSource:
         ``TrackerConfig.keypoint_weight``.
     silhouettes : str
         ``TrackerConfig.silhouettes``; the child opens the capture's person masks itself.
+    map_scale : str
+        ``TrackerConfig.map_scale``.
 
     Notes
     -----
@@ -132,7 +135,7 @@ class ProcessFrameSource:
 
     def __init__(self, capture, model, fitness_kind: str, frames: Sequence[int], timeout: float = 600.0,
                  keypoints=None, evidence: str = DEFAULT_EVIDENCE, keypoint_weight: float = DEFAULT_KEYPOINT_WEIGHT,
-                 silhouettes: str = DEFAULT_SILHOUETTES):
+                 silhouettes: str = DEFAULT_SILHOUETTES, map_scale: str = DEFAULT_MAP_SCALE):
         from hmcpso_dist.body.shape import BodySpec
 
         self.capture = capture
@@ -152,7 +155,8 @@ class ProcessFrameSource:
         self._connection, child = context.Pipe()
         self._process = context.Process(
             target=_serve, name="hmcpso-maps", daemon=True,
-            args=(child, str(capture.path), BodySpec.from_model(model).to_dict(), fitness_kind, silhouettes))
+            args=(child, str(capture.path), BodySpec.from_model(model).to_dict(), fitness_kind, silhouettes,
+                  map_scale))
         self._process.start()
         child.close()
         log.info("building maps in process %d", self._process.pid)

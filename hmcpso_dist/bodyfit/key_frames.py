@@ -88,7 +88,7 @@ def follow_window(capture, config, start: BodySpec, frames: range, settings: Sha
     layout = layout_by_name(capture.model_name)
     window = settings.window_of(frames)
     model = start.model(layout)
-    source = FrameSource(capture, model, config.fitness, silhouettes=config.silhouettes)
+    source = FrameSource(capture, model, config.fitness, silhouettes=config.silhouettes, map_scale=config.map_scale)
     runner = LocalRunner(config.seed)
     evaluations = 0
     poses, costs, maps, records = [], [], [], []

@@ -43,6 +43,7 @@ import cv2
 import numpy as np
 
 from hmcpso_dist._util.natural_order import natural_key
+from hmcpso_dist._util.threads import map_in_threads
 from hmcpso_dist.capture.calibration_search import find_calibration, read_calibration
 from hmcpso_dist.capture.camera import Camera
 from hmcpso_dist.capture.footage import IMAGE_EXTENSIONS, VIDEO_EXTENSIONS, ImageSource, VideoSource, read_image
@@ -431,16 +432,21 @@ class Capture:
 
     # ----------------------------------------------------------------- frames
 
-    def frame(self, k: int) -> list[np.ndarray]:
+    def frame(self, k: int, threads: int | None = None) -> list[np.ndarray]:
         """Frame ``k`` of every camera: camera ``c``'s footage frame ``k + offsets[c]``.
 
         Sequential calls (``k``, ``k + 1``, ...) decode forward without seeking;
-        other orders seek. Asking for the same ``k`` twice decodes once.
+        other orders seek. Asking for the same ``k`` twice decodes once. The
+        cameras' files are decoded in parallel threads (each its own decoder;
+        on the real capture's four 1088 x 1920 videos 80 -> 62 ms a frame on two
+        busy cores).
 
         Parameters
         ----------
         k : int
             Frame index, ``0 <= k < n_frames`` (not relative to ``start``).
+        threads : int, optional
+            Cameras decoded at once (default: one per usable core; 1: in turn).
 
         Returns
         -------
@@ -455,7 +461,7 @@ class Capture:
         CaptureError
             A frame cannot be decoded, or an image has the wrong size.
         """
-        return [self.image(k, i) for i in range(len(self.cameras))]
+        return map_in_threads(lambda camera: self.image(k, camera), range(len(self.cameras)), threads)
 
     def image(self, k: int, camera: int) -> np.ndarray:
         """Frame ``k`` of one camera: its footage frame ``k + offsets[camera]`` (decodes that camera only).

@@ -8,6 +8,7 @@ import click
 
 from hmcpso_dist.commands.cli_support import ProgressLine, interrupt_on_sigterm, resume_hint
 from hmcpso_dist.errors import HmcpsoError
+from hmcpso_dist.imaging.map_scales import DEFAULT_MAP_SCALE, MAP_SCALES
 from hmcpso_dist.imaging.person_masks import DEFAULT_SILHOUETTES, SILHOUETTE_SOURCES
 from hmcpso_dist.likelihood.keypoint_term import DEFAULT_EVIDENCE, EVIDENCE_MODES
 from hmcpso_dist.trackers.config import ALGORITHMS, TrackerConfig
@@ -57,6 +58,11 @@ def tracker_options(function):
                      help="Each view's silhouette: subtracted (background subtraction), learned (the capture's "
                           "person mask, masks/camXX/NNNNNN.png, where the frame has one), joined (the mask plus "
                           "the subtraction's pixels just around it); without a mask, the subtraction."),
+        click.option("--map-scale", type=click.Choice(list(MAP_SCALES)), default=DEFAULT_MAP_SCALE,
+                     show_default=True,
+                     help="Working resolution of the background subtraction: sensor (long side at most 1000 "
+                          "px) or subject (reduced further while the capture volume stays 250 px tall in each "
+                          "view: faster on HD footage of a near subject; docs/method.md)."),
         click.option("--frames", "frames_text", default=None, metavar="A:B",
                      help="Frame indices to track (B exclusive)."),
         click.option("--body", "body_path", type=click.Path(dir_okay=False), default=None, metavar="BODY.toml",
@@ -117,11 +123,11 @@ def should_calibrate(calibrate: bool | None, keypoints) -> bool:
 
 def make_config(algorithm: str, seed: int, particles: int, subswarms: int, iterations: int,
                 fitness_kind: str, evidence: str = DEFAULT_EVIDENCE,
-                silhouettes: str = DEFAULT_SILHOUETTES) -> TrackerConfig:
+                silhouettes: str = DEFAULT_SILHOUETTES, map_scale: str = DEFAULT_MAP_SCALE) -> TrackerConfig:
     try:
         return TrackerConfig(algorithm=algorithm, seed=seed, particles=particles, subswarms=subswarms,
                              iterations=iterations, fitness=fitness_kind, evidence=evidence,
-                             silhouettes=silhouettes)
+                             silhouettes=silhouettes, map_scale=map_scale)
     except ValueError as exc:
         raise HmcpsoError(str(exc)) from None
 
@@ -138,7 +144,7 @@ def say(message: str) -> None:
 @tracker_options
 @output_options
 def command(capture_path, out, algorithm, seed, particles, subswarms, iterations, fitness_kind, evidence, silhouettes,
-            frames_text, body_path, calibrate, follow_subject, keypoint_bones, shape_search, calibration_frames,
+            map_scale, frames_text, body_path, calibrate, follow_subject, keypoint_bones, shape_search, calibration_frames,
             force, resume, marker_set, trc_style):
     """Track CAPTURE in this process and write the result folder OUT.
 
@@ -154,7 +160,8 @@ def command(capture_path, out, algorithm, seed, particles, subswarms, iterations
     from hmcpso_dist.trackers.loop import capture_masks, track
 
     interrupt_on_sigterm()
-    config = make_config(algorithm, seed, particles, subswarms, iterations, fitness_kind, evidence, silhouettes)
+    config = make_config(algorithm, seed, particles, subswarms, iterations, fitness_kind, evidence, silhouettes,
+                         map_scale)
     ResultFolder.check(out, force=force, resume=resume)  # a bad OUT is refused before any decoding
     with resume_hint(out), Capture.open(capture_path) as capture, ProgressLine() as progress:
         frames = parse_frames(frames_text, capture.start, capture.stop)

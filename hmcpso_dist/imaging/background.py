@@ -293,7 +293,10 @@ def _gradient_magnitude(image: np.ndarray) -> np.ndarray:
     f = image.astype(np.float32)
     gx = cv2.Sobel(f, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
     gy = cv2.Sobel(f, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)
-    return cv2.magnitude(gx.reshape(-1, 1), gy.reshape(-1, 1)).reshape(image.shape)
+    # numpy's float32 multiply, add and sqrt are correctly rounded; cv2.magnitude's SIMD and IPP
+    # paths are not, and which one a pixel gets depends on the arrays' addresses, so the same
+    # image gave variances a unit in the last place apart from one allocation (one thread) to the next.
+    return np.sqrt(gx * gx + gy * gy)
 
 
 def pixel_variance(mean: np.ndarray, noise_var, jitter_px: float = JITTER_PX) -> np.ndarray:

@@ -45,13 +45,13 @@ from hmcpso_dist._util.threads import map_in_threads
 from hmcpso_dist.imaging.background import WORK_LONG_SIDE, BackgroundModel, background_from_plates, downscale
 from hmcpso_dist.imaging.edges import PB_KERNEL, edge_map
 from hmcpso_dist.imaging.learned import learn_background, learn_backgrounds, sample_indices
+from hmcpso_dist.imaging.map_scales import DEFAULT_MAP_SCALE, MAP_SCALES
 from hmcpso_dist.imaging.person_masks import DEFAULT_SILHOUETTES, check_silhouette_source, person_silhouette
 from hmcpso_dist.imaging.shadows import ShadowParams
 from hmcpso_dist.imaging.silhouette import FILL_HOLES_LEARNED, RefineParams
 from hmcpso_dist.imaging.subtraction import subtracted_silhouette
 from hmcpso_dist.imaging.volume import CaptureVolume, volume_mask
 from hmcpso_dist.imaging.working_scale import (
-    WORK_VOLUME_PX,
     silhouette_factors,
     silhouette_to_full,
     working_factors,
@@ -292,8 +292,8 @@ class MapParams:
         made at full size.
     work_volume_px : int or None
         And reduced further while the capture volume's height in the view stays
-        at least this many px (:mod:`~hmcpso_dist.imaging.working_scale`; None:
-        the long side's rule alone, the maps of earlier versions). Read when the
+        at least this many px (:mod:`~hmcpso_dist.imaging.working_scale`; None, the
+        default: the long side's rule alone). Read when the
         backgrounds are made (:meth:`MapBuilder.from_capture` and the other
         constructors): a builder takes the factor its backgrounds were made at.
     silhouettes : {"subtracted", "learned", "joined"}
@@ -311,7 +311,7 @@ class MapParams:
     fg_samples: int = FG_SAMPLES
     n_learn: int = 50
     work_long_side: int = WORK_LONG_SIDE
-    work_volume_px: int | None = WORK_VOLUME_PX
+    work_volume_px: int | None = MAP_SCALES[DEFAULT_MAP_SCALE]
     silhouettes: str = DEFAULT_SILHOUETTES
 
     def __post_init__(self):

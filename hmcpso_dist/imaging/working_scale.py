@@ -33,10 +33,10 @@ import cv2
 import numpy as np
 
 from hmcpso_dist.imaging.background import WORK_LONG_SIDE, work_factor
+from hmcpso_dist.imaging.map_scales import WORK_VOLUME_PX
 from hmcpso_dist.imaging.volume import CaptureVolume
 
 __all__ = [
-    "WORK_VOLUME_PX",
     "factor_of",
     "grown",
     "silhouette_factors",
@@ -46,9 +46,6 @@ __all__ = [
     "working_factors",
 ]
 
-#: The capture volume's height at the working resolution that the subject's rule keeps, px
-#: (the real capture's 1030-1180 px pole: factor 4, a 1.72 m subject about 230 px tall).
-WORK_VOLUME_PX = 250
 
 
 def volume_height_px(camera, volume: CaptureVolume) -> float:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
+from hmcpso_dist.imaging.map_scales import DEFAULT_MAP_SCALE, MAP_SCALES
 from hmcpso_dist.imaging.person_masks import DEFAULT_SILHOUETTES, SILHOUETTE_SOURCES
 from hmcpso_dist.likelihood.keypoint_term import DEFAULT_EVIDENCE, DEFAULT_KEYPOINT_WEIGHT, EVIDENCE_MODES
 
@@ -54,6 +55,11 @@ class TrackerConfig:
         ``masks/camXX/``, where the frame has one), ``"joined"`` (the mask plus the
         subtraction's pixels in a band around it); without a mask for a view, the
         subtraction.
+    map_scale : str
+        One of :data:`~hmcpso_dist.imaging.map_scales.MAP_SCALES`: the working
+        resolution of the background subtraction, ``"sensor"`` (default: the long
+        side at most 1000 px) or ``"subject"`` (reduced further while the capture
+        volume stays 250 px tall in the view; docs/method.md §3).
     sigma_translation, sigma_angle : float
         Spread of the swarms around the previous frame's best (§10: 10 mm, 0.01 rad).
     sigma_root_translation : float
@@ -128,6 +134,7 @@ class TrackerConfig:
     evidence: str = DEFAULT_EVIDENCE
     keypoint_weight: float = DEFAULT_KEYPOINT_WEIGHT
     silhouettes: str = DEFAULT_SILHOUETTES
+    map_scale: str = DEFAULT_MAP_SCALE
     sigma_translation: float = 0.010
     sigma_angle: float = 0.010
     sigma_root_translation: float = 0.030
@@ -171,6 +178,8 @@ class TrackerConfig:
             raise ValueError(f"unknown evidence {self.evidence!r}; choose one of {', '.join(EVIDENCE_MODES)}")
         if self.silhouettes not in SILHOUETTE_SOURCES:
             raise ValueError(f"unknown silhouettes {self.silhouettes!r}; choose one of {', '.join(SILHOUETTE_SOURCES)}")
+        if self.map_scale not in MAP_SCALES:
+            raise ValueError(f"unknown map scale {self.map_scale!r}; choose one of {', '.join(MAP_SCALES)}")
         if not self.keypoint_weight >= 0.0:
             raise ValueError("keypoint_weight must be >= 0")
         if self.subswarms < 1 or self.particles < self.subswarms + 1 or self.iterations < 2:

@@ -27,6 +27,7 @@ from hmcpso_dist.body.model import BodyModel
 from hmcpso_dist.body.shape import BodySpec
 from hmcpso_dist.capture.reader import Capture
 from hmcpso_dist.errors import CaptureError, HmcpsoError
+from hmcpso_dist.imaging.map_scales import DEFAULT_MAP_SCALE, MAP_SCALES
 from hmcpso_dist.imaging.person_masks import DEFAULT_SILHOUETTES
 from hmcpso_dist.likelihood.keypoint_term import DEFAULT_EVIDENCE, DEFAULT_KEYPOINT_WEIGHT
 from hmcpso_dist.results.folder import FrameRecord, ResultFolder
@@ -130,6 +131,9 @@ class FrameSource:
         ``TrackerConfig.silhouettes``: other than "subtracted", the capture's person masks
         (:func:`capture_masks`) make each view's silhouette where the frame has one
         (:mod:`hmcpso_dist.imaging.person_masks`).
+    map_scale : str
+        ``TrackerConfig.map_scale``: the subtraction's working resolution
+        (:mod:`hmcpso_dist.imaging.working_scale`).
     """
 
     #: How many frames back the volume's centre comes from.
@@ -139,7 +143,7 @@ class FrameSource:
 
     def __init__(self, capture: Capture, model: BodyModel, fitness_kind: str, keypoints=None,
                  evidence: str = DEFAULT_EVIDENCE, keypoint_weight: float = DEFAULT_KEYPOINT_WEIGHT,
-                 silhouettes: str = DEFAULT_SILHOUETTES):
+                 silhouettes: str = DEFAULT_SILHOUETTES, map_scale: str = DEFAULT_MAP_SCALE):
         from hmcpso_dist.imaging.maps import MapBuilder, MapParams  # OpenCV-heavy: imported when a run starts
 
         self.capture = capture
@@ -150,7 +154,8 @@ class FrameSource:
         self.keypoint_weight = keypoint_weight
         self.silhouettes = silhouettes
         self.masks = capture_masks(capture, silhouettes)
-        self.builder = MapBuilder.from_capture(capture, params=MapParams(silhouettes=silhouettes))
+        self.builder = MapBuilder.from_capture(
+            capture, params=MapParams(silhouettes=silhouettes, work_volume_px=MAP_SCALES[map_scale]))
         self.default_volume = self.builder.volume
         self._roots: dict[int, np.ndarray] = {}
         self._fitness = None
@@ -348,7 +353,8 @@ def track(capture: Capture, config: TrackerConfig, out, *, frames: range | None 
     if source is None:
         _check_evidence(capture, config, keypoints)  # before the expensive FrameSource too
         source = FrameSource(capture, model, config.fitness, keypoints=keypoints, evidence=config.evidence,
-                             keypoint_weight=config.keypoint_weight, silhouettes=config.silhouettes)
+                             keypoint_weight=config.keypoint_weight, silhouettes=config.silhouettes,
+                             map_scale=config.map_scale)
     else:
         _check_evidence(capture, config, getattr(source, "keypoints", None), source)
     result = ResultFolder(out, force=force, resume=resume)

@@ -90,9 +90,9 @@ class LocalWorkersType(click.ParamType):
                    "poses do not depend on it.")
 @common_options
 def command(capture_path, out, local, expect_workers, bind, algorithm, seed, particles, subswarms, iterations,
-            fitness_kind, evidence, silhouettes, map_scale, frames_text, body_path, calibrate, follow_subject, keypoint_bones,
-            shape_search, calibration_frames, force, resume, marker_set, trc_style, keys, insecure, heartbeat_timeout,
-            stall_timeout, join_timeout, prefetch, report_every, map_codec, verbose, quiet):
+            fitness_kind, evidence, silhouettes, map_scale, frames_text, body_path, calibrate, follow_subject,
+            keypoint_bones, shape_search, calibration_frames, force, resume, marker_set, trc_style, keys, insecure,
+            heartbeat_timeout, stall_timeout, join_timeout, prefetch, report_every, map_codec, verbose, quiet):
     """Track CAPTURE with sub-swarm workers and write the result folder OUT.
 
     OUT holds the files `hmcpso track` writes (joints.trc, poses.csv, body.toml,

@@ -118,9 +118,26 @@ def fill_small_holes(mask: np.ndarray, max_area: float) -> np.ndarray:
     x, y, bw, bh, area = (stats[:, i] for i in range(5))
     hole = (x > 0) & (y > 0) & (x + bw < w) & (y + bh < h) & (area <= max_area)
     hole[0] = False  # label 0: the silhouette itself
-    if hole.any():
-        out[hole[labels] & (out == 0)] = 255
+    _paint(out, labels, stats, np.flatnonzero(hole))
     return out
+
+
+def _paint(out: np.ndarray, labels: np.ndarray, stats: np.ndarray, chosen: np.ndarray) -> None:
+    """Set ``out`` to 255 on the pixels of the ``chosen`` components (labels), in place.
+
+    Each component is looked for in its own bounding box only (``stats``' x, y, w, h):
+    what ``np.isin(labels, chosen)`` gives, without a pass over the whole label image
+    for the few components a silhouette keeps; many at once go through a table.
+    """
+    if len(chosen) > 8:
+        table = np.zeros(len(stats), bool)
+        table[chosen] = True
+        out[table[labels]] = 255
+        return
+    for label in chosen:
+        x, y, w, h = (int(v) for v in stats[label, :4])
+        box = out[y:y + h, x:x + w]
+        box[labels[y:y + h, x:x + w] == label] = 255
 
 
 def refine_silhouette(raw: np.ndarray, params: RefineParams = RefineParams(),
@@ -172,8 +189,8 @@ def refine_silhouette(raw: np.ndarray, params: RefineParams = RefineParams(),
         gap_y = np.maximum(0, np.maximum(y0 - (y + ch), y - (y0 + h0)))
         near = np.maximum(gap_x, gap_y) <= params.max_gap * h0
         keep &= near & (area >= params.min_relative * area[big])
-    lut = np.concatenate([[0], np.where(keep, 255, 0)]).astype(np.uint8)
-    out = lut[labels]
+    out = np.zeros(m.shape, np.uint8)
+    _paint(out, labels, stats, np.flatnonzero(keep) + 1)
     fill = FILL_HOLES_LEARNED if params.fill_holes is None else params.fill_holes
     if fill > 0 and out.any():
         # Holes are enclosed by the silhouette, so they lie inside its bounding

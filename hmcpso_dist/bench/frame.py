@@ -76,6 +76,7 @@ from pathlib import Path
 import click
 
 from hmcpso_dist.bench.report import emit
+from hmcpso_dist.imaging.map_scales import DEFAULT_MAP_SCALE, MAP_SCALES
 
 
 def parse_size(size: str) -> tuple[int, int]:
@@ -202,7 +203,8 @@ def _median_step(marks: list[float]) -> float:
     return statistics.median(steps) if steps else float("nan")
 
 
-def run_in_process(capture: Path, out: Path, seed: int, iterations: int, frames: range | None) -> dict[str, float]:
+def run_in_process(capture: Path, out: Path, seed: int, iterations: int, frames: range | None,
+                   map_scale: str = DEFAULT_MAP_SCALE) -> dict[str, float]:
     """Figures of ``track`` in this process: :func:`journal_figures`, ``cpu_s``, ``eval_s``, ``master_work_s``."""
     from hmcpso_dist.capture.reader import Capture
     from hmcpso_dist.trackers.config import TrackerConfig
@@ -231,7 +233,8 @@ def run_in_process(capture: Path, out: Path, seed: int, iterations: int, frames:
     runner = TimedRunner(seed)
     started_ns = time.time_ns()
     with Capture.open(capture) as cap:
-        track(cap, TrackerConfig(seed=seed, iterations=iterations), out, frames=frames, runner=runner, force=True,
+        track(cap, TrackerConfig(seed=seed, iterations=iterations, map_scale=map_scale), out, frames=frames,
+              runner=runner, force=True,
               progress=lambda record, done, total: cpu.append(time.process_time()))
     figures = journal_figures(out, started_ns)
     figures["cpu_s"] = _median_step(cpu)
@@ -241,12 +244,13 @@ def run_in_process(capture: Path, out: Path, seed: int, iterations: int, frames:
 
 
 def run_distributed(capture: Path, out: Path, seed: int, iterations: int, local: int | str,
-                    report_every: int | None = None, frames: range | None = None) -> dict[str, float]:
+                    report_every: int | None = None, frames: range | None = None,
+                    map_scale: str = DEFAULT_MAP_SCALE) -> dict[str, float]:
     """Figures of ``hmcpso-master --local N``: :func:`journal_figures`, ``cpu_s`` (master and workers
     together), ``rss_mb`` (peak of one worker), the split of run.json's ``timing_mean_later_frames``."""
     args = [sys.executable, "-m", "master.cli", str(capture), "--out", str(out), "--force", "--local", str(local),
             "--bind", "tcp://127.0.0.1:0", "--seed", str(seed), "--iterations", str(iterations),
-            "--no-calibrate"]  # the same body as the in-process side: the runtime is what is timed
+            "--no-calibrate", "--map-scale", map_scale]  # the same body as the in-process side: the runtime is timed
     if report_every is not None:
         args += ["--report-every", str(report_every)]
     if frames is not None:
@@ -346,7 +350,10 @@ def summarise(rounds: list[dict], counts: list[int]) -> dict[str, float]:
               help="Track this capture's first --frames frames instead of a synthetic one.")
 @click.option("--report-every", type=click.IntRange(min=1), default=None, metavar="N",
               help="Passed to hmcpso-master: iterations a worker runs between two reports [its default].")
-def command(as_json, n_frames, cameras, size, iterations, local_text, rounds, seed, capture_path, report_every):
+@click.option("--map-scale", type=click.Choice(list(MAP_SCALES)), default=DEFAULT_MAP_SCALE, show_default=True,
+              help="The maps' working resolution on both sides (hmcpso track --map-scale).")
+def command(as_json, n_frames, cameras, size, iterations, local_text, rounds, seed, capture_path, report_every,
+            map_scale):
     """Time and CPU per frame in one process and with --local N workers, interleaved; the split; memory."""
     width, height = parse_size(size)
     counts = parse_locals(local_text)
@@ -372,15 +379,17 @@ def command(as_json, n_frames, cameras, size, iterations, local_text, rounds, se
         results = []
         for r in range(rounds):
             here = tmp / f"round{r}"
-            got = {"inprocess": run_in_process(capture, here / "inprocess", seed, iterations, frames)}
+            got = {"inprocess": run_in_process(capture, here / "inprocess", seed, iterations, frames, map_scale)}
             poses = (here / "inprocess" / "poses.csv").read_bytes()
             for n in counts:
-                got[n] = run_distributed(capture, here / f"local{n}", seed, iterations, n, report_every, frames)
+                got[n] = run_distributed(capture, here / f"local{n}", seed, iterations, n, report_every, frames,
+                                         map_scale)
                 got[n]["identical"] = (here / f"local{n}" / "poses.csv").read_bytes() == poses
             results.append(got)
     figures = summarise(results, counts)
     figures["rounds"] = rounds
     locals_shown = ",".join(str(n) for n in counts)
-    emit(figures, as_json, f"frame time, H-MCPSO {iterations} iterations, {title}, {rounds} interleaved round(s), "
+    emit(figures, as_json, f"frame time, H-MCPSO {iterations} iterations, {title}, maps at the {map_scale} scale, "
+                           f"{rounds} interleaved round(s), "
                            f"in one process vs --local {locals_shown}",
          units={k: ("s" if k.startswith(("frame", "cpu_s")) else "MB" if "_mb" in k else "") for k in figures})

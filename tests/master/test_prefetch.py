@@ -80,3 +80,30 @@ def test_a_child_that_dies_is_an_error_naming_the_frame(walk):
                     ahead.observe(k, np.zeros(34))
         finally:
             ahead.close()
+
+
+def test_the_maps_scale_reaches_the_child(tmp_path):
+    """``map_scale="subject"`` on a near subject: the child builds the in-process maps of that scale,
+    byte for byte, and they are not the sensor scale's (the rule reduces these views further)."""
+    from near_subject_support import frame_of, ring, textured
+
+    from hmcpso_dist.capture.writer import write_capture
+
+    cameras = ring((544, 960), 1000.0, n=2)  # the volume about 550 px tall: factor 2, the sensor's 1
+    rooms = [textured((544, 960), 30 + c) for c in range(2)]
+    frames = [[frame_of(cam, room, seed=k, at=(0.1 * k, 0.0)) for k in range(3)] for cam, room in zip(cameras, rooms)]
+    plates = [np.clip(np.rint(room), 0, 255).astype(np.uint8) for room in rooms]
+    path = write_capture(tmp_path / "near", cameras, frames, 30.0, background=plates, subject_height=1.7)
+    with Capture.open(path) as capture:
+        model = BodyModel(height=capture.subject_height)
+        sensor = FrameSource(capture, model, "bis_e")
+        here = FrameSource(capture, model, "bis_e", map_scale="subject")
+        assert sensor.builder.factors == [1, 1] and here.builder.factors == [2, 2]
+        ahead = ProcessFrameSource(capture, model, "bis_e", range(3), map_scale="subject")
+        try:
+            for k in range(3):
+                mine, theirs = here.prepare(k), ahead.prepare(k)
+                assert buffers(mine.maps) == buffers(theirs.maps), f"frame {k}"
+                assert buffers(mine.maps) != buffers(sensor.prepare(k).maps)
+        finally:
+            ahead.close()

@@ -450,12 +450,12 @@ class MapBuilder:
             floor = CaptureVolume((x, y, z - hz + slab), (hx, hy, slab))
         for cam, bg in zip(self.cameras, self.backgrounds):
             shape = bg.shape
-            self._floors.append(_mask_resized_to(volume_mask(cam, floor), shape) if floor is not None else None)
+            self._floors.append(volume_mask(cam, floor, shape=shape) if floor is not None else None)
             if volume is None or not self.params.use_volume:
                 self._masks.append(None)
                 self._rois.append(None)
                 continue
-            mask = _mask_resized_to(volume_mask(cam, volume), shape)
+            mask = volume_mask(cam, volume, shape=shape)
             self._masks.append(mask)
             rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
             self._rois.append((slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1)) if rows.size

@@ -120,12 +120,15 @@ class CaptureVolume:
 _RAYS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-def _pixel_rays(camera, step: int) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+def _pixel_rays(camera, step: int) -> tuple[tuple, tuple, np.ndarray, tuple[int, int]]:
     """World directions of the rays through a grid of pixel centres (distortion removed), cached.
 
     Returns
     -------
-    directions : np.ndarray, (gh * gw, 3)
+    directions : tuple of 3 np.ndarray, (gh * gw,) each
+        The directions' x, y and z components (the box test runs one axis at a time).
+    inverses : tuple of 3 np.ndarray, (gh * gw,) each
+        ``1 / directions`` (inf where a component is 0).
     origin : np.ndarray, (3,)
     grid : (gh, gw)
     """
@@ -143,13 +146,18 @@ def _pixel_rays(camera, step: int) -> tuple[np.ndarray, np.ndarray, tuple[int, i
     pts = np.stack([uu.ravel(), vv.ravel()], axis=1).reshape(-1, 1, 2)
     normal = cv2.undistortPoints(pts, np.asarray(camera.K), np.asarray(camera.dist)).reshape(-1, 2)
     rays_cam = np.concatenate([normal, np.ones((len(normal), 1))], axis=1)
-    rays = (rays_cam @ np.asarray(camera.R), np.asarray(camera.center), (len(vs), len(us)))
+    world = rays_cam @ np.asarray(camera.R)
+    directions = tuple(np.ascontiguousarray(world[:, axis]) for axis in range(3))
+    with np.errstate(divide="ignore"):
+        inverses = tuple(1.0 / component for component in directions)
+    rays = (directions, inverses, np.asarray(camera.center), (len(vs), len(us)))
     if camera in _RAYS:
         _RAYS[camera][step] = (key, rays)
     return rays
 
 
-def volume_mask(camera, volume: CaptureVolume, step: int = 8, margin_px: int | None = None) -> np.ndarray:
+def volume_mask(camera, volume: CaptureVolume, step: int = 8, margin_px: int | None = None,
+                shape: tuple[int, int] | None = None) -> np.ndarray:
     """Which pixels of ``camera`` see into the box.
 
     A pixel sees into the box when its viewing ray, in front of the camera,
@@ -168,34 +176,54 @@ def volume_mask(camera, volume: CaptureVolume, step: int = 8, margin_px: int | N
         Growth of the mask, px, rounded up to whole grid cells (default
         ``step``: one cell, the grid's resolution, so the mask never cuts into
         the box's true image).
+    shape : (int, int), optional
+        ``(h', w')``: the mask at this size instead, as the full-size mask resized to it
+        with ``cv2.INTER_NEAREST`` (the working resolution of the maps), read straight off
+        the ray grid: a 1088 x 1920 view's mask is never made at full size.
 
     Returns
     -------
-    np.ndarray, (h, w) bool
+    np.ndarray, (h, w) or (h', w') bool
     """
     w, h = int(camera.size[0]), int(camera.size[1])
-    d, o, (gh, gw) = _pixel_rays(camera, step)
+    directions, inverses, o, (gh, gw) = _pixel_rays(camera, step)
     lo = np.asarray(volume.centre) - np.asarray(volume.half_extents)
     hi = np.asarray(volume.centre) + np.asarray(volume.half_extents)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / d
-        t1 = (lo - o) * inv
-        t2 = (hi - o) * inv
-    # A ray parallel to a slab (d = 0) is inside it for all t or for none.
-    parallel = d == 0
-    inside_slab = (o >= lo) & (o <= hi)
-    t_min = np.where(parallel, np.where(inside_slab, -np.inf, np.inf), np.minimum(t1, t2))
-    t_max = np.where(parallel, np.where(inside_slab, np.inf, -np.inf), np.maximum(t1, t2))
-    near = t_min.max(axis=1)
-    far = t_max.min(axis=1)
+    # One axis at a time over all rays (numpy reduces a trailing axis of 3 slowly: this is 5x faster
+    # for the same numbers); the ray enters the box at the latest slab entry, leaves at the first exit.
+    near = np.full(gh * gw, -np.inf)
+    far = np.full(gh * gw, np.inf)
+    for axis in range(3):
+        da, inv = directions[axis], inverses[axis]
+        with np.errstate(invalid="ignore"):
+            t1 = (lo[axis] - o[axis]) * inv
+            t2 = (hi[axis] - o[axis]) * inv
+        # A ray parallel to a slab (d = 0) is inside it for all t or for none.
+        parallel = da == 0
+        inside_slab = lo[axis] <= o[axis] <= hi[axis]
+        np.maximum(near, np.where(parallel, -np.inf if inside_slab else np.inf, np.minimum(t1, t2)), out=near)
+        np.minimum(far, np.where(parallel, np.inf if inside_slab else -np.inf, np.maximum(t1, t2)), out=far)
     hit = (far >= np.maximum(near, 0.0)).reshape(gh, gw).astype(np.uint8)
     cells = -(-(step if margin_px is None else int(margin_px)) // step)  # margin in grid cells, rounded up
     if cells > 0 and hit.any():
         hit = cv2.dilate(hit, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * cells + 1,) * 2))
+    if shape is not None and tuple(shape) != (h, w):
+        # Pixel x of the full-size mask is grid cell x // step (the last cell replicated); pixel x' of
+        # its nearest-neighbour resize is pixel floor(x' / (w' / w)) of it, as OpenCV computes it.
+        rows = np.minimum(_nearest_sources(shape[0], h) // step, gh - 1)
+        cols = np.minimum(_nearest_sources(shape[1], w) // step, gw - 1)
+        return hit[np.ix_(rows, cols)] > 0
     mask = cv2.resize(hit, (gw * step, gh * step), interpolation=cv2.INTER_NEAREST)[:h, :w]
     if mask.shape != (h, w):
         mask = cv2.copyMakeBorder(mask, 0, h - mask.shape[0], 0, w - mask.shape[1], cv2.BORDER_REPLICATE)
     return mask.astype(bool)
+
+
+def _nearest_sources(dst: int, src: int) -> np.ndarray:
+    """(dst,) int64: the source index of each destination pixel of ``cv2.resize(..., INTER_NEAREST)``
+    from ``src`` to ``dst`` pixels (``floor(x * (1 / (dst / src)))``, clipped: OpenCV's arithmetic)."""
+    step = 1.0 / (dst / src)
+    return np.minimum(np.floor(np.arange(dst) * step).astype(np.int64), src - 1)
 
 
 def blind_cameras(cameras, volume: CaptureVolume | None = None, step: int = 8) -> list[int]:

@@ -154,3 +154,15 @@ def test_cameras_in_threads_give_the_serial_maps_bit_for_bit():
                 np.testing.assert_array_equal(m1.silhouettes[c], m3.silhouettes[c])
                 np.testing.assert_array_equal(m1.edges[c], m3.edges[c])
         assert set(builder_3.last_timings) >= {"background", "shadows", "refine", "edges", "total"}
+
+
+def test_the_volume_mask_at_the_working_resolution_is_the_full_ones_resized():
+    cameras = ring((1081, 1917), 900.0) + ring((656, 490), 500.0)
+    for camera in cameras:
+        for volume in (CaptureVolume((0.0, 0.0, 1.1)), CaptureVolume((0.3, -0.2, 1.1), (0.5, 0.6, 1.1))):
+            full = volume_mask(camera, volume)
+            assert 0.05 < full.mean() < 0.95
+            for f in (2, 3, 5):
+                shape = (camera.size[1] // f, camera.size[0] // f)
+                resized = cv2.resize(full.astype(np.uint8), shape[::-1], interpolation=cv2.INTER_NEAREST) > 0
+                np.testing.assert_array_equal(volume_mask(camera, volume, shape=shape), resized)

@@ -41,6 +41,10 @@ _POLL_S = 0.5  # how often a wait for maps checks that the child is still alive
 #: The child's niceness: its frame is needed only when the search of this one ends, so it takes
 #: the cores the swarms leave idle (stage ends, frame ends) before it slows the slowest sub-swarm.
 MAPS_NICENESS = 10
+#: Cameras the child decodes and builds at once, each frame: one. Its frame is wanted only when the
+#: search ends, and threads of a niced process beside busy workers made the master wait longer
+#: for the maps (real capture, --local 3 on 2 cores: 0.09 s a frame with a thread per core).
+MAPS_THREADS = 1
 
 
 def _serve(connection, capture_path: str, body: dict, fitness_kind: str, silhouettes: str, map_scale: str) -> None:
@@ -60,7 +64,9 @@ def _serve(connection, capture_path: str, body: dict, fitness_kind: str, silhoue
     try:
         capture = Capture.open(capture_path)
         model = BodySpec.from_mapping(body, "master body").model(layout_by_name(capture.model_name))
-        source = FrameSource(capture, model, fitness_kind, silhouettes=silhouettes, map_scale=map_scale)
+        # One camera at a time: the child builds beside the search, on the cores the swarms leave.
+        source = FrameSource(capture, model, fitness_kind, silhouettes=silhouettes, map_scale=map_scale,
+                             threads=MAPS_THREADS)
     except Exception as exc:  # noqa: BLE001 (sent to the master, which raises it)
         _send_error(connection, exc)
         return

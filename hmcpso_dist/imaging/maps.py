@@ -21,8 +21,8 @@ shadows; refine (opening, closing, components near the largest, small holes
 filled); the edge map of the raw image masked by the dilated silhouette; a
 fixed-size subsample of the silhouette's pixels for the bidirectional term.
 
-The subtraction runs at a working resolution chosen from the subject's size
-in the view (:mod:`~hmcpso_dist.imaging.working_scale`) and only around the
+The subtraction runs at a working resolution (the long side's rule, or the
+subject's size in the view: :mod:`~hmcpso_dist.imaging.working_scale`) and only around the
 volume's image (:mod:`~hmcpso_dist.imaging.subtraction`); the silhouette and
 the edge map come back at the camera's size, computed only in the
 silhouette's bounding box. The cameras of a frame are built in a few threads
@@ -347,7 +347,8 @@ class MapBuilder:
         root). ``set_volume(None)`` or ``MapParams(use_volume=False)``: no volume.
     params : MapParams
     threads : int or None
-        Cameras built at once (None: one per usable core; 1: serially).
+        Cameras built at once (None: one per usable core; 1: serially); the attribute
+        :attr:`threads` may be changed between builds.
 
     Attributes
     ----------

@@ -134,6 +134,10 @@ class FrameSource:
     map_scale : str
         ``TrackerConfig.map_scale``: the subtraction's working resolution
         (:mod:`hmcpso_dist.imaging.working_scale`).
+    threads : int or None
+        Cameras decoded and built at once each frame (None: one per usable core); the
+        background is learned on every core whatever this says (nothing else runs yet).
+        The maps do not depend on it.
     """
 
     #: How many frames back the volume's centre comes from.
@@ -143,7 +147,8 @@ class FrameSource:
 
     def __init__(self, capture: Capture, model: BodyModel, fitness_kind: str, keypoints=None,
                  evidence: str = DEFAULT_EVIDENCE, keypoint_weight: float = DEFAULT_KEYPOINT_WEIGHT,
-                 silhouettes: str = DEFAULT_SILHOUETTES, map_scale: str = DEFAULT_MAP_SCALE):
+                 silhouettes: str = DEFAULT_SILHOUETTES, map_scale: str = DEFAULT_MAP_SCALE,
+                 threads: int | None = None):
         from hmcpso_dist.imaging.maps import MapBuilder, MapParams  # OpenCV-heavy: imported when a run starts
 
         self.capture = capture
@@ -154,8 +159,10 @@ class FrameSource:
         self.keypoint_weight = keypoint_weight
         self.silhouettes = silhouettes
         self.masks = capture_masks(capture, silhouettes)
+        self.threads = threads
         self.builder = MapBuilder.from_capture(
             capture, params=MapParams(silhouettes=silhouettes, work_volume_px=MAP_SCALES[map_scale]))
+        self.builder.threads = threads
         self.default_volume = self.builder.volume
         self._roots: dict[int, np.ndarray] = {}
         self._fitness = None
@@ -186,7 +193,7 @@ class FrameSource:
     def build(self, frame: int):
         """``frame``'s FrameMaps: decode its images, place the capture volume, build the maps
         (with the frame's keypoints, when there is a provider)."""
-        images = self.capture.frame(frame)
+        images = self.capture.frame(frame, self.threads)
         self.builder.set_volume(self.volume_for(frame, images))
         return with_keypoints(self.builder.build(frame, images, self._masks_of(frame)), self.keypoints, frame)
 

@@ -31,6 +31,7 @@ import time
 from collections.abc import Sequence
 
 from hmcpso_dist.errors import HmcpsoError
+from hmcpso_dist.imaging.map_scales import DEFAULT_MAP_SCALE
 from hmcpso_dist.imaging.person_masks import DEFAULT_SILHOUETTES
 from hmcpso_dist.likelihood.keypoint_term import DEFAULT_EVIDENCE, DEFAULT_KEYPOINT_WEIGHT
 
@@ -40,9 +41,13 @@ _POLL_S = 0.5  # how often a wait for maps checks that the child is still alive
 #: The child's niceness: its frame is needed only when the search of this one ends, so it takes
 #: the cores the swarms leave idle (stage ends, frame ends) before it slows the slowest sub-swarm.
 MAPS_NICENESS = 10
+#: Cameras the child decodes and builds at once, each frame: one. Its frame is wanted only when the
+#: search ends, and threads of a niced process beside busy workers made the master wait longer
+#: for the maps (real capture, --local 3 on 2 cores: 0.09 s a frame with a thread per core).
+MAPS_THREADS = 1
 
 
-def _serve(connection, capture_path: str, body: dict, fitness_kind: str, silhouettes: str) -> None:
+def _serve(connection, capture_path: str, body: dict, fitness_kind: str, silhouettes: str, map_scale: str) -> None:
     """The child: a ``FrameSource`` over the capture (its masks opened here too, as ``silhouettes``
     says), answering ``observe``/``build`` in order."""
     import signal
@@ -59,7 +64,9 @@ def _serve(connection, capture_path: str, body: dict, fitness_kind: str, silhoue
     try:
         capture = Capture.open(capture_path)
         model = BodySpec.from_mapping(body, "master body").model(layout_by_name(capture.model_name))
-        source = FrameSource(capture, model, fitness_kind, silhouettes=silhouettes)
+        # One camera at a time: the child builds beside the search, on the cores the swarms leave.
+        source = FrameSource(capture, model, fitness_kind, silhouettes=silhouettes, map_scale=map_scale,
+                             threads=MAPS_THREADS)
     except Exception as exc:  # noqa: BLE001 (sent to the master, which raises it)
         _send_error(connection, exc)
         return
@@ -123,6 +130,8 @@ class ProcessFrameSource:
         ``TrackerConfig.keypoint_weight``.
     silhouettes : str
         ``TrackerConfig.silhouettes``; the child opens the capture's person masks itself.
+    map_scale : str
+        ``TrackerConfig.map_scale``.
 
     Notes
     -----
@@ -132,7 +141,7 @@ class ProcessFrameSource:
 
     def __init__(self, capture, model, fitness_kind: str, frames: Sequence[int], timeout: float = 600.0,
                  keypoints=None, evidence: str = DEFAULT_EVIDENCE, keypoint_weight: float = DEFAULT_KEYPOINT_WEIGHT,
-                 silhouettes: str = DEFAULT_SILHOUETTES):
+                 silhouettes: str = DEFAULT_SILHOUETTES, map_scale: str = DEFAULT_MAP_SCALE):
         from hmcpso_dist.body.shape import BodySpec
 
         self.capture = capture
@@ -152,7 +161,8 @@ class ProcessFrameSource:
         self._connection, child = context.Pipe()
         self._process = context.Process(
             target=_serve, name="hmcpso-maps", daemon=True,
-            args=(child, str(capture.path), BodySpec.from_model(model).to_dict(), fitness_kind, silhouettes))
+            args=(child, str(capture.path), BodySpec.from_model(model).to_dict(), fitness_kind, silhouettes,
+                  map_scale))
         self._process.start()
         child.close()
         log.info("building maps in process %d", self._process.pid)

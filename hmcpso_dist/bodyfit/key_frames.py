@@ -122,10 +122,12 @@ def track_window(capture, config, model, window: range, *, keypoints=None, start
     scores them; with a keypoints provider, by ``config``'s evidence and keypoint weight.
     """
     if keypoints is None:
-        source = FrameSource(capture, model, config.fitness, silhouettes=config.silhouettes)
+        source = FrameSource(capture, model, config.fitness, silhouettes=config.silhouettes,
+                             map_scale=config.map_scale)
     else:
         source = FrameSource(capture, model, config.fitness, keypoints=keypoints, evidence=config.evidence,
-                             keypoint_weight=config.keypoint_weight, silhouettes=config.silhouettes)
+                             keypoint_weight=config.keypoint_weight, silhouettes=config.silhouettes,
+                             map_scale=config.map_scale)
     runner = LocalRunner(config.seed)
     poses, costs, maps, records = [], [], [], []
     evaluations = 0

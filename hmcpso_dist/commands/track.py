@@ -8,6 +8,7 @@ import click
 
 from hmcpso_dist.commands.cli_support import ProgressLine, interrupt_on_sigterm, resume_hint
 from hmcpso_dist.errors import HmcpsoError
+from hmcpso_dist.imaging.map_scales import DEFAULT_MAP_SCALE, MAP_SCALES
 from hmcpso_dist.imaging.person_masks import DEFAULT_SILHOUETTES, SILHOUETTE_SOURCES
 from hmcpso_dist.likelihood.keypoint_term import DEFAULT_EVIDENCE, DEFAULT_KEYPOINT_WEIGHT, EVIDENCE_MODES
 from hmcpso_dist.trackers.config import ALGORITHMS, TrackerConfig
@@ -62,6 +63,11 @@ def tracker_options(function):
                      help="Each view's silhouette: subtracted (background subtraction), learned (the capture's "
                           "person mask, masks/camXX/NNNNNN.png, where the frame has one), joined (the mask plus "
                           "the subtraction's pixels just around it); without a mask, the subtraction."),
+        click.option("--map-scale", type=click.Choice(list(MAP_SCALES)), default=DEFAULT_MAP_SCALE,
+                     show_default=True,
+                     help="Working resolution of the background subtraction: sensor (long side at most 1000 "
+                          "px) or subject (reduced further while the capture volume stays 250 px tall in each "
+                          "view: faster on HD footage of a near subject; docs/method.md)."),
         click.option("--frames", "frames_text", default=None, metavar="A:B",
                      help="Frame indices to track (B exclusive)."),
         click.option("--body", "body_path", type=click.Path(dir_okay=False), default=None, metavar="BODY.toml",
@@ -128,11 +134,11 @@ def should_calibrate(calibrate: bool | None, keypoints) -> bool:
 def make_config(algorithm: str, seed: int, particles: int, subswarms: int, iterations: int,
                 fitness_kind: str, evidence: str = DEFAULT_EVIDENCE,
                 silhouettes: str = DEFAULT_SILHOUETTES,
-                keypoint_weight: float = DEFAULT_KEYPOINT_WEIGHT) -> TrackerConfig:
+                keypoint_weight: float = DEFAULT_KEYPOINT_WEIGHT, map_scale: str = DEFAULT_MAP_SCALE) -> TrackerConfig:
     try:
         return TrackerConfig(algorithm=algorithm, seed=seed, particles=particles, subswarms=subswarms,
                              iterations=iterations, fitness=fitness_kind, evidence=evidence,
-                             silhouettes=silhouettes, keypoint_weight=keypoint_weight)
+                             silhouettes=silhouettes, keypoint_weight=keypoint_weight, map_scale=map_scale)
     except ValueError as exc:
         raise HmcpsoError(str(exc)) from None
 
@@ -149,8 +155,8 @@ def say(message: str) -> None:
 @tracker_options
 @output_options
 def command(capture_path, out, algorithm, seed, particles, subswarms, iterations, fitness_kind, evidence,
-            keypoint_weight, silhouettes, frames_text, body_path, calibrate, follow_subject, keypoint_bones, keypoint_offsets, shape_search,
-            calibration_frames, force, resume, marker_set, trc_style):
+            keypoint_weight, silhouettes, map_scale, frames_text, body_path, calibrate, follow_subject, keypoint_bones,
+            keypoint_offsets, shape_search, calibration_frames, force, resume, marker_set, trc_style):
     """Track CAPTURE in this process and write the result folder OUT.
 
     Writes OUT/joints.trc (Pose2Sim TRC), OUT/poses.csv, OUT/body.toml (the body
@@ -166,7 +172,7 @@ def command(capture_path, out, algorithm, seed, particles, subswarms, iterations
 
     interrupt_on_sigterm()
     config = make_config(algorithm, seed, particles, subswarms, iterations, fitness_kind, evidence, silhouettes,
-                         keypoint_weight)
+                         keypoint_weight, map_scale)
     ResultFolder.check(out, force=force, resume=resume)  # a bad OUT is refused before any decoding
     with resume_hint(out), Capture.open(capture_path) as capture, ProgressLine() as progress:
         frames = parse_frames(frames_text, capture.start, capture.stop)

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-__all__ = ["FILL_HOLES_LEARNED", "RefineParams", "refine_silhouette", "fill_small_holes"]
+__all__ = ["FILL_HOLES_LEARNED", "RefineParams", "refine_silhouette", "refine_reach", "fill_small_holes"]
 
 #: ``RefineParams.fill_holes`` for learned backgrounds (None resolves to it or to 0).
 FILL_HOLES_LEARNED = 0.10
@@ -73,6 +73,23 @@ class RefineParams:
     fill_holes: float | None = None
 
 
+def _radii(params: RefineParams, shape: tuple[int, int]) -> tuple[int, int]:
+    """The opening's and the closing's disk radii, px, for an image of ``shape`` (h, w)."""
+    scale = max(shape) / 1000.0
+    return int(round(params.open_px * scale)), int(round(params.close_px * scale))
+
+
+def refine_reach(params: RefineParams, shape: tuple[int, int]) -> int:
+    """How far, px, the opening and closing can carry a change (each op reaches twice its radius).
+
+    A region of the mask bordered by at least this many background pixels on every side
+    that is not the image's edge refines to what the whole mask gives in it
+    (:func:`refine_silhouette` with ``image_shape``).
+    """
+    r_open, r_close = _radii(params, shape)
+    return 2 * (r_open + r_close)
+
+
 def _disk(radius: int) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
 
@@ -101,12 +118,30 @@ def fill_small_holes(mask: np.ndarray, max_area: float) -> np.ndarray:
     x, y, bw, bh, area = (stats[:, i] for i in range(5))
     hole = (x > 0) & (y > 0) & (x + bw < w) & (y + bh < h) & (area <= max_area)
     hole[0] = False  # label 0: the silhouette itself
-    if hole.any():
-        out[hole[labels] & (out == 0)] = 255
+    _paint(out, labels, stats, np.flatnonzero(hole))
     return out
 
 
-def refine_silhouette(raw: np.ndarray, params: RefineParams = RefineParams()) -> np.ndarray:
+def _paint(out: np.ndarray, labels: np.ndarray, stats: np.ndarray, chosen: np.ndarray) -> None:
+    """Set ``out`` to 255 on the pixels of the ``chosen`` components (labels), in place.
+
+    Each component is looked for in its own bounding box only (``stats``' x, y, w, h):
+    what ``np.isin(labels, chosen)`` gives, without a pass over the whole label image
+    for the few components a silhouette keeps; many at once go through a table.
+    """
+    if len(chosen) > 8:
+        table = np.zeros(len(stats), bool)
+        table[chosen] = True
+        out[table[labels]] = 255
+        return
+    for label in chosen:
+        x, y, w, h = (int(v) for v in stats[label, :4])
+        box = out[y:y + h, x:x + w]
+        box[labels[y:y + h, x:x + w] == label] = 255
+
+
+def refine_silhouette(raw: np.ndarray, params: RefineParams = RefineParams(),
+                      image_shape: tuple[int, int] | None = None) -> np.ndarray:
     """The subject's silhouette from a raw foreground mask (steps in the module docstring).
 
     Parameters
@@ -114,6 +149,10 @@ def refine_silhouette(raw: np.ndarray, params: RefineParams = RefineParams()) ->
     raw : np.ndarray, (h, w) bool or uint8
         Foreground where nonzero.
     params : RefineParams
+    image_shape : (int, int), optional
+        ``(H, W)`` of the whole image when ``raw`` is a region of it (the sizes in
+        ``params`` are relative to the image, not to the region; see :func:`refine_reach`
+        for the margin a region needs). Default: ``raw``'s own shape.
 
     Returns
     -------
@@ -122,9 +161,8 @@ def refine_silhouette(raw: np.ndarray, params: RefineParams = RefineParams()) ->
     """
     m = (np.asarray(raw) > 0).astype(np.uint8)
     h, w = m.shape
-    scale = max(h, w) / 1000.0
-    r_open = int(round(params.open_px * scale))
-    r_close = int(round(params.close_px * scale))
+    image_h, image_w = (h, w) if image_shape is None else image_shape
+    r_open, r_close = _radii(params, (image_h, image_w))
     if r_open > 0:
         m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disk(r_open))
     if r_close > 0:
@@ -142,7 +180,7 @@ def refine_silhouette(raw: np.ndarray, params: RefineParams = RefineParams()) ->
     if n <= 1:
         return out_full
     area = stats[1:, cv2.CC_STAT_AREA].astype(np.float64)
-    keep = area >= params.min_area * h * w
+    keep = area >= params.min_area * image_h * image_w
     if not params.keep_all and keep.any():
         big = int(np.argmax(area))
         x0, y0, w0, h0 = (stats[1 + big, i] for i in range(4))
@@ -151,8 +189,8 @@ def refine_silhouette(raw: np.ndarray, params: RefineParams = RefineParams()) ->
         gap_y = np.maximum(0, np.maximum(y0 - (y + ch), y - (y0 + h0)))
         near = np.maximum(gap_x, gap_y) <= params.max_gap * h0
         keep &= near & (area >= params.min_relative * area[big])
-    lut = np.concatenate([[0], np.where(keep, 255, 0)]).astype(np.uint8)
-    out = lut[labels]
+    out = np.zeros(m.shape, np.uint8)
+    _paint(out, labels, stats, np.flatnonzero(keep) + 1)
     fill = FILL_HOLES_LEARNED if params.fill_holes is None else params.fill_holes
     if fill > 0 and out.any():
         # Holes are enclosed by the silhouette, so they lie inside its bounding

@@ -81,9 +81,9 @@ class CameraSubset:
         self.background = None if capture.background is None else [capture.background[i] for i in self.keep]
         self.footage = [capture.footage[i] for i in self.keep]
 
-    def frame(self, k: int) -> list[np.ndarray]:
+    def frame(self, k: int, threads: int | None = None) -> list[np.ndarray]:
         """Frame ``k`` of the kept cameras (see :meth:`Capture.frame`)."""
-        images = self._capture.frame(k)
+        images = self._capture.frame(k, threads)
         return [images[i] for i in self.keep]
 
     def frames(self, start: int | None = None, stop: int | None = None):

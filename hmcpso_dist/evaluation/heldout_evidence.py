@@ -129,7 +129,8 @@ class CaptureEvidence:
 
     def frame(self, k: int, n_cams: int) -> tuple[np.ndarray | None, list]:
         """Frame ``k``: the subject's keypoints ``(n_cams, K, 3)`` or None, and per camera a mask or None."""
-        points = None if self.keypoints is None else self.keypoints.keypoints_for(k)
+        # Each camera against its own detector's person, also where the cameras disagree with it.
+        points = None if self.keypoints is None else self.keypoints.every_camera_for(k)
         masks = [None] * n_cams if self.masks is None else self.masks.frame(k)
         return points, masks
 

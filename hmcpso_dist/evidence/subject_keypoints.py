@@ -145,10 +145,34 @@ class SubjectKeypoints:
         for c, person in enumerate(choice):
             if person is not None:
                 out[c] = people[c][person]
-        out[..., 2] = np.where(np.isfinite(out[..., :2]).all(axis=2), np.nan_to_num(out[..., 2]), 0.0)
-        out[..., :2] = np.where(out[..., 2:] > 0, out[..., :2], 0.0)
         self.frames_with_keypoints += 1
-        return out
+        return _as_evidence(out)
+
+    def every_camera_for(self, frame: int) -> np.ndarray | None:
+        """:meth:`keypoints_for`, and where it left a camera out that saw someone, that camera's
+        likeliest person (its confidences' sum): what a camera's detector gave, for a check that
+        scores each camera against its own detections (the held-out camera).
+
+        Returns
+        -------
+        np.ndarray, (n_cams, K, 3), or None
+        """
+        chosen = self.keypoints_for(frame)
+        if chosen is None:
+            return None
+        for c, group in enumerate(self.detections.frame(frame)):
+            if group.shape[0] and not (chosen[c, :, 2] > 0).any():
+                likeliest = int(np.argmax(np.nansum(np.where(group[..., 2] > 0, group[..., 2], 0.0), axis=1)))
+                chosen[c] = _as_evidence(group[likeliest][None])[0]
+        return chosen
+
+
+def _as_evidence(people: np.ndarray) -> np.ndarray:
+    """``(..., K, 3)`` detections with confidence 0 where a position is not finite, and x = y = 0 there."""
+    out = np.array(people, dtype=np.float64)
+    out[..., 2] = np.where(np.isfinite(out[..., :2]).all(axis=-1), np.nan_to_num(out[..., 2]), 0.0)
+    out[..., :2] = np.where(out[..., 2:] > 0, out[..., :2], 0.0)
+    return out
 
 
 def open_subject_keypoints(capture, evidence: str = "auto", follow_body: bool = True) -> SubjectKeypoints | None:

@@ -205,8 +205,15 @@ def _median_step(marks: list[float]) -> float:
 
 def run_in_process(capture: Path, out: Path, seed: int, iterations: int, frames: range | None,
                    map_scale: str = DEFAULT_MAP_SCALE) -> dict[str, float]:
-    """Figures of ``track`` in this process: :func:`journal_figures`, ``cpu_s``, ``eval_s``, ``master_work_s``."""
+    """Figures of ``track`` in this process: :func:`journal_figures`, ``cpu_s``, ``eval_s``, ``master_work_s``.
+
+    Tracked as ``hmcpso-master`` tracks it in :func:`run_distributed` (the commands' settings: the
+    capture's stated body, ``--evidence auto`` with the capture's keypoints, following the body), so
+    that the two sides' poses compare."""
+    from hmcpso_dist.bodyfit.shape_fit import start_body
     from hmcpso_dist.capture.reader import Capture
+    from hmcpso_dist.commands.track import COMMAND_EVIDENCE
+    from hmcpso_dist.evidence.subject_keypoints import open_subject_keypoints
     from hmcpso_dist.trackers.config import TrackerConfig
     from hmcpso_dist.trackers.loop import LocalRunner, track
 
@@ -233,8 +240,9 @@ def run_in_process(capture: Path, out: Path, seed: int, iterations: int, frames:
     runner = TimedRunner(seed)
     started_ns = time.time_ns()
     with Capture.open(capture) as cap:
-        track(cap, TrackerConfig(seed=seed, iterations=iterations, map_scale=map_scale), out, frames=frames,
-              runner=runner, force=True,
+        config = TrackerConfig(seed=seed, iterations=iterations, evidence=COMMAND_EVIDENCE, map_scale=map_scale)
+        track(cap, config, out, frames=frames, runner=runner, force=True, body=start_body(cap),
+              keypoints=open_subject_keypoints(cap, config.evidence),
               progress=lambda record, done, total: cpu.append(time.process_time()))
     figures = journal_figures(out, started_ns)
     figures["cpu_s"] = _median_step(cpu)

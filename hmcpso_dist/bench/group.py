@@ -12,6 +12,7 @@ _BENCHMARKS = {
     "barrier": "master.bench_barrier:command",
     "frame": "hmcpso_dist.bench.frame:command",
     "soak": "hmcpso_dist.bench.soak:command",
+    "calibration": "hmcpso_dist.bench.calibration:command",
 }
 
 

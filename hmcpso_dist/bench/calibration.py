@@ -1,10 +1,10 @@
 """`hmcpso bench calibration`: the body calibration's budget against its effect.
 
 Runs the shape calibration alone (:func:`~hmcpso_dist.bodyfit.shape_fit.fit_shape`,
-no tracking after it) on one capture at a series of budgets, today's
-:class:`~hmcpso_dist.bodyfit.settings.ShapeFitSettings` first, and prints per
-budget: the fitness evaluations, the seconds (follow pass and shape search),
-and how far the fitted body's segment lengths and hip and shoulder widths
+no tracking after it) on one capture at a series of budgets
+(:class:`~hmcpso_dist.bodyfit.settings.ShapeFitSettings`: :data:`LADDER`, or
+as given), and prints per budget: the fitness evaluations, the seconds
+(follow pass and shape search), and how far the fitted body's segment lengths and hip and shoulder widths
 (:func:`~hmcpso_dist.body.shape.segment_lengths`) are from the first budget's
 body and, on a synthetic capture, from the true body (``gt/body.toml``), in mm.
 docs/body.md ("Calibration") quotes the curve and the budget it chose.
@@ -29,24 +29,28 @@ import numpy as np
 
 from hmcpso_dist.bench.report import machine_description
 
-#: The budgets measured by default, as changes to today's settings, one
-#: dimension at a time ("today" is the reference; "rounds3" asks whether today's
-#: own body still moves with more search).
+#: The budgets measured by default, reference first: the budget used up to
+#: 2026-12-24 (``rounds2``: window 40, 6 key frames, 2 rounds, 8 x 8 shape PSO,
+#: 8 x 5 inner search), then one dimension changed at a time, up ("rounds3",
+#: "shape12x12", "inner12x8": does the body still move with more search?) and
+#: down. ``rounds1`` is today's default (docs/body.md, "Budget").
 LADDER: dict[str, dict[str, int]] = {
-    "today": {},
+    "rounds2": {"rounds": 2},
     "rounds3": {"rounds": 3},
     "rounds1": {"rounds": 1},
-    "shape6x6": {"particles": 6, "iterations": 6},
-    "shape4x4": {"particles": 4, "iterations": 4},
-    "inner6x3": {"inner_particles": 6, "inner_iterations": 3},
-    "keys4": {"key_frames": 4},
-    "window20": {"window": 20},
-    "window10": {"window": 10},
+    "shape12x12": {"rounds": 2, "particles": 12, "iterations": 12},
+    "shape6x6": {"rounds": 2, "particles": 6, "iterations": 6},
+    "shape4x4": {"rounds": 2, "particles": 4, "iterations": 4},
+    "inner12x8": {"rounds": 2, "inner_particles": 12, "inner_iterations": 8},
+    "inner6x3": {"rounds": 2, "inner_particles": 6, "inner_iterations": 3},
+    "keys4": {"rounds": 2, "key_frames": 4},
+    "window20": {"rounds": 2, "window": 20},
+    "window10": {"rounds": 2, "window": 10},
 }
 
 
 def parse_budget(text: str):
-    """A budget named in :data:`LADDER`, or ``name:key=value,key=value`` over today's settings.
+    """A budget named in :data:`LADDER`, or ``name:key=value,key=value`` over the default settings.
 
     Returns
     -------

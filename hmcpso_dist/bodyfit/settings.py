@@ -18,7 +18,10 @@ class ShapeFitSettings:
     key_frames : int
         Frames the shape is fitted on.
     rounds : int
-        Shape step + pose step alternations.
+        Shape step + pose step alternations. One: a second round moved no
+        fitted length by more than 7 mm, a third by none, on the real capture
+        and three synthetic subjects, while the tracking error stayed within
+        its seed-to-seed spread (docs/body.md, "Budget").
     particles, iterations : int
         The shape PSO's swarm size and iterations, per region and round.
     inner_particles, inner_iterations : int
@@ -40,7 +43,7 @@ class ShapeFitSettings:
 
     window: int = 40
     key_frames: int = 6
-    rounds: int = 2
+    rounds: int = 1
     particles: int = 8
     iterations: int = 8
     inner_particles: int = 8

@@ -29,23 +29,27 @@ import numpy as np
 
 from hmcpso_dist.bench.report import machine_description
 
-#: The budgets measured by default, reference first: the budget used up to
-#: 2026-12-24 (``rounds2``: window 40, 6 key frames, 2 rounds, 8 x 8 shape PSO,
-#: 8 x 5 inner search), then one dimension changed at a time, up ("rounds3",
-#: "shape12x12", "inner12x8": does the body still move with more search?) and
-#: down. ``rounds1`` is today's default (docs/body.md, "Budget").
+#: The budget used up to 2026-12-24: window 40, 6 key frames, 2 rounds of an
+#: 8 x 8 shape PSO with an 8 x 5 inner search, one pose pass a round.
+FORMER = {"rounds": 2, "pose_passes": 1}
+
+#: The budgets measured by default, reference first: the former budget, then
+#: one dimension changed at a time, up ("rounds3", "shape12x12", "inner12x8":
+#: does the body still move with more search?) and down. ``rounds1`` is
+#: today's default (docs/body.md, "Budget").
 LADDER: dict[str, dict[str, int]] = {
-    "rounds2": {"rounds": 2},
-    "rounds3": {"rounds": 3},
-    "rounds1": {"rounds": 1},
-    "shape12x12": {"rounds": 2, "particles": 12, "iterations": 12},
-    "shape6x6": {"rounds": 2, "particles": 6, "iterations": 6},
-    "shape4x4": {"rounds": 2, "particles": 4, "iterations": 4},
-    "inner12x8": {"rounds": 2, "inner_particles": 12, "inner_iterations": 8},
-    "inner6x3": {"rounds": 2, "inner_particles": 6, "inner_iterations": 3},
-    "keys4": {"rounds": 2, "key_frames": 4},
-    "window20": {"rounds": 2, "window": 20},
-    "window10": {"rounds": 2, "window": 10},
+    "rounds2": FORMER,
+    "rounds3": {**FORMER, "rounds": 3},
+    "rounds1": {**FORMER, "rounds": 1},
+    "rounds1_passes2": {"rounds": 1, "pose_passes": 2},
+    "shape12x12": {**FORMER, "particles": 12, "iterations": 12},
+    "shape6x6": {**FORMER, "particles": 6, "iterations": 6},
+    "shape4x4": {**FORMER, "particles": 4, "iterations": 4},
+    "inner12x8": {**FORMER, "inner_particles": 12, "inner_iterations": 8},
+    "inner6x3": {**FORMER, "inner_particles": 6, "inner_iterations": 3},
+    "keys4": {**FORMER, "key_frames": 4},
+    "window20": {**FORMER, "window": 20},
+    "window10": {**FORMER, "window": 10},
 }
 
 

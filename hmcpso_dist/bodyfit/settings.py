@@ -19,9 +19,8 @@ class ShapeFitSettings:
         Frames the shape is fitted on.
     rounds : int
         Shape step + pose step alternations. One: a second round moved no
-        fitted length by more than 7 mm, a third by none, on the real capture
-        and three synthetic subjects, while the tracking error stayed within
-        its seed-to-seed spread (docs/body.md, "Budget").
+        fitted length by more than 7 mm and a third none, on the real capture
+        and three synthetic subjects (docs/body.md, "Budget").
     particles, iterations : int
         The shape PSO's swarm size and iterations, per region and round.
     inner_particles, inner_iterations : int

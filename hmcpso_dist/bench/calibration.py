@@ -29,14 +29,14 @@ import numpy as np
 
 from hmcpso_dist.bench.report import machine_description
 
-#: The budget used up to 2026-12-24: window 40, 6 key frames, 2 rounds of an
-#: 8 x 8 shape PSO with an 8 x 5 inner search, one pose pass a round.
+#: The default budget: window 40, 6 key frames, 2 rounds of an 8 x 8 shape PSO
+#: with an 8 x 5 inner search, one pose pass a round (stated in full, so that the
+#: ladder does not move if the defaults do).
 FORMER = {"rounds": 2, "pose_passes": 1}
 
-#: The budgets measured by default, reference first: the former budget, then
+#: The budgets measured by default, reference first: the default budget, then
 #: one dimension changed at a time, up ("rounds3", "shape12x12", "inner12x8":
-#: does the body still move with more search?) and down. ``rounds1`` is
-#: today's default (docs/body.md, "Budget").
+#: does the body still move with more search?) and down (docs/body.md, "Budget").
 LADDER: dict[str, dict[str, int]] = {
     "rounds2": FORMER,
     "rounds3": {**FORMER, "rounds": 3},

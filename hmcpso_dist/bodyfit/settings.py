@@ -18,9 +18,11 @@ class ShapeFitSettings:
     key_frames : int
         Frames the shape is fitted on.
     rounds : int
-        Shape step + pose step alternations. One: a second round moved no
+        Shape step + pose step alternations. Two: a second round moved no
         fitted length by more than 7 mm and a third none, on the real capture
-        and three synthetic subjects (docs/body.md, "Budget").
+        and three synthetic subjects, but tracks after one round were worse on
+        3 of 5 seeds of the real capture, so the cut is not made (docs/body.md,
+        "Budget").
     particles, iterations : int
         The shape PSO's swarm size and iterations, per region and round.
     inner_particles, inner_iterations : int
@@ -42,7 +44,7 @@ class ShapeFitSettings:
 
     window: int = 40
     key_frames: int = 6
-    rounds: int = 1
+    rounds: int = 2
     particles: int = 8
     iterations: int = 8
     inner_particles: int = 8

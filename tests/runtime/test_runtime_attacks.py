@@ -154,7 +154,9 @@ def test_attack_4_hijack_before_bind_is_locked_out_of_local_runs(tiny_capture, t
     endpoint = f"tcp://127.0.0.1:{free_port()}"
     # alive when the master binds (a few seconds from now); they give up 15 s after they start
     hijackers = [forger(procs, endpoint, "negative", f"hijack{i}", master_timeout=15) for i in range(2)]
-    time.sleep(1.0)  # their hellos wait in their queues for the master to bind
+    for hijacker in hijackers:
+        hijacker.wait_for(r"connecting to")
+    time.sleep(0.3)  # their hellos wait in their queues for the master to bind
     out = tmp_path / "out"
     master = procs.master(tiny_capture, out, "--local", 3, "--bind", endpoint)
     assert master.wait() == 0, master.text()[-3000:]
@@ -171,7 +173,8 @@ def test_forged_best_is_caught_and_the_poses_are_the_fault_free_ones(mode, tiny_
     inside the fitness's range: only the master's re-evaluation of the best can tell."""
     endpoint = f"tcp://127.0.0.1:{free_port()}"
     hijack = forger(procs, endpoint, mode, "hijack0")
-    time.sleep(1.0)  # queued before the bind: it joins among the first and gets a sub-swarm
+    hijack.wait_for(r"connecting to")  # started (imports take seconds under load), its hello about to queue
+    time.sleep(0.3)  # queued before the bind: it joins among the first and gets a sub-swarm
     out = tmp_path / "out"
     master = procs.master(tiny_capture, out, "--local", 3, "--bind", endpoint, "--insecure")
     assert master.wait() == 0, master.text()[-3000:]

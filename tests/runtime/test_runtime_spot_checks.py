@@ -69,7 +69,8 @@ def forged_run(procs, capture, out, mode: str, *args):
     that it gets a sub-swarm in frame 0); the master's log."""
     endpoint = f"tcp://127.0.0.1:{free_port()}"
     hijack = forger(procs, endpoint, mode, "hijack0")
-    time.sleep(1.0)  # queued before the bind: it joins among the first and gets a sub-swarm
+    hijack.wait_for(r"connecting to")  # started (imports take seconds under load), its hello about to queue
+    time.sleep(0.3)  # queued before the bind: it joins among the first and gets a sub-swarm
     master = procs.master(capture, out, "--local", 3, "--bind", endpoint, "--insecure", *args)
     assert master.wait() == 0, master.text()[-3000:]
     log = master.text()

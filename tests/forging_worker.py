@@ -22,6 +22,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import zmq  # noqa: E402
+
 import workers.worker as worker_module  # noqa: E402
 from hmcpso_dist.optim.swarm import SwarmState  # noqa: E402
 from workers.cli import main  # noqa: E402
@@ -48,6 +50,16 @@ class ForgingHost(SubswarmHost):
         return super()._report(swarm, t, SwarmState.unpack(arrays), n, trail)
 
 
+class EagerLink(worker_module.MasterLink):
+    """Reconnects every 100 ms, where the runtime backs off to 1 s: a forger started before the master
+    binds then joins at the bind, ahead of the master's own ``--local`` workers (which take a second
+    to start), so the tests know it gets a sub-swarm in frame 0."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.sock.setsockopt(zmq.RECONNECT_IVL_MAX, 100)
+
+
 class ForgingWorker(worker_module.Worker):
     host_class = ForgingHost
 
@@ -57,4 +69,5 @@ if __name__ == "__main__":
         sys.exit(f"usage: forging_worker.py {{{'|'.join(MODES)}}} --master ENDPOINT ...")
     ForgingHost.mode = sys.argv[1]
     worker_module.Worker = ForgingWorker  # what workers.cli builds
+    worker_module.MasterLink = EagerLink  # what the worker connects with
     main(sys.argv[2:])

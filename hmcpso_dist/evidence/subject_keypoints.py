@@ -43,12 +43,12 @@ from collections.abc import Sequence
 import numpy as np
 
 from hmcpso_dist.body.marker_fit import poses_from_keypoints
-from hmcpso_dist.body.markers import KEYPOINT_MARKERS, KEYPOINT_MIRROR, marker_positions
+from hmcpso_dist.body.markers import KEYPOINT_MARKERS, marker_positions
 from hmcpso_dist.body.model import BodyModel
 from hmcpso_dist.capture.camera import Camera
 from hmcpso_dist.errors import HmcpsoError
 from hmcpso_dist.evidence.capture_keypoints import CaptureKeypoints
-from hmcpso_dist.evidence.triangulation import associate, triangulate_points
+from hmcpso_dist.evidence.triangulation import associate, person_distances_px, triangulate_points
 
 __all__ = ["SubjectKeypoints", "open_subject_keypoints", "triangulate_subject", "start_pose_from_keypoints",
            "MIN_START_KEYPOINTS"]
@@ -106,11 +106,7 @@ class SubjectKeypoints:
                 choice.append(None)
                 continue
             uv, _ = camera.project(points)
-            median = np.full(group.shape[0], np.inf)
-            for view in (group, group[:, KEYPOINT_MIRROR]):  # a left/right-swapped view is still the subject
-                seen = (view[..., 2] >= GATE_MIN_CONFIDENCE) & np.isfinite(view[..., :2]).all(axis=2)
-                distance = np.linalg.norm(view[..., :2] - uv[None], axis=2)
-                median = np.minimum(median, [np.median(d[s]) if s.any() else np.inf for d, s in zip(distance, seen)])
+            median = person_distances_px(group, uv, GATE_MIN_CONFIDENCE)
             best = int(np.argmin(median))
             gate = GATE_FRACTION * float(np.hypot(*camera.size))
             choice.append(best if median[best] <= gate else None)

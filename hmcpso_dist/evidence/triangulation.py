@@ -52,6 +52,7 @@ __all__ = [
     "CaptureTriangulation",
     "Triangulated",
     "associate",
+    "person_distances_px",
     "triangulate_frames",
     "triangulate_points",
     "undistort",
@@ -315,28 +316,56 @@ def associate(cameras: Sequence[Camera], people: Sequence[np.ndarray], previous:
 def _put_back_the_subject(cameras, people, choice: list[int | None], points: np.ndarray,
                           min_confidence: float) -> list[int | None]:
     """A camera left out whose likeliest person lies within :data:`OTHER_PERSON_FRACTION` of the image
-    diagonal of the chosen points (median over the keypoints, as labelled or left/right swapped) is
-    given that person back: a noisy or swapped detection of the subject, not someone else (on the real balancing capture, leaving such
+    diagonal of the chosen points (:func:`person_distances_px`) is given that person back: a noisy or
+    swapped detection of the subject, not someone else (on the real balancing capture, leaving such
     cameras out took the tracker from 50.8 to 55.0 mm)."""
-    if not np.isfinite(points).any():
+    found = np.isfinite(points).all(axis=1)
+    if not found.any():
         return choice
     out = list(choice)
     for c, (camera, group) in enumerate(zip(cameras, people)):
         if out[c] is not None or group.shape[0] == 0:
             continue
         uv, _ = camera.project(np.nan_to_num(points))
-        found = np.isfinite(points).all(axis=1)
-        # A detector's left/right swap in this view is still the subject (the keypoint term takes it so).
-        views = [group, group[:, KEYPOINT_MIRROR]] if group.shape[1] == len(KEYPOINT_MIRROR) else [group]
-        median = np.full(group.shape[0], np.inf)
-        for view in views:
-            seen = (np.nan_to_num(view[..., 2]) >= min_confidence) & np.isfinite(view[..., :2]).all(axis=2) & found
-            distance = np.linalg.norm(np.nan_to_num(view[..., :2]) - uv[None], axis=2)
-            median = np.minimum(median, [np.median(d[m]) if m.any() else np.inf for d, m in zip(distance, seen)])
+        median = person_distances_px(group, uv, min_confidence, found)
         nearest = int(np.argmin(median))
         if median[nearest] <= OTHER_PERSON_FRACTION * float(np.hypot(*camera.size)):
             out[c] = nearest
     return out
+
+
+def person_distances_px(group: np.ndarray, uv: np.ndarray, min_confidence: float,
+                        found: np.ndarray | None = None) -> np.ndarray:
+    """How far each person a camera saw is from the subject's keypoints projected into it.
+
+    A detector's left/right swap in the view is still the subject (the keypoint term takes it so):
+    each person's distance is the smaller of its labels as given and swapped.
+
+    Parameters
+    ----------
+    group : np.ndarray, (n_people, K, 3)
+        The camera's detections (x, y px, confidence; NaN where missing).
+    uv : np.ndarray, (K, 2)
+        The subject's keypoints projected into the camera, px.
+    min_confidence : float
+        Detections less confident than this do not count.
+    found : np.ndarray, (K,) bool, optional
+        The keypoints ``uv`` holds (default all).
+
+    Returns
+    -------
+    np.ndarray, (n_people,)
+        Median px over the keypoints that count; inf for a person with none.
+    """
+    views = [group, group[:, KEYPOINT_MIRROR]] if group.shape[1] == len(KEYPOINT_MIRROR) else [group]
+    median = np.full(group.shape[0], np.inf)
+    for view in views:
+        seen = (np.nan_to_num(view[..., 2]) >= min_confidence) & np.isfinite(view[..., :2]).all(axis=2)
+        if found is not None:
+            seen &= found
+        distance = np.linalg.norm(np.nan_to_num(view[..., :2]) - uv[None], axis=2)
+        median = np.minimum(median, [np.median(d[m]) if m.any() else np.inf for d, m in zip(distance, seen)])
+    return median
 
 
 @dataclass

@@ -121,13 +121,10 @@ def track_window(capture, config, model, window: range, *, keypoints=None, start
     Without ``keypoints`` the frames are scored by the silhouettes alone, as the shape calibration
     scores them; with a keypoints provider, by ``config``'s evidence and keypoint weight.
     """
-    if keypoints is None:
-        source = FrameSource(capture, model, config.fitness, silhouettes=config.silhouettes,
-                             map_scale=config.map_scale)
-    else:
-        source = FrameSource(capture, model, config.fitness, keypoints=keypoints, evidence=config.evidence,
-                             keypoint_weight=config.keypoint_weight, silhouettes=config.silhouettes,
-                             map_scale=config.map_scale)
+    evidence = config.evidence if keypoints is not None else "silhouettes"  # (the weight then counts for nothing)
+    source = FrameSource(capture, model, config.fitness, keypoints=keypoints, evidence=evidence,
+                         keypoint_weight=config.keypoint_weight, silhouettes=config.silhouettes,
+                         map_scale=config.map_scale)
     runner = LocalRunner(config.seed)
     poses, costs, maps, records = [], [], [], []
     evaluations = 0

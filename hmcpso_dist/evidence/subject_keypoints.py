@@ -129,6 +129,31 @@ class SubjectKeypoints:
         np.ndarray, (n_cams, K, 3), or None
             None when no camera has a detection of this frame.
         """
+        chosen = self._subject(frame)
+        return None if chosen is None else chosen[0]
+
+    def every_camera_for(self, frame: int) -> np.ndarray | None:
+        """:meth:`keypoints_for`, and where it left a camera out that saw someone, that camera's
+        likeliest person (its confidences' sum): what a camera's detector gave, for a check that
+        scores each camera against its own detections (the held-out camera).
+
+        Returns
+        -------
+        np.ndarray, (n_cams, K, 3), or None
+        """
+        chosen = self._subject(frame)
+        if chosen is None:
+            return None
+        out, people = chosen
+        for c, group in enumerate(people):
+            if group.shape[0] and not (out[c, :, 2] > 0).any():
+                likeliest = int(np.argmax(np.nansum(np.where(group[..., 2] > 0, group[..., 2], 0.0), axis=1)))
+                out[c] = _as_evidence(group[likeliest][None])[0]
+        return out
+
+    def _subject(self, frame: int) -> tuple[np.ndarray, list[np.ndarray]] | None:
+        """``(keypoints_for(frame), the frame's detections per camera)``, the files read once; None
+        when no camera has a detection."""
         people = self.detections.frame(frame)
         if all(group.shape[0] == 0 for group in people):
             return None
@@ -142,25 +167,7 @@ class SubjectKeypoints:
             if person is not None:
                 out[c] = people[c][person]
         self.frames_with_keypoints += 1
-        return _as_evidence(out)
-
-    def every_camera_for(self, frame: int) -> np.ndarray | None:
-        """:meth:`keypoints_for`, and where it left a camera out that saw someone, that camera's
-        likeliest person (its confidences' sum): what a camera's detector gave, for a check that
-        scores each camera against its own detections (the held-out camera).
-
-        Returns
-        -------
-        np.ndarray, (n_cams, K, 3), or None
-        """
-        chosen = self.keypoints_for(frame)
-        if chosen is None:
-            return None
-        for c, group in enumerate(self.detections.frame(frame)):
-            if group.shape[0] and not (chosen[c, :, 2] > 0).any():
-                likeliest = int(np.argmax(np.nansum(np.where(group[..., 2] > 0, group[..., 2], 0.0), axis=1)))
-                chosen[c] = _as_evidence(group[likeliest][None])[0]
-        return chosen
+        return _as_evidence(out), people
 
 
 def _as_evidence(people: np.ndarray) -> np.ndarray:

@@ -182,13 +182,18 @@ def test_the_models_terms_by_hand():
     assert model.wall(MACHINE, _config(workers=512, subswarms=512, cores=514, master_link_bit_s=1e9)) == "bytes"
 
 
-def test_the_model_fits_its_constants_back_from_a_point_it_made():
+def _one_worker_point(machine, **extra) -> dict:
+    """The measured point the fit reads, as ``machine`` would give it: the 1-worker strong run, no delay."""
     config = _config(workers=1, cores=2, rtt_s=0.0, link_bit_s=math.inf, master_link_bit_s=math.inf)
-    t = model.terms(MACHINE, config)
-    point = {"name": "strong-w1-d0ms", "mode": "strong", "workers": 1, "delay_s": 0.0, "subswarms": 3,
-             "particles": 20, "frame_s": model.frame_s(MACHINE, config), "maps_cpu_s_per_frame": 10e-3,
-             "bytes_down_per_worker_frame": [1e6], "bytes_up_per_worker_frame": [1e4],
-             "split_later_frames": {"worker_eval_s": 6 * 15 * 30 * 100e-6, "master_work_s": t["master"]}}
+    return {"name": "strong-w1-d0ms", "mode": "strong", "workers": 1, "delay_s": 0.0, "subswarms": 3,
+            "particles": 20, "frame_s": model.frame_s(machine, config), "maps_cpu_s_per_frame": 10e-3,
+            "bytes_down_per_worker_frame": [1e6], "bytes_up_per_worker_frame": [1e4], **extra,
+            "split_later_frames": {"worker_eval_s": 6 * 15 * 30 * 100e-6,
+                                   "master_work_s": model.terms(machine, config)["master"]}}
+
+
+def test_the_model_fits_its_constants_back_from_a_point_it_made():
+    point = _one_worker_point(MACHINE)
     fitted = model.fit(point, 30, 6, 10, 2)
     for name in ("eval_s", "master_report_s", "sync_stage_s", "maps_cpu_s"):
         assert getattr(fitted, name) == pytest.approx(getattr(MACHINE, name)), name
@@ -219,13 +224,7 @@ def test_the_spot_check_scales_the_re_evaluations_of_a_report():
 
 
 def test_the_fit_splits_the_masters_report_work_into_its_fixed_part_and_re_evaluations():
-    config = _config(workers=1, cores=2, rtt_s=0.0, link_bit_s=math.inf, master_link_bit_s=math.inf)
-    t = model.terms(FEW, config)
-    point = {"name": "strong-w1-d0ms", "mode": "strong", "workers": 1, "delay_s": 0.0, "subswarms": 3,
-             "particles": 20, "frame_s": model.frame_s(FEW, config), "maps_cpu_s_per_frame": 10e-3,
-             "bytes_down_per_worker_frame": [1e6], "bytes_up_per_worker_frame": [1e4],
-             "reevaluations_per_frame": 1.5 * 6 * 3 * 4,
-             "split_later_frames": {"worker_eval_s": 6 * 15 * 30 * 100e-6, "master_work_s": t["master"]}}
+    point = _one_worker_point(FEW, reevaluations_per_frame=1.5 * 6 * 3 * 4)
     fitted = model.fit(point, 30, 6, 10, 2)
     for name in ("eval_s", "master_report_s", "sync_stage_s", "maps_cpu_s", "reevaluations_per_report"):
         assert getattr(fitted, name) == pytest.approx(getattr(FEW, name)), name

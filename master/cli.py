@@ -247,7 +247,9 @@ def track_over_workers(capture, config, out, bind: str, settings: RunnerSettings
         if s.prefetch:  # the maps of frame k+1 are built in a child process while frame k is searched
             source = ProcessFrameSource(capture, model, config.fitness, frames, keypoints=keypoints,
                                         evidence=config.evidence, keypoint_weight=config.keypoint_weight,
-                                        silhouettes=config.silhouettes, map_scale=config.map_scale)
+                                        silhouettes=config.silhouettes, map_scale=config.map_scale,
+                                        map_codec=s.map_codec)
+            runner.encoded_maps = source.encoded
         else:
             source = FrameSource(capture, model, config.fitness, keypoints=keypoints, evidence=config.evidence,
                                  keypoint_weight=config.keypoint_weight, silhouettes=config.silhouettes,

@@ -13,6 +13,12 @@ which a fork would copy half-made):
   are asked for, and is told every finished frame's pose (``observe``) before
   the frame whose capture volume follows it (``FrameSource.VOLUME_LAG``), so
   it builds the same maps as ``hmcpso track``, byte for byte;
+* the child sends each frame's maps in their wire form (:mod:`hmcpso_dist.wire.map_codec`,
+  the run's codec): each view's non-zero box, about 2.9 MB a frame on the real
+  4 x 1088x1920 capture where the pickled maps were 16.7 MB; the master pastes
+  the boxes into zeros (the maps byte for byte) and sends the workers the same
+  encoding, with the frame's keypoints added (:meth:`ProcessFrameSource.encoded`),
+  so it neither receives the full maps nor packs them again;
 * :meth:`ProcessFrameSource.prepare` returns frame ``k`` and asks for the next
   one at once; the master builds the pose fitness over the received maps (it
   needs its own to evaluate its swarm and to check the workers).
@@ -34,6 +40,7 @@ from hmcpso_dist.errors import HmcpsoError
 from hmcpso_dist.imaging.map_scales import DEFAULT_MAP_SCALE
 from hmcpso_dist.imaging.person_masks import DEFAULT_SILHOUETTES
 from hmcpso_dist.likelihood.keypoint_term import DEFAULT_EVIDENCE, DEFAULT_KEYPOINT_WEIGHT
+from hmcpso_dist.wire.map_codec import DEFAULT_MAP_CODEC
 
 log = logging.getLogger("hmcpso.master")
 
@@ -47,9 +54,10 @@ MAPS_NICENESS = 10
 MAPS_THREADS = 1
 
 
-def _serve(connection, capture_path: str, body: dict, fitness_kind: str, silhouettes: str, map_scale: str) -> None:
+def _serve(connection, capture_path: str, body: dict, fitness_kind: str, silhouettes: str, map_scale: str,
+           map_codec: str) -> None:
     """The child: a ``FrameSource`` over the capture (its masks opened here too, as ``silhouettes``
-    says), answering ``observe``/``build`` in order."""
+    says), answering ``observe``/``build`` in order with each frame's maps encoded in ``map_codec``."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the master's to report; it stops us
@@ -60,6 +68,7 @@ def _serve(connection, capture_path: str, body: dict, fitness_kind: str, silhoue
     from hmcpso_dist.body.shape import BodySpec
     from hmcpso_dist.capture.reader import Capture
     from hmcpso_dist.trackers.loop import FrameSource
+    from hmcpso_dist.wire.map_codec import encode_frame_maps
 
     try:
         capture = Capture.open(capture_path)
@@ -84,12 +93,12 @@ def _serve(connection, capture_path: str, body: dict, fitness_kind: str, silhoue
         frame = command[1]
         started = time.perf_counter()
         try:
-            maps = source.build(frame)
+            description, arrays = encode_frame_maps(source.build(frame), map_codec)
         except Exception as exc:  # noqa: BLE001
             _send_error(connection, exc)
             continue
         try:
-            connection.send(("maps", frame, maps, time.perf_counter() - started))
+            connection.send(("maps", frame, description, arrays, time.perf_counter() - started))
         except (EOFError, OSError):
             return
 
@@ -132,6 +141,9 @@ class ProcessFrameSource:
         ``TrackerConfig.silhouettes``; the child opens the capture's person masks itself.
     map_scale : str
         ``TrackerConfig.map_scale``.
+    map_codec : str
+        How the run's frame messages pack the maps (``DistributedRunner.map_codec``): the child
+        encodes them so, and :meth:`encoded` hands that encoding on.
 
     Notes
     -----
@@ -141,7 +153,8 @@ class ProcessFrameSource:
 
     def __init__(self, capture, model, fitness_kind: str, frames: Sequence[int], timeout: float = 600.0,
                  keypoints=None, evidence: str = DEFAULT_EVIDENCE, keypoint_weight: float = DEFAULT_KEYPOINT_WEIGHT,
-                 silhouettes: str = DEFAULT_SILHOUETTES, map_scale: str = DEFAULT_MAP_SCALE):
+                 silhouettes: str = DEFAULT_SILHOUETTES, map_scale: str = DEFAULT_MAP_SCALE,
+                 map_codec: str = DEFAULT_MAP_CODEC):
         from hmcpso_dist.body.shape import BodySpec
 
         self.capture = capture
@@ -157,12 +170,13 @@ class ProcessFrameSource:
         self.built_s = 0.0  # the child's build seconds of the frames returned
         self.prefetched = 0
         self._asked: list[int] = []  # frames asked of the child, in order, not yet received
+        self._wire: tuple | None = None  # (maps, description, arrays) of the frame last returned
         context = multiprocessing.get_context("spawn")
         self._connection, child = context.Pipe()
         self._process = context.Process(
             target=_serve, name="hmcpso-maps", daemon=True,
             args=(child, str(capture.path), BodySpec.from_model(model).to_dict(), fitness_kind, silhouettes,
-                  map_scale))
+                  map_scale, map_codec))
         self._process.start()
         child.close()
         log.info("building maps in process %d", self._process.pid)
@@ -183,20 +197,34 @@ class ProcessFrameSource:
     def prepare(self, frame: int):
         """Frame ``frame``'s maps and fitness (``trackers.loop.PreparedFrame``); asks for the next."""
         from hmcpso_dist.trackers.loop import prepared_frame, with_keypoints
+        from hmcpso_dist.wire.map_codec import decode_frame_maps
 
         started = time.perf_counter()
         if frame in self._asked:
             self.prefetched += 1
         else:
             self._ask(frame)
-        maps, built = self._receive(frame)
+        description, arrays, built = self._receive(frame)
         self.built_s += built
         following = self._following.get(frame)
         if following is not None and following not in self._asked:
             self._ask(following)
-        maps = with_keypoints(maps, self.keypoints, frame)
+        maps = with_keypoints(decode_frame_maps(description, arrays), self.keypoints, frame)
+        self._wire = (maps, description, arrays)
         return prepared_frame(maps, self.model, self.capture.cameras, self.fitness_kind, started, self.evidence,
                               self.keypoint_weight)
+
+    def encoded(self, maps) -> tuple[dict, dict] | None:
+        """The wire form of ``maps`` (``map_codec.encode_frame_maps``' output, keypoints included) when
+        they are the maps :meth:`prepare` last returned; None for any other maps."""
+        from hmcpso_dist.wire.map_codec import with_keypoints_encoded
+
+        if self._wire is None or self._wire[0] is not maps:
+            return None
+        _, description, arrays = self._wire
+        if maps.keypoints is None:
+            return description, arrays
+        return with_keypoints_encoded(description, arrays, maps.keypoints)
 
     def _ask(self, frame: int) -> None:
         self._send(("build", int(frame)), frame)
@@ -229,9 +257,9 @@ class ProcessFrameSource:
             self._asked.pop(0)
             if reply[0] == "error":
                 raise reply[1]
-            _, built_frame, maps, seconds = reply
+            _, built_frame, description, arrays, seconds = reply
             if built_frame == frame:
-                return maps, seconds
+                return description, arrays, seconds
             # a frame asked ahead that the run no longer wants (it asks in order, so this is rare): dropped
 
     def close(self) -> None:

@@ -168,6 +168,9 @@ class DistributedRunner:
         #: The run's own --local workers' LocalWorkers.restart_exited, set by whoever starts them: while
         #: the master waits for the join it restarts a worker that exited and says how many are given up.
         self.local_workers_given_up: Callable[[], int] | None = None
+        #: The frame source's own wire form of a frame's maps (``ProcessFrameSource.encoded``: the maps
+        #: child packs them in ``map_codec``), set by whoever makes the source; None: packed here.
+        self.encoded_maps: Callable[[object], tuple[dict, dict] | None] | None = None
         self.stall_timeout = stall_timeout
         self.run_id = f"{os.getpid():x}-{secrets.token_hex(4)}"
         welcome_config = {
@@ -235,7 +238,9 @@ class DistributedRunner:
             info.swarms = set()
         if not self.pool.workers:
             return
-        description, arrays = encode_frame_maps(maps, self.map_codec)
+        # The maps child's own encoding when it made these maps (master.prefetch), else packed here.
+        encoded = self.encoded_maps(maps) if self.encoded_maps is not None else None
+        description, arrays = encoded if encoded is not None else encode_frame_maps(maps, self.map_codec)
         frames = wire.encode(run_messages.frame_message(self.run_id, frame, description, arrays))
         message_bytes = sum(memoryview(part).nbytes for part in frames)
         now = time.monotonic()

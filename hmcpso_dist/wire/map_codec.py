@@ -32,7 +32,7 @@ import numpy as np
 from hmcpso_dist.imaging.maps import FrameMaps
 
 __all__ = ["MAP_CODECS", "DEFAULT_MAP_CODEC", "MAX_MAP_SIDE", "encode_frame_maps", "decode_frame_maps", "nonzero_box",
-           "wire_nbytes"]
+           "with_keypoints_encoded", "wire_nbytes"]
 
 #: How a view's box may travel.
 MAP_CODECS = ("up-zlib", "raw")
@@ -110,6 +110,34 @@ def encode_frame_maps(maps: FrameMaps, codec: str = DEFAULT_MAP_CODEC) -> tuple[
         specs.append({**spec, "box": [top, left, height, width]})
         packed[name] = np.frombuffer(payload, dtype=np.uint8)
     return {**description, "arrays": specs, "wire": codec}, packed
+
+
+def with_keypoints_encoded(description: Mapping, arrays: Mapping[str, np.ndarray],
+                           keypoints: np.ndarray) -> tuple[dict, dict[str, np.ndarray]]:
+    """The wire form of encoded maps once they carry ``keypoints``, without packing the views again.
+
+    The master's maps child encodes each frame's maps (it has no keypoints: they
+    are the master's, chosen with the tracked body); the master adds the frame's
+    keypoints here. The result is what :func:`encode_frame_maps` gives for the
+    same maps with those keypoints, description and arrays alike.
+
+    Parameters
+    ----------
+    description : mapping
+        :func:`encode_frame_maps`' description of maps without keypoints.
+    arrays : mapping of str to np.ndarray
+    keypoints : np.ndarray, (n_cams, K, 3) float64
+        As ``FrameMaps.keypoints`` holds them (already checked there).
+
+    Returns
+    -------
+    (description, arrays) : tuple of dict
+    """
+    if any(spec.get("name") == "keypoints" for spec in description["arrays"]):
+        raise ValueError("maps: the encoding already carries keypoints")
+    points = np.ascontiguousarray(keypoints)
+    spec = {"name": "keypoints", "dtype": points.dtype.str, "shape": list(points.shape)}
+    return {**description, "arrays": [*description["arrays"], spec]}, {**arrays, "keypoints": points}
 
 
 def _checked_box(name: str, spec: Mapping, image_size: tuple[int, int] | None) -> tuple[tuple[int, int], list[int]]:

@@ -51,6 +51,47 @@ def test_child_process_builds_the_same_maps_in_order_ahead_of_the_search(walk):
         assert not ahead._process.is_alive()
 
 
+class _Keypoints:
+    """A keypoints provider (``keypoints_for``) with made-up points for every frame."""
+
+    def __init__(self, n_cameras: int):
+        self.n_cameras = n_cameras
+
+    def keypoints_for(self, frame: int) -> np.ndarray:
+        points = np.random.default_rng(frame).uniform(0, 200, size=(self.n_cameras, 23, 3))
+        points[..., 2] /= 200  # confidences in [0, 1]
+        return points
+
+
+@pytest.mark.parametrize("codec", ["raw", "up-zlib"])
+def test_the_child_sends_the_maps_encoded_and_the_master_forwards_that_encoding(walk, codec):
+    """The child packs each frame's maps (the wire form the workers get); what the master hands on,
+    keypoints added, is the encoding of the in-process maps with their keypoints, byte for byte."""
+    from hmcpso_dist.wire.map_codec import encode_frame_maps
+
+    path, poses = walk
+    with Capture.open(path) as capture:
+        model = BodyModel(height=capture.subject_height)
+        keypoints = _Keypoints(len(capture.cameras))
+        here = FrameSource(capture, model, "bis_e", keypoints=keypoints, evidence="all")
+        ahead = ProcessFrameSource(capture, model, "bis_e", range(3), keypoints=keypoints, evidence="all",
+                                   map_codec=codec)
+        try:
+            for k in range(3):
+                mine, theirs = here.prepare(k), ahead.prepare(k)
+                description, arrays = ahead.encoded(theirs.maps)
+                expected_description, expected_arrays = encode_frame_maps(mine.maps, codec)
+                drop = lambda d: {**d, "build_ms": 0.0}  # noqa: E731 (a timing, not the maps)
+                assert drop(description) == drop(expected_description) and list(arrays) == list(expected_arrays)
+                assert all(arrays[n].tobytes() == expected_arrays[n].tobytes() for n in arrays), f"frame {k}"
+                assert "keypoints" in arrays
+                assert ahead.encoded(mine.maps) is None  # other maps than those it returned: not its encoding
+                here.observe(k, poses[k])
+                ahead.observe(k, poses[k])
+        finally:
+            ahead.close()
+
+
 def test_a_failure_in_the_child_is_the_same_error(walk):
     path, _ = walk
     with Capture.open(path) as capture:

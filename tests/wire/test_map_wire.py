@@ -15,6 +15,7 @@ from hmcpso_dist.wire.map_codec import (
     encode_frame_maps,
     nonzero_box,
     wire_nbytes,
+    with_keypoints_encoded,
 )
 
 
@@ -48,6 +49,26 @@ def _assert_same(a: FrameMaps, b: FrameMaps) -> None:
     assert list(aa) == list(ab)
     for name in aa:
         assert aa[name].dtype == ab[name].dtype and aa[name].tobytes() == ab[name].tobytes(), name
+
+
+@pytest.mark.parametrize("codec", MAP_CODECS)
+def test_keypoints_added_to_an_encoding_give_the_encoding_of_the_maps_with_them(codec):
+    """The maps child encodes maps without keypoints; the master adds the frame's: the very message
+    the maps with keypoints encode to, without packing the views again."""
+    import dataclasses
+
+    maps = _maps([_person_like(120, 90, seed) for seed in range(3)])
+    keypoints = np.random.default_rng(3).uniform(0, 90, size=(3, 23, 3))
+    keypoints[..., 2] /= 90  # confidences in [0, 1]
+    with_them = dataclasses.replace(maps, keypoints=keypoints)
+    description, arrays = with_keypoints_encoded(*encode_frame_maps(maps, codec), with_them.keypoints)
+    expected_description, expected_arrays = encode_frame_maps(with_them, codec)
+    assert description == expected_description and list(arrays) == list(expected_arrays)
+    for name in arrays:
+        assert arrays[name].dtype == expected_arrays[name].dtype
+        assert arrays[name].tobytes() == expected_arrays[name].tobytes(), name
+    with pytest.raises(ValueError, match="already carries keypoints"):
+        with_keypoints_encoded(description, arrays, with_them.keypoints)
 
 
 @pytest.mark.parametrize("codec", MAP_CODECS)

@@ -55,6 +55,7 @@ from hmcpso_dist.bodyfit.key_frames import KeyFrames, follow_window
 from hmcpso_dist.bodyfit.keypoint_body import body_from_keypoints
 from hmcpso_dist.bodyfit.keypoint_offsets import estimate_keypoint_offsets
 from hmcpso_dist.bodyfit.settings import ShapeFitSettings
+from hmcpso_dist._util.threads import map_in_threads
 from hmcpso_dist.errors import HmcpsoError
 from hmcpso_dist.likelihood.reference import WORST_COST
 from hmcpso_dist.optim import swarm
@@ -144,7 +145,7 @@ class _RegionObjective:
     """
 
     def __init__(self, shape_tables, fitnesses, poses, layout, shape, shape_dims, pose_dims, settings, seed,
-                 average, scale):
+                 average, scale, threads=None):
         self.shape_tables = shape_tables
         self.fitnesses = fitnesses
         self.poses = poses
@@ -161,6 +162,7 @@ class _RegionObjective:
                             .narrowed(p[self.pose_dims], step) for p in poses]
         self.pose_sigma = 0.3 * step
         self.evaluations = 0
+        self.threads = threads  # candidates scored at once (None: one per usable core)
 
     def shape_of(self, position: np.ndarray) -> np.ndarray:
         shape = self.shape.copy()
@@ -169,9 +171,15 @@ class _RegionObjective:
 
     def refit(self, shape: np.ndarray) -> tuple[float, np.ndarray]:
         """Mean silhouette cost over the key frames after the local pose search, and the poses."""
+        cost, poses, evaluations = self._refit(shape)
+        self.evaluations += evaluations
+        return cost, poses
+
+    def _refit(self, shape: np.ndarray) -> tuple[float, np.ndarray, int]:
+        """:meth:`refit` and the evaluations it spent, touching no state (candidates run in threads)."""
         tables, radii = self.shape_tables.arrays(shape)
         st = self.settings
-        total, poses = 0.0, self.poses.copy()
+        total, poses, evaluations = 0.0, self.poses.copy(), 0
         for j, fitness in enumerate(self.fitnesses):
             base = self.poses[j]
 
@@ -191,16 +199,22 @@ class _RegionObjective:
             best = state.best_index
             total += float(state.pbest_costs[best])
             poses[j, self.pose_dims] = state.pbest_positions[best]
-            self.evaluations += st.inner_particles * st.inner_iterations
-        return total / len(self.fitnesses), poses
+            evaluations += st.inner_particles * st.inner_iterations
+        return total / len(self.fitnesses), poses, evaluations
 
     def __call__(self, positions: np.ndarray) -> np.ndarray:
-        costs = np.empty(len(positions))
-        for i, position in enumerate(positions):
+        """The candidates' costs, (n,) for positions (n, n_region_shape): each candidate in a thread of
+        its own where cores are free (the compiled kernel releases the GIL); the same costs, in
+        order, whatever the threads."""
+        def one(position: np.ndarray) -> tuple[float, int]:
             shape = self.shape_of(position)
             deviation = (shape - self.average) / self.scale
-            costs[i] = self.refit(shape)[0] + self.settings.prior_weight * float(np.mean(deviation**2))
-        return costs
+            cost, _, evaluations = self._refit(shape)
+            return cost + self.settings.prior_weight * float(np.mean(deviation**2)), evaluations
+
+        scored = map_in_threads(one, positions, self.threads)
+        self.evaluations += sum(evaluations for _, evaluations in scored)
+        return np.array([cost for cost, _ in scored])
 
 
 def _region_step(objective: _RegionObjective, lower, upper, settings: ShapeFitSettings, seed: int,
@@ -220,7 +234,8 @@ def _region_step(objective: _RegionObjective, lower, upper, settings: ShapeFitSe
 
 def fit_shape(capture, config, start: BodySpec, *, frames: range | None = None,
               settings: ShapeFitSettings | None = None, fixed: list[str] | None = None,
-              progress: Callable[[str], None] | None = None, keys: KeyFrames | None = None) -> ShapeFit:
+              progress: Callable[[str], None] | None = None, keys: KeyFrames | None = None,
+              threads: int | None = None) -> ShapeFit:
     """Calibrate the subject's body on ``capture`` (module docstring).
 
     Parameters
@@ -240,6 +255,9 @@ def fit_shape(capture, config, start: BodySpec, *, frames: range | None = None,
     keys : KeyFrames, optional
         Key frames already followed (from :func:`follow_window` with the same
         ``start``); skips steps 1-2.
+    threads : int or None
+        Candidate shapes (step 3a) and key frames (step 3b) searched at once (None: one per usable
+        core; the compiled kernel releases the GIL). The body does not depend on it.
 
     Returns
     -------
@@ -260,15 +278,15 @@ def fit_shape(capture, config, start: BodySpec, *, frames: range | None = None,
     key_poses = keys.poses.copy()
     fit = _Calibration(capture=capture, config=config, settings=settings, layout=layout, key_frames=keys.frames,
                        key_maps=keys.maps, free=free, lower=lower, upper=upper, average=base_shape(start.height),
-                       scale=np.maximum(upper - lower, 1e-9), shape_tables=ShapeTables(start.height, model))
-    runner = LocalRunner(config.seed)
+                       scale=np.maximum(upper - lower, 1e-9), shape_tables=ShapeTables(start.height, model),
+                       threads=threads)
     history = [_key_frame_cost(fit, model, key_poses)]
     for round_ in range(settings.rounds):
         shape, key_poses, spent = _shape_step(fit, model, shape, key_poses, round_)
         evaluations += spent
         body = fitted_body(start, shape)
         model = body.model(layout)
-        evaluations += _pose_step(fit, model, key_poses, runner)
+        evaluations += _pose_step(fit, model, key_poses, config.seed)
         history.append(_key_frame_cost(fit, model, key_poses))
         say(f"calibration: round {round_ + 1}/{settings.rounds}, key-frame cost {history[-1]:.4f}")
     return ShapeFit(body=body, shape=shape, key_frames=fit.key_frames, cost_per_round=history,
@@ -322,6 +340,8 @@ class _Calibration:
         Each parameter's range, the prior's normalisation.
     shape_tables : ShapeTables
         Shape vector -> the kinematic tables and radii the fitness reads.
+    threads : int or None
+        Candidates and key frames searched at once (:func:`fit_shape`).
     """
 
     capture: object
@@ -336,6 +356,7 @@ class _Calibration:
     average: np.ndarray
     scale: np.ndarray
     shape_tables: ShapeTables
+    threads: int | None = None
 
     def key_frame_fitness(self, model: BodyModel, maps):
         """The tracker's fitness of ``model`` on one key frame's ``maps``, at the calibration's density."""
@@ -373,29 +394,38 @@ def _shape_step(fit: _Calibration, model: BodyModel, shape: np.ndarray, key_pose
             continue
         pose_dims = [i for i, dof in enumerate(fit.layout.dof_names) if dof.startswith(pose_prefixes)]
         objective = _RegionObjective(fit.shape_tables, fitnesses, key_poses, fit.layout, shape, shape_dims,
-                                     pose_dims, fit.settings, fit.config.seed, fit.average, fit.scale)
+                                     pose_dims, fit.settings, fit.config.seed, fit.average, fit.scale, fit.threads)
         shape = _region_step(objective, fit.lower, fit.upper, fit.settings, fit.config.seed, 16 * round_ + r)
         _, key_poses = objective.refit(shape)
         evaluations += objective.evaluations
     return shape, key_poses, evaluations
 
 
-def _pose_step(fit: _Calibration, model: BodyModel, key_poses: np.ndarray, runner) -> int:
+def _pose_step(fit: _Calibration, model: BodyModel, key_poses: np.ndarray, seed: int) -> int:
     """Step 3b: each key frame's pose searched again with body ``model``, ``pose_passes`` times.
 
     ``key_poses`` ``(n_key, n_dof)`` is updated in place; returns the pose
-    evaluations spent.
+    evaluations spent. The key frames are independent (a search reads its own
+    frame's maps and last pose, its random streams are the seed's and the
+    frame's), so each runs in a thread of its own where cores are free: the
+    same poses whatever the threads.
     """
-    evaluations = 0
-    for _ in range(fit.settings.pose_passes):
-        for j, (k, fm) in enumerate(zip(fit.key_frames, fit.key_maps)):
+    def one(j: int) -> tuple[np.ndarray, int]:
+        k, fm = fit.key_frames[j], fit.key_maps[j]
+        runner, pose, evaluations = LocalRunner(seed), key_poses[j], 0
+        for _ in range(fit.settings.pose_passes):
             fitness = _SilhouetteCost(fit.key_frame_fitness(model, fm))
             runner.begin_frame(k, fm, fitness)
-            outcome = search_frame(fit.config, model, fit.capture.cameras, _Prepared(k, fm, fitness), key_poses[j],
-                                   runner, None)
+            outcome = search_frame(fit.config, model, fit.capture.cameras, _Prepared(k, fm, fitness), pose, runner,
+                                   None)
             evaluations += outcome.evaluations
-            key_poses[j] = outcome.pose
-    return evaluations
+            pose = outcome.pose
+        return pose, evaluations
+
+    searched = map_in_threads(one, range(len(fit.key_frames)), fit.threads)
+    for j, (pose, _) in enumerate(searched):
+        key_poses[j] = pose
+    return sum(evaluations for _, evaluations in searched)
 
 
 class _SilhouetteCost:

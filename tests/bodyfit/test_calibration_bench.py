@@ -68,3 +68,16 @@ def test_a_row_is_the_calibration_hmcpso_track_would_run(capture, measured):
     assert row["evaluations"] == fit.evaluations and row["key_frames"] == fit.key_frames
     assert row["lengths_m"] == segment_lengths(fit.body.model())
     assert row["lengths_m"] != average  # the budget is large enough to move the body, so the comparison means something
+
+
+def test_the_body_does_not_depend_on_how_many_threads_search(capture):
+    """Candidate shapes and key frames are searched in threads where cores are free: one thread
+    or several give the same body, key poses and evaluations, to the last bit."""
+    config = TrackerConfig(seed=SEED, iterations=ITERATIONS, evidence="silhouettes")
+    with Capture.open(capture) as cap:
+        fits = [fit_shape(cap, config, start_body(cap), settings=ShapeFitSettings(**LARGER), threads=threads)
+                for threads in (1, 3)]
+    one, several = fits
+    assert one.shape.tobytes() == several.shape.tobytes()
+    assert one.key_poses.tobytes() == several.key_poses.tobytes()
+    assert one.cost_per_round == several.cost_per_round and one.evaluations == several.evaluations

@@ -13,6 +13,9 @@ which a fork would copy half-made):
   are asked for, and is told every finished frame's pose (``observe``) before
   the frame whose capture volume follows it (``FrameSource.VOLUME_LAG``), so
   it builds the same maps as ``hmcpso track``, byte for byte;
+* the child starts from the backgrounds the master has learned from the capture
+  already (its body calibration's, :mod:`hmcpso_dist.imaging.capture_backgrounds`),
+  and learns them only when there are none;
 * the child sends each frame's maps in their wire form (:mod:`hmcpso_dist.wire.map_codec`,
   the run's codec): each view's non-zero box, about 2.9 MB a frame on the real
   4 x 1088x1920 capture where the pickled maps were 16.7 MB; the master pastes
@@ -55,9 +58,10 @@ MAPS_THREADS = 1
 
 
 def _serve(connection, capture_path: str, body: dict, fitness_kind: str, silhouettes: str, map_scale: str,
-           map_codec: str) -> None:
+           map_codec: str, backgrounds: dict) -> None:
     """The child: a ``FrameSource`` over the capture (its masks opened here too, as ``silhouettes``
-    says), answering ``observe``/``build`` in order with each frame's maps encoded in ``map_codec``."""
+    says), answering ``observe``/``build`` in order with each frame's maps encoded in ``map_codec``;
+    ``backgrounds``: the master's ``known_backgrounds`` of the capture, not learned again."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the master's to report; it stops us
@@ -67,11 +71,13 @@ def _serve(connection, capture_path: str, body: dict, fitness_kind: str, silhoue
     from hmcpso_dist.body.layouts import layout_by_name
     from hmcpso_dist.body.shape import BodySpec
     from hmcpso_dist.capture.reader import Capture
+    from hmcpso_dist.imaging.capture_backgrounds import adopt_backgrounds
     from hmcpso_dist.trackers.loop import FrameSource
     from hmcpso_dist.wire.map_codec import encode_frame_maps
 
     try:
         capture = Capture.open(capture_path)
+        adopt_backgrounds(capture, backgrounds)
         model = BodySpec.from_mapping(body, "master body").model(layout_by_name(capture.model_name))
         # One camera at a time: the child builds beside the search, on the cores the swarms leave.
         source = FrameSource(capture, model, fitness_kind, silhouettes=silhouettes, map_scale=map_scale,
@@ -156,6 +162,7 @@ class ProcessFrameSource:
                  silhouettes: str = DEFAULT_SILHOUETTES, map_scale: str = DEFAULT_MAP_SCALE,
                  map_codec: str = DEFAULT_MAP_CODEC):
         from hmcpso_dist.body.shape import BodySpec
+        from hmcpso_dist.imaging.capture_backgrounds import known_backgrounds
 
         self.capture = capture
         self.model = model
@@ -176,7 +183,7 @@ class ProcessFrameSource:
         self._process = context.Process(
             target=_serve, name="hmcpso-maps", daemon=True,
             args=(child, str(capture.path), BodySpec.from_model(model).to_dict(), fitness_kind, silhouettes,
-                  map_scale, map_codec))
+                  map_scale, map_codec, known_backgrounds(capture)))
         self._process.start()
         child.close()
         log.info("building maps in process %d", self._process.pid)

@@ -42,9 +42,10 @@ import cv2
 import numpy as np
 
 from hmcpso_dist._util.threads import map_in_threads
-from hmcpso_dist.imaging.background import WORK_LONG_SIDE, BackgroundModel, background_from_plates, downscale
+from hmcpso_dist.imaging.background import WORK_LONG_SIDE, BackgroundModel, background_from_plates
+from hmcpso_dist.imaging.capture_backgrounds import learned_backgrounds
 from hmcpso_dist.imaging.edges import PB_KERNEL, edge_map
-from hmcpso_dist.imaging.learned import learn_background, learn_backgrounds, sample_indices
+from hmcpso_dist.imaging.learned import learn_backgrounds
 from hmcpso_dist.imaging.map_scales import DEFAULT_MAP_SCALE, MAP_SCALES
 from hmcpso_dist.imaging.person_masks import DEFAULT_SILHOUETTES, check_silhouette_source, person_silhouette
 from hmcpso_dist.imaging.shadows import ShadowParams
@@ -416,20 +417,15 @@ class MapBuilder:
         spread over the whole footage are read once, in increasing order, to
         learn the backgrounds: each camera's decoded, reduced and learned in a
         thread of its own (up to ``threads``), as the cameras' videos are
-        independent files.
+        independent files. The models are learned once per open capture
+        (:mod:`hmcpso_dist.imaging.capture_backgrounds`): a second builder of the same
+        capture and settings gets them at once.
         """
         params = params or MapParams()
         if use_plates and capture.background is not None:
             return cls.from_plates(capture.cameras, capture.background, volume, params, threads)
-        indices = sample_indices(capture.n_frames, params.n_learn)
-        factors = params.work_factors(capture.cameras, volume)
-        deltas = params.deltas(len(capture.cameras))
-
-        def learned(c: int) -> BackgroundModel:
-            frames = [downscale(capture.image(int(k), c), factors[c]) for k in indices]
-            return learn_background(frames, deltas[c])
-
-        models = map_in_threads(learned, range(len(capture.cameras)), threads)
+        models = learned_backgrounds(capture, params.work_factors(capture.cameras, volume),
+                                     params.deltas(len(capture.cameras)), params.n_learn, threads)
         return cls(capture.cameras, models, volume, params, threads)
 
     # ----------------------------------------------------------------- volume

@@ -92,6 +92,31 @@ def test_the_child_sends_the_maps_encoded_and_the_master_forwards_that_encoding(
             ahead.close()
 
 
+@pytest.mark.parametrize("learned_here", [True, False])
+def test_a_capture_without_plates_gets_the_maps_of_the_backgrounds_learned_once(synthetic_capture, tmp_path,
+                                                                                learned_here):
+    """Without plates the child starts from the backgrounds the master learned (its calibration's),
+    or learns them itself when the master has none: the in-process maps either way, byte for byte."""
+    import shutil
+
+    from hmcpso_dist.imaging.capture_backgrounds import known_backgrounds
+
+    path = synthetic_capture.tiny(copy_to=tmp_path / "capture")
+    shutil.rmtree(path / "background")
+    with Capture.open(path) as capture, Capture.open(path) as elsewhere:
+        model = BodyModel(height=capture.subject_height)
+        here = FrameSource(elsewhere, model, "bis_e")  # learns on another open capture
+        if learned_here:
+            FrameSource(capture, model, "bis_e")
+        assert bool(known_backgrounds(capture)) == learned_here
+        ahead = ProcessFrameSource(capture, model, "bis_e", range(2))
+        try:
+            for k in range(2):
+                assert buffers(here.prepare(k).maps) == buffers(ahead.prepare(k).maps), f"frame {k}"
+        finally:
+            ahead.close()
+
+
 def test_a_failure_in_the_child_is_the_same_error(walk):
     path, _ = walk
     with Capture.open(path) as capture:

@@ -17,6 +17,7 @@ import statistics
 import time
 from collections import Counter, deque
 from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -138,6 +139,15 @@ class FrameSource:
         Cameras decoded and built at once each frame (None: one per usable core); the
         background is learned on every core whatever this says (nothing else runs yet).
         The maps do not depend on it.
+    prefetch : bool
+        Build frame ``k + 1``'s maps in a thread while frame ``k`` is searched (after
+        :meth:`prepare` of ``k``; the frames must then be asked for in increasing order, as
+        the trackers do). The search is the compiled kernel, which releases the GIL, and the
+        maps are mostly OpenCV, which does too, so the two share the cores. The maps are those
+        built on demand, byte for byte: frame ``k + 1``'s volume needs the root of frame
+        ``k - 1``, known by then, and its keypoints (which may follow the body of frame
+        ``k``) are attached when it is asked for. A frame asked for that was not built ahead
+        is built then; one built ahead and not asked for is dropped.
     """
 
     #: How many frames back the volume's centre comes from.
@@ -148,7 +158,7 @@ class FrameSource:
     def __init__(self, capture: Capture, model: BodyModel, fitness_kind: str, keypoints=None,
                  evidence: str = DEFAULT_EVIDENCE, keypoint_weight: float = DEFAULT_KEYPOINT_WEIGHT,
                  silhouettes: str = DEFAULT_SILHOUETTES, map_scale: str = DEFAULT_MAP_SCALE,
-                 threads: int | None = None):
+                 threads: int | None = None, prefetch: bool = False):
         from hmcpso_dist.imaging.maps import MapBuilder, MapParams  # OpenCV-heavy: imported when a run starts
 
         self.capture = capture
@@ -166,6 +176,8 @@ class FrameSource:
         self.default_volume = self.builder.volume
         self._roots: dict[int, np.ndarray] = {}
         self._fitness = None
+        self._ahead_pool = ThreadPoolExecutor(1, thread_name_prefix="hmcpso-maps-ahead") if prefetch else None
+        self._ahead: tuple[int, Future] | None = None  # the frame being built ahead, and its maps to come
 
     def observe(self, frame: int, pose: np.ndarray) -> None:
         """Record a finished frame's pose (its root centres later frames' capture volume; the keypoints'
@@ -175,13 +187,12 @@ class FrameSource:
         for old in [k for k in self._roots if k < frame - self.VOLUME_LAG]:  # only the last few are read
             del self._roots[old]
 
-    def volume_for(self, frame: int, images):
-        """The capture volume of ``frame``'s maps (``images``: the frame's, to locate the
-        subject when no tracked root two frames back is known)."""
+    def volume_for(self, frame: int, images, root: np.ndarray | None = None):
+        """The capture volume of ``frame``'s maps: around ``root``, the tracked root two frames
+        back (``images``, the frame's, locate the subject when it is None)."""
         from hmcpso_dist.imaging.volume import CaptureVolume
 
         half = self.default_volume.half_extents
-        root = self._roots.get(frame - self.VOLUME_LAG)
         if root is not None:
             return CaptureVolume.around(root, half)
         wide = (half[0] * self.LOCATE_SCALE, half[1] * self.LOCATE_SCALE, half[2])
@@ -192,10 +203,25 @@ class FrameSource:
 
     def build(self, frame: int):
         """``frame``'s FrameMaps: decode its images, place the capture volume, build the maps
-        (with the frame's keypoints, when there is a provider)."""
+        (with the frame's keypoints, when there is a provider); one built ahead is taken as it is."""
+        ahead, self._ahead = self._ahead, None
+        if ahead is not None and ahead[0] == frame:
+            maps = ahead[1].result()
+        else:
+            if ahead is not None:
+                ahead[1].result()  # not wanted after all; the builder is ours again once it is done
+            maps = self._maps(frame, self._roots.get(frame - self.VOLUME_LAG))
+        following = frame + 1  # its volume's root, frame - 1's, is known now
+        if self._ahead_pool is not None and following < self.capture.stop:
+            self._ahead = (following, self._ahead_pool.submit(self._maps, following,
+                                                              self._roots.get(following - self.VOLUME_LAG)))
+        return with_keypoints(maps, self.keypoints, frame)
+
+    def _maps(self, frame: int, root: np.ndarray | None):
+        """``frame``'s FrameMaps without keypoints, its volume around ``root`` (None: located)."""
         images = self.capture.frame(frame, self.threads)
-        self.builder.set_volume(self.volume_for(frame, images))
-        return with_keypoints(self.builder.build(frame, images, self._masks_of(frame)), self.keypoints, frame)
+        self.builder.set_volume(self.volume_for(frame, images, root))
+        return self.builder.build(frame, images, self._masks_of(frame))
 
     def _masks_of(self, frame: int) -> list | None:
         return None if self.masks is None else self.masks.frame(frame)
@@ -206,7 +232,10 @@ class FrameSource:
                               self.evidence, self.keypoint_weight)
 
     def close(self) -> None:
-        pass
+        """Wait for a frame being built ahead, then drop it."""
+        if self._ahead_pool is not None:
+            self._ahead_pool.shutdown(wait=True, cancel_futures=True)
+            self._ahead = None
 
 
 def capture_masks(capture: Capture, silhouettes: str):
@@ -361,7 +390,7 @@ def track(capture: Capture, config: TrackerConfig, out, *, frames: range | None 
         _check_evidence(capture, config, keypoints)  # before the expensive FrameSource too
         source = FrameSource(capture, model, config.fitness, keypoints=keypoints, evidence=config.evidence,
                              keypoint_weight=config.keypoint_weight, silhouettes=config.silhouettes,
-                             map_scale=config.map_scale)
+                             map_scale=config.map_scale, prefetch=True)
     else:
         _check_evidence(capture, config, getattr(source, "keypoints", None), source)
     result = ResultFolder(out, force=force, resume=resume)

@@ -36,6 +36,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import threading
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
@@ -290,6 +291,9 @@ class Capture:
         self.path = path
         self.cameras = cameras
         self._sources = sources
+        # One reader of a camera's file at a time: a decoder reads forward from where it is, so two
+        # threads reading one camera (the in-process tracker's maps built ahead, say) would interleave.
+        self._source_locks = [threading.Lock() for _ in sources]
         self.footage = [source.path for source in sources]
         self.footage_frames = [source.n_frames for source in sources]
         self.offsets = list(offsets) if offsets is not None else [0] * len(sources)
@@ -489,7 +493,8 @@ class Capture:
         if not 0 <= k < self.n_frames:
             raise IndexError(f"frame {k} outside 0..{self.n_frames - 1} of {self.path}")
         cam, source, shift = self.cameras[camera], self._sources[camera], self.offsets[camera]
-        image = _as_bgr(source.read(k + shift))
+        with self._source_locks[camera]:
+            image = _as_bgr(source.read(k + shift))
         if image.shape[:2] != (cam.size[1], cam.size[0]):
             fault = _size_fault((image.shape[1], image.shape[0]), cam)
             if fault:

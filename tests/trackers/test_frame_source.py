@@ -1,0 +1,80 @@
+"""The in-process frame source's maps built ahead in a thread (FrameSource prefetch=True) are the
+maps built on demand, byte for byte, keypoints included."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hmcpso_dist.body.model import BodyModel
+from hmcpso_dist.capture.reader import Capture
+from hmcpso_dist.formats.pose_csv import read_poses_csv
+from hmcpso_dist.trackers.loop import FrameSource
+
+
+class _FollowingKeypoints:
+    """A keypoints provider that, like SubjectKeypoints, answers by the last pose it was told of:
+    maps built ahead must get the keypoints chosen once the frame before has been observed."""
+
+    def __init__(self, n_cameras: int):
+        self.n_cameras = n_cameras
+        self.last_root = np.zeros(3)
+
+    def observe(self, frame: int, pose: np.ndarray, model) -> None:
+        self.last_root = np.asarray(pose[:3], dtype=np.float64).copy()
+
+    def keypoints_for(self, frame: int) -> np.ndarray:
+        points = np.full((self.n_cameras, 23, 3), 0.5)
+        points[..., 0] = 100 + 100 * self.last_root[0] + frame
+        return points
+
+
+def _bytes(maps) -> dict:
+    description, arrays = maps.to_buffers()
+    return {"description": {k: v for k, v in description.items() if k != "build_ms"},
+            **{k: np.asarray(v).tobytes() for k, v in arrays.items()}}
+
+
+@pytest.fixture(scope="module")
+def walk(synthetic_capture):
+    path = synthetic_capture(motion="walk", n_frames=6, seed=3, n_cameras=2, size=(328, 245), write_masks=False)
+    _, _, _, poses = read_poses_csv(path / "gt" / "poses.csv")
+    return path, poses
+
+
+def test_maps_built_ahead_are_the_maps_built_on_demand(walk):
+    path, poses = walk
+    with Capture.open(path) as capture:
+        model = BodyModel(height=capture.subject_height)
+        sources = [FrameSource(capture, model, "bis_e", keypoints=_FollowingKeypoints(2), evidence="all",
+                               prefetch=prefetch) for prefetch in (False, True)]
+        try:
+            for k in [0, 1, 2, 4, 5]:  # frame 3 is built ahead and never asked for: dropped, and 4 built then
+                on_demand, ahead = (source.prepare(k) for source in sources)
+                assert _bytes(on_demand.maps) == _bytes(ahead.maps), f"frame {k}"
+                pose = poses[k] + 0.02  # a tracked pose moves the later frames' volumes and keypoints
+                assert np.array_equal(on_demand.fitness(pose[None]), ahead.fitness(pose[None]))
+                for source in sources:
+                    source.observe(k, pose)
+            assert sources[1]._ahead is None  # frame 5 is the capture's last: nothing after it
+        finally:
+            for source in sources:
+                source.close()
+
+
+def test_an_error_building_ahead_is_raised_when_the_frame_is_asked_for(walk, tmp_path):
+    """A frame that fails to build ahead (here: past the footage it was asked to read) raises, when
+    asked for, the error the on-demand build raises."""
+    path, _ = walk
+    with Capture.open(path) as capture:
+        model = BodyModel(height=capture.subject_height)
+        source = FrameSource(capture, model, "bis_e", prefetch=True)
+        try:
+            source.prepare(capture.stop - 1)
+            with pytest.raises(IndexError) as ahead:
+                source.prepare(capture.stop)
+            with pytest.raises(IndexError) as on_demand:
+                FrameSource(capture, model, "bis_e").prepare(capture.stop)
+            assert str(ahead.value) == str(on_demand.value)
+        finally:
+            source.close()

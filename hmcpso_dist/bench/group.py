@@ -13,6 +13,7 @@ _BENCHMARKS = {
     "frame": "hmcpso_dist.bench.frame:command",
     "soak": "hmcpso_dist.bench.soak:command",
     "calibration": "hmcpso_dist.bench.calibration:command",
+    "run": "hmcpso_dist.bench.run:command",
 }
 
 

@@ -162,7 +162,7 @@ class ProcessFrameSource:
                  silhouettes: str = DEFAULT_SILHOUETTES, map_scale: str = DEFAULT_MAP_SCALE,
                  map_codec: str = DEFAULT_MAP_CODEC):
         from hmcpso_dist.body.shape import BodySpec
-        from hmcpso_dist.imaging.capture_backgrounds import known_backgrounds
+        from hmcpso_dist.imaging.capture_backgrounds import forget_backgrounds, known_backgrounds
 
         self.capture = capture
         self.model = model
@@ -184,7 +184,8 @@ class ProcessFrameSource:
             target=_serve, name="hmcpso-maps", daemon=True,
             args=(child, str(capture.path), BodySpec.from_model(model).to_dict(), fitness_kind, silhouettes,
                   map_scale, map_codec, known_backgrounds(capture)))
-        self._process.start()
+        self._process.start()  # (start() lets go of the arguments once they are sent)
+        forget_backgrounds(capture)  # the child has them; the master builds no maps itself
         child.close()
         log.info("building maps in process %d", self._process.pid)
 

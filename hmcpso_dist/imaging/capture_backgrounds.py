@@ -10,7 +10,8 @@ the maps in a child process that would learn them a third time.
 So the models are kept per open :class:`~hmcpso_dist.capture.reader.Capture`
 (weakly: they go with it), keyed by everything they depend on (each camera's
 working factor and risk factor, the sampled frames), and the master hands what it
-learned to its maps child (:func:`known_backgrounds`, :func:`adopt_backgrounds`).
+learned to its maps child (:func:`known_backgrounds`, :func:`adopt_backgrounds`)
+and lets them go (:func:`forget_backgrounds`).
 The models are frozen, so sharing them changes no map: the maps are those of a
 fresh learning, byte for byte.
 """
@@ -24,7 +25,7 @@ from hmcpso_dist._util.threads import map_in_threads
 from hmcpso_dist.imaging.background import BackgroundModel, downscale
 from hmcpso_dist.imaging.learned import learn_background, sample_indices
 
-__all__ = ["adopt_backgrounds", "known_backgrounds", "learned_backgrounds"]
+__all__ = ["adopt_backgrounds", "forget_backgrounds", "known_backgrounds", "learned_backgrounds"]
 
 # capture -> {key: [BackgroundModel per camera]}
 _LEARNED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
@@ -69,3 +70,9 @@ def known_backgrounds(capture) -> dict:
 def adopt_backgrounds(capture, known: Mapping) -> None:
     """Take another process's :func:`known_backgrounds` of the same capture as learned here."""
     _LEARNED.setdefault(capture, {}).update(known)
+
+
+def forget_backgrounds(capture) -> None:
+    """Drop what was learned from ``capture`` (the master, once its maps child has the models: it
+    builds no maps itself, and 4 x 1088x1920 views' models are about 40 MB)."""
+    _LEARNED.pop(capture, None)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from hmcpso_dist.capture.reader import Capture
-from hmcpso_dist.imaging.capture_backgrounds import adopt_backgrounds, known_backgrounds
+from hmcpso_dist.imaging.capture_backgrounds import adopt_backgrounds, forget_backgrounds, known_backgrounds
 from hmcpso_dist.imaging.maps import MapBuilder, MapParams
 
 
@@ -44,3 +44,12 @@ def test_what_one_process_learned_is_adopted_by_another_capture_object(plateless
         assert known_backgrounds(other) == {}
         adopt_backgrounds(other, known_backgrounds(capture))
         assert all(a is b for a, b in zip(learned, MapBuilder.from_capture(other).backgrounds))
+
+
+def test_forgotten_backgrounds_are_learned_again(plateless):
+    with Capture.open(plateless) as capture:
+        learned = MapBuilder.from_capture(capture).backgrounds
+        forget_backgrounds(capture)
+        assert known_backgrounds(capture) == {}
+        again = MapBuilder.from_capture(capture).backgrounds
+        assert not any(a is b for a, b in zip(learned, again)) and _same_bytes(learned, again)

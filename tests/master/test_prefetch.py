@@ -110,6 +110,7 @@ def test_a_capture_without_plates_gets_the_maps_of_the_backgrounds_learned_once(
             FrameSource(capture, model, "bis_e")
         assert bool(known_backgrounds(capture)) == learned_here
         ahead = ProcessFrameSource(capture, model, "bis_e", range(2))
+        assert known_backgrounds(capture) == {}  # the child has them: the master keeps none
         try:
             for k in range(2):
                 assert buffers(here.prepare(k).maps) == buffers(ahead.prepare(k).maps), f"frame {k}"

@@ -124,7 +124,7 @@ def track_window(capture, config, model, window: range, *, keypoints=None, start
     evidence = config.evidence if keypoints is not None else "silhouettes"  # (the weight then counts for nothing)
     source = FrameSource(capture, model, config.fitness, keypoints=keypoints, evidence=evidence,
                          keypoint_weight=config.keypoint_weight, silhouettes=config.silhouettes,
-                         map_scale=config.map_scale, prefetch=True)
+                         map_scale=config.map_scale, ahead_of=window)
     runner = LocalRunner(config.seed)
     poses, costs, maps, records = [], [], [], []
     evaluations = 0

@@ -139,15 +139,16 @@ class FrameSource:
         Cameras decoded and built at once each frame (None: one per usable core); the
         background is learned on every core whatever this says (nothing else runs yet).
         The maps do not depend on it.
-    prefetch : bool
-        Build frame ``k + 1``'s maps in a thread while frame ``k`` is searched (after
-        :meth:`prepare` of ``k``; the frames must then be asked for in increasing order, as
-        the trackers do). The search is the compiled kernel, which releases the GIL, and the
-        maps are mostly OpenCV, which does too, so the two share the cores. The maps are those
-        built on demand, byte for byte: frame ``k + 1``'s volume needs the root of frame
-        ``k - 1``, known by then, and its keypoints (which may follow the body of frame
-        ``k``) are attached when it is asked for. A frame asked for that was not built ahead
-        is built then; one built ahead and not asked for is dropped.
+    ahead_of : sequence of int, optional
+        The frames the run will ask for, in order (increasing, as the trackers ask): the
+        one after each is built in a thread while it is searched (after :meth:`prepare` of
+        it). The search is the compiled kernel, which releases the GIL, and the maps are
+        mostly OpenCV, which does too, so the two share the cores. The maps are those built
+        on demand, byte for byte: the next frame's volume needs the root of the frame before
+        this one, known by then, and its keypoints (which may follow this frame's body) are
+        attached when it is asked for. A frame asked for that was not built ahead is built
+        then; one built ahead and not asked for is dropped. None: every frame is built when
+        asked for.
     """
 
     #: How many frames back the volume's centre comes from.
@@ -158,7 +159,7 @@ class FrameSource:
     def __init__(self, capture: Capture, model: BodyModel, fitness_kind: str, keypoints=None,
                  evidence: str = DEFAULT_EVIDENCE, keypoint_weight: float = DEFAULT_KEYPOINT_WEIGHT,
                  silhouettes: str = DEFAULT_SILHOUETTES, map_scale: str = DEFAULT_MAP_SCALE,
-                 threads: int | None = None, prefetch: bool = False):
+                 threads: int | None = None, ahead_of: Sequence[int] | None = None):
         from hmcpso_dist.imaging.maps import MapBuilder, MapParams  # OpenCV-heavy: imported when a run starts
 
         self.capture = capture
@@ -176,7 +177,8 @@ class FrameSource:
         self.default_volume = self.builder.volume
         self._roots: dict[int, np.ndarray] = {}
         self._fitness = None
-        self._ahead_pool = ThreadPoolExecutor(1, thread_name_prefix="hmcpso-maps-ahead") if prefetch else None
+        self._following = {} if ahead_of is None else {k: n for k, n in zip(ahead_of, list(ahead_of)[1:])}
+        self._ahead_pool = ThreadPoolExecutor(1, thread_name_prefix="hmcpso-maps-ahead") if ahead_of else None
         self._ahead: tuple[int, Future] | None = None  # the frame being built ahead, and its maps to come
 
     def observe(self, frame: int, pose: np.ndarray) -> None:
@@ -211,8 +213,8 @@ class FrameSource:
             if ahead is not None:
                 ahead[1].result()  # not wanted after all; the builder is ours again once it is done
             maps = self._maps(frame, self._roots.get(frame - self.VOLUME_LAG))
-        following = frame + 1  # its volume's root, frame - 1's, is known now
-        if self._ahead_pool is not None and following < self.capture.stop:
+        following = self._following.get(frame)  # its volume's root, two frames before it, is known now
+        if following is not None and following - self.VOLUME_LAG < frame:
             self._ahead = (following, self._ahead_pool.submit(self._maps, following,
                                                               self._roots.get(following - self.VOLUME_LAG)))
         return with_keypoints(maps, self.keypoints, frame)
@@ -390,7 +392,7 @@ def track(capture: Capture, config: TrackerConfig, out, *, frames: range | None 
         _check_evidence(capture, config, keypoints)  # before the expensive FrameSource too
         source = FrameSource(capture, model, config.fitness, keypoints=keypoints, evidence=config.evidence,
                              keypoint_weight=config.keypoint_weight, silhouettes=config.silhouettes,
-                             map_scale=config.map_scale, prefetch=True)
+                             map_scale=config.map_scale, ahead_of=frames)
     else:
         _check_evidence(capture, config, getattr(source, "keypoints", None), source)
     result = ResultFolder(out, force=force, resume=resume)

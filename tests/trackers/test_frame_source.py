@@ -1,4 +1,4 @@
-"""The in-process frame source's maps built ahead in a thread (FrameSource prefetch=True) are the
+"""The in-process frame source's maps built ahead in a thread (FrameSource ahead_of=) are the
 maps built on demand, byte for byte, keypoints included."""
 
 from __future__ import annotations
@@ -46,8 +46,9 @@ def test_maps_built_ahead_are_the_maps_built_on_demand(walk):
     path, poses = walk
     with Capture.open(path) as capture:
         model = BodyModel(height=capture.subject_height)
+        order = range(capture.start, capture.stop)
         sources = [FrameSource(capture, model, "bis_e", keypoints=_FollowingKeypoints(2), evidence="all",
-                               prefetch=prefetch) for prefetch in (False, True)]
+                               ahead_of=ahead_of) for ahead_of in (None, order)]
         try:
             for k in [0, 1, 2, 4, 5]:  # frame 3 is built ahead and never asked for: dropped, and 4 built then
                 on_demand, ahead = (source.prepare(k) for source in sources)
@@ -56,7 +57,7 @@ def test_maps_built_ahead_are_the_maps_built_on_demand(walk):
                 assert np.array_equal(on_demand.fitness(pose[None]), ahead.fitness(pose[None]))
                 for source in sources:
                     source.observe(k, pose)
-            assert sources[1]._ahead is None  # frame 5 is the capture's last: nothing after it
+            assert sources[1]._ahead is None  # frame 5 is the last asked for: nothing after it
         finally:
             for source in sources:
                 source.close()
@@ -68,7 +69,7 @@ def test_an_error_building_ahead_is_raised_when_the_frame_is_asked_for(walk, tmp
     path, _ = walk
     with Capture.open(path) as capture:
         model = BodyModel(height=capture.subject_height)
-        source = FrameSource(capture, model, "bis_e", prefetch=True)
+        source = FrameSource(capture, model, "bis_e", ahead_of=[capture.stop - 1, capture.stop])
         try:
             source.prepare(capture.stop - 1)
             with pytest.raises(IndexError) as ahead:
@@ -78,3 +79,23 @@ def test_an_error_building_ahead_is_raised_when_the_frame_is_asked_for(walk, tmp
             assert str(ahead.value) == str(on_demand.value)
         finally:
             source.close()
+
+
+def test_only_frames_whose_volume_is_known_are_built_ahead(walk):
+    """Every other frame: the next one's volume needs this frame's own root, not known while it is
+    searched, so nothing is built ahead, and the maps are still those built on demand."""
+    path, poses = walk
+    with Capture.open(path) as capture:
+        model = BodyModel(height=capture.subject_height)
+        order = range(capture.start, capture.stop, 2)
+        sources = [FrameSource(capture, model, "bis_e", ahead_of=ahead_of) for ahead_of in (None, order)]
+        try:
+            for k in order:
+                on_demand, ahead = (source.prepare(k) for source in sources)
+                assert sources[1]._ahead is None
+                assert _bytes(on_demand.maps) == _bytes(ahead.maps), f"frame {k}"
+                for source in sources:
+                    source.observe(k, poses[k])
+        finally:
+            for source in sources:
+                source.close()

@@ -64,7 +64,10 @@ def command(out, n_frames, workers, in_process, seed):
         argv = [sys.executable, "-m", "hmcpso_dist.cli", "track", str(capture), "--out", str(result)]
         how = "in one process"
     else:
-        argv = [sys.executable, "-m", "master.cli", str(capture), "--out", str(result), "--local", str(workers)]
+        # Any free port: the demo's workers are its own, and two demos (or a tracking job) on one
+        # machine must not fail for the default port.
+        argv = [sys.executable, "-m", "master.cli", str(capture), "--out", str(result), "--local", str(workers),
+                "--bind", "tcp://127.0.0.1:0"]
         how = ("with a local master and workers sized to the cores" if workers == "auto"
                else f"with a local master and {workers} workers")
     click.echo(f"tracking {how}: {' '.join(argv[1:])}")

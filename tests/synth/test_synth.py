@@ -260,7 +260,16 @@ def test_synth_refuses_to_replace_a_folder_that_is_not_a_capture(tmp_path):
 
 
 def test_demo_renders_tracks_with_local_workers_and_reports_the_error(tmp_path):
-    result = run_cli("demo", "--out", str(tmp_path / "demo"), "--frames", "3")
+    import socket
+
+    # The master's default port taken (another job, another demo): the demo's own workers need none of it.
+    with socket.socket() as taken:
+        try:
+            taken.bind(("127.0.0.1", 5750))
+            taken.listen()
+        except OSError:
+            pass  # already taken by someone else: the same situation
+        result = run_cli("demo", "--out", str(tmp_path / "demo"), "--frames", "3")
     assert result.returncode == 0, result.stderr
     assert "with a local master and workers sized to the cores" in result.stdout
     assert "--local auto" in result.stdout  # the command line it shows, as a user would rerun it

@@ -68,10 +68,10 @@ def _split(out: Path, wall: float) -> dict[str, float]:
 
 def _scratch_copy(capture: Path, folder: Path) -> Path:
     """A copy of ``capture`` for the detector to write into: capture.toml and calibration copied,
-    the footage linked, no pose/ or masks/."""
+    the footage linked, no pose/, pose-sync/ or masks/ (the detector's own output is what is triangulated)."""
     folder.mkdir(parents=True)
     for entry in capture.iterdir():
-        if entry.name in ("pose", "masks"):
+        if entry.name in ("pose", "pose-sync", "masks"):
             continue
         target = folder / entry.name
         if entry.name in ("videos", "images") or entry.is_symlink():

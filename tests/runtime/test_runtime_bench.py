@@ -93,14 +93,14 @@ def test_bench_frame_json_tiny_several_locals():
                     "frame_master_work_s"):
             value = figures[f"{key}_{side}"]
             assert math.isfinite(value) and value > 0, (key, side)
-    # in process the maps are built on the frame's path; the master's prefetch child builds them during the
-    # frame before, so the master's wait for them is well under their build
+    # both sides build frame k+1's maps while frame k is searched (in process a thread, the master a child
+    # process), so what is left on the frame's path is the wait for them and the fitness over them
     assert figures["frame_maps_s_inprocess"] > 0
     for n in (1, 2):
         for key in ("speedup", "cpu_ratio", "frame_worker_eval_s"):
             value = figures[f"{key}_local{n}"]
             assert math.isfinite(value) and value > 0, (key, n)
-        assert figures[f"frame_maps_s_local{n}"] < figures["frame_maps_s_inprocess"], n
+        assert 0 < figures[f"frame_maps_s_local{n}"] < figures[f"frame_s_local{n}"], n
         # the master blocks for reports only when it has no step of its own to run (on local1 that is most
         # of the search), never while it runs one: the two are disjoint parts of the search
         # (3 frames: the medians over the 2 frames after frame 0 are means, as run.json's timings are)

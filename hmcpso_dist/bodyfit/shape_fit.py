@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hmcpso_dist._util.threads import map_in_threads
 from hmcpso_dist.body.layouts import BodyLayout, layout_by_name
 from hmcpso_dist.body.model import BodyModel
 from hmcpso_dist.body.shape import (
@@ -55,7 +56,6 @@ from hmcpso_dist.bodyfit.key_frames import KeyFrames, follow_window
 from hmcpso_dist.bodyfit.keypoint_body import body_from_keypoints
 from hmcpso_dist.bodyfit.keypoint_offsets import estimate_keypoint_offsets
 from hmcpso_dist.bodyfit.settings import ShapeFitSettings
-from hmcpso_dist._util.threads import map_in_threads
 from hmcpso_dist.errors import HmcpsoError
 from hmcpso_dist.likelihood.reference import WORST_COST
 from hmcpso_dist.optim import swarm

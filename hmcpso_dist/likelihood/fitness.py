@@ -33,6 +33,7 @@ with the same results.
 from __future__ import annotations
 
 import logging
+import threading
 import weakref
 
 import numpy as np
@@ -50,6 +51,7 @@ log = logging.getLogger(__name__)
 BACKENDS = ("auto", "numba", "numpy")
 
 _KERNEL = None  # the imported kernel module, or False when numba is unusable
+_COUNT_LOCK = threading.Lock()  # guards Fitness.evaluations where threads share a fitness
 
 
 def _kernel():
@@ -285,7 +287,8 @@ class Fitness:
             raise RuntimeError("evaluate_body needs the compiled kernel (numba)")
         p = self._as_poses(poses)
         n = p.shape[0]
-        self.evaluations += n
+        with _COUNT_LOCK:  # the shape calibration scores its candidates in threads, over one fitness a key frame
+            self.evaluations += n
         costs = np.empty(n)
         terms = np.empty((n, N_TERMS))
         valid = np.empty(n, dtype=bool)

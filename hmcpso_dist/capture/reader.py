@@ -523,9 +523,15 @@ class Capture:
             yield k, self.frame(k)
 
     def close(self) -> None:
-        """Release the video decoders (the capture cannot be read afterwards)."""
-        for source in self._sources:
-            source.close()
+        """Release the video decoders (the capture cannot be read afterwards).
+
+        Each after its camera's read in progress, if any: a thread still decoding (a frame's
+        cameras read in threads when a stop signal ends the run) must not have its decoder
+        released under it.
+        """
+        for lock, source in zip(self._source_locks, self._sources):
+            with lock:
+                source.close()
 
     def __enter__(self) -> Capture:
         return self

@@ -125,7 +125,7 @@ class SubswarmHost:
                                evidence=tracker.evidence, keypoint_weight=tracker.keypoint_weight)
         self.frame = message.frame
         self.expectations = self.expectations.at(frame=message.frame)
-        return [run_messages.heartbeat({"frame": message.frame, "setup_s": time.perf_counter() - started})]
+        return [run_messages.frame_ready(message.frame, time.perf_counter() - started)]
 
     def stage(self, message: Message) -> Iterator[Message]:
         """Run a validated ``stage`` to its end, yielding each report as it is due.

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from hmcpso_dist.errors import ResultError
 
-__all__ = ["AtomicTextFile", "ChunkedTextWriter", "atomic_write_bytes", "atomic_write_text"]
+__all__ = ["AtomicTextFile", "ChunkedTextWriter", "atomic_write_bytes", "atomic_write_text", "write_atomically"]
 
 
 def _umask() -> int:
@@ -51,9 +51,34 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     ResultError
         The folder does not exist or cannot be written (one line, names the file).
     """
-    path = Path(path)
+    write_atomically(os.fspath(path), data)
+    return Path(path)
+
+
+def write_atomically(path: str, data: bytes) -> None:
+    """:func:`atomic_write_bytes` for a file written every frame: a ``str`` path, nothing returned.
+
+    No :class:`pathlib.Path` is made: pathlib interns every part of a path
+    (``sys.intern``), and a new name every frame, freed again, uses up the
+    interpreter's interned-string table until it grows in a step (0.9 MB in
+    a tracking process) in the middle of a long run (docs/benchmarks.md,
+    ``hmcpso bench soak``).
+
+    Parameters
+    ----------
+    path : str
+        Destination file; its folder must exist.
+    data : bytes
+        Content.
+
+    Raises
+    ------
+    ResultError
+        The folder does not exist or cannot be written (one line, names the file).
+    """
+    folder = os.path.dirname(path) or os.curdir
     try:
-        fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        fd, tmp_name = tempfile.mkstemp(dir=folder, prefix=f".{os.path.basename(path)}.", suffix=".tmp")
     except OSError as exc:
         raise ResultError(f"{path}: cannot write ({exc.strerror or exc})") from None
     try:
@@ -72,11 +97,10 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
         if isinstance(exc, OSError):
             raise ResultError(f"{path}: cannot write ({exc.strerror or exc})") from None
         raise
-    _fsync_folder(path.parent)
-    return path
+    _fsync_folder(folder)
 
 
-def _fsync_folder(folder: Path) -> None:
+def _fsync_folder(folder: str | os.PathLike) -> None:
     # Makes a rename in the folder durable; not every file system allows opening a folder.
     try:
         dir_fd = os.open(folder, os.O_RDONLY)

@@ -3,13 +3,20 @@ numpy release the GIL in their loops, so a small pool over cameras uses the core
 
 The results come back in the items' order whatever the threads' timing, so a caller's output
 does not depend on how many threads ran it.
+
+The threads are kept for the process's life, not started for each call: a thread that runs
+OpenCV and exits leaves about 0.5 kB behind (OpenCV's per-thread state), so a pool a call,
+several a frame, grew a long run's memory without end (docs/benchmarks.md, "hmcpso bench
+soak"). A call made from inside one of these threads uses the pools one level deeper, so
+no thread ever waits for work queued behind itself.
 """
 
 from __future__ import annotations
 
 import os
+import threading
 from collections.abc import Callable, Iterable
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, wait
 from typing import TypeVar
 
 __all__ = ["map_in_threads", "thread_count", "usable_cores"]
@@ -50,6 +57,25 @@ def map_in_threads(function: Callable[[T], R], items: Iterable[T], threads: int 
     count = thread_count(threads, len(items))
     if count == 1:
         return [function(item) for item in items]
-    with ThreadPoolExecutor(max_workers=count, thread_name_prefix="hmcpso-camera") as pool:
-        futures = [pool.submit(function, item) for item in items]
-        return [future.result() for future in futures]
+    futures = [_pool(getattr(_where, "depth", 0), count).submit(function, item) for item in items]
+    wait(futures)
+    return [future.result() for future in futures]
+
+
+_where = threading.local()  # .depth: 1 + the depth of the pool the current thread belongs to
+_pools: dict[tuple[int, int], ThreadPoolExecutor] = {}
+_pools_lock = threading.Lock()
+
+
+def _pool(depth: int, count: int) -> ThreadPoolExecutor:
+    # One pool per nesting depth and size, made on first use and kept: its threads start once.
+    with _pools_lock:
+        pool = _pools.get((depth, count))
+        if pool is None:
+            pool = _pools[depth, count] = ThreadPoolExecutor(
+                count, thread_name_prefix=f"hmcpso-threads-{depth}", initializer=_enter, initargs=(depth + 1,))
+        return pool
+
+
+def _enter(depth: int) -> None:
+    _where.depth = depth

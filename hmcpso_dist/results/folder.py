@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from hmcpso_dist import __version__
-from hmcpso_dist._util.atomic_files import atomic_write_text
+from hmcpso_dist._util.atomic_files import atomic_write_text, write_atomically
 from hmcpso_dist.body.markers import DEFAULT_MARKER_SET, marker_names, marker_positions
 from hmcpso_dist.body.model import BodyModel
 from hmcpso_dist.body.shape import BodySpec
@@ -52,7 +52,7 @@ from hmcpso_dist.formats.trc import DEFAULT_TRC_STYLE, TrcWriter
 JOURNAL = "journal"
 FINAL_FILES = ("joints.trc", "poses.csv", "body.toml", "run.json")
 #: Frames the final files are computed and written in at a time (the most :meth:`ResultFolder.finish` holds).
-FINISH_CHUNK = 64  # about 13 kB a frame while it is converted
+FINISH_CHUNK = 16  # about 13 kB a frame while converted (the markers' FK); 64 held 0.85 MB, no faster
 
 
 def journal_frames(journal: Path) -> np.ndarray:
@@ -91,12 +91,12 @@ def _record_name(frame: int) -> str:
     return f"frame_{frame:06d}.json"
 
 
-def read_journal(journal: Path, frames: np.ndarray | None = None):
+def read_journal(journal: str | os.PathLike, frames: np.ndarray | None = None):
     """The frame records of a result's ``journal/`` folder one at a time, in frame order (a generator).
 
     Parameters
     ----------
-    journal : Path
+    journal : str or Path
         The ``journal/`` folder.
     frames : np.ndarray, optional
         ``(n,)`` its index (:func:`journal_frames`), when the caller has it already.
@@ -106,10 +106,12 @@ def read_journal(journal: Path, frames: np.ndarray | None = None):
     ResultError
         When a record is unreadable, or a file holds another frame than its name says.
     """
-    journal = Path(journal)
+    journal = os.fspath(journal)
     for k in map(int, journal_frames(journal) if frames is None else frames):  # not a list: flat
-        file = journal / _record_name(k)
-        record = FrameRecord.from_json(file.read_text(encoding="utf-8"), file)
+        file = os.path.join(journal, _record_name(k))  # a str: write_atomically says why no Path a frame
+        with open(file, encoding="utf-8") as handle:
+            text = handle.read()
+        record = FrameRecord.from_json(text, file)
         if record.frame != k:
             raise ResultError(f"{file}: holds frame {record.frame}, not {k}")
         yield record
@@ -190,7 +192,7 @@ class FrameRecord:
         return json.dumps(data, sort_keys=True)
 
     @classmethod
-    def from_json(cls, text: str, where: Path) -> FrameRecord:
+    def from_json(cls, text: str, where: str | os.PathLike) -> FrameRecord:
         try:
             data = json.loads(text)
             if not isinstance(data, dict):
@@ -232,6 +234,7 @@ class ResultFolder:
     def __init__(self, path, *, force: bool = False, resume: bool = False):
         self.path = Path(path)
         self.journal = self.path / JOURNAL
+        self._journal_name = os.fspath(self.journal)
         existing = self.check(self.path, force=force, resume=resume)
         with _writing(self.path):
             if force and existing:
@@ -328,7 +331,9 @@ class ResultFolder:
     def record(self, record: FrameRecord) -> None:
         """Journal one finished frame atomically (before the next frame starts)."""
         with _writing(self.journal):
-            atomic_write_text(self.journal / _record_name(record.frame), record.to_json())
+            # A str path: write_atomically says why no Path is made a frame.
+            write_atomically(os.path.join(self._journal_name, _record_name(record.frame)),
+                             record.to_json().encode("utf-8"))
 
     def finish(self, model: BodyModel, records: Sequence[FrameRecord] | Iterable[FrameRecord] | None, fps: float,
                run_record: dict) -> None:

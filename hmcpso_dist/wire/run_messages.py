@@ -74,6 +74,15 @@ def heartbeat(meta: Mapping[str, Any] | None = None) -> Message:
     return Message(MessageType.HEARTBEAT, meta=dict(meta or {}))
 
 
+def frame_ready(frame: int, setup_s: float) -> Message:
+    """Worker -> master: the heartbeat that answers a ``frame``: its maps are loaded, in ``setup_s`` seconds."""
+    # The keys are written here, in a module the master imports, and not only in the worker: msgpack
+    # interns a map's keys, and a key that no code in the master names would be interned anew and
+    # freed with every message, using up the interpreter's interned-string table until it grows in
+    # a step (0.9 MB) in the middle of a long run (docs/benchmarks.md, "hmcpso bench soak").
+    return heartbeat({"frame": frame, "setup_s": setup_s})
+
+
 def bye(reason: str = "") -> Message:
     """Either way: leaving, and why."""
     return Message(MessageType.BYE, meta={"reason": reason})

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hmcpso_dist._util.atomic_files import atomic_write_bytes, atomic_write_text
+from hmcpso_dist._util.atomic_files import atomic_write_bytes, atomic_write_text, write_atomically
 from hmcpso_dist.errors import HmcpsoError
 from hmcpso_dist.formats.pose_csv import read_poses_csv, write_poses_csv
 from hmcpso_dist.formats.trc import read_trc, write_trc
@@ -54,6 +54,18 @@ def test_atomic_write_into_missing_folder_is_one_line_error(tmp_path: Path) -> N
     with pytest.raises(HmcpsoError) as info:
         atomic_write_text(target, "x")
     assert str(target) in str(info.value) and "\n" not in str(info.value)
+
+
+def test_write_atomically_takes_a_str_path_and_fails_in_one_line(tmp_path: Path) -> None:
+    target = str(tmp_path / "d.json")
+    write_atomically(target, b"first")
+    write_atomically(target, b"second")
+    assert Path(target).read_bytes() == b"second"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d.json"]
+    missing = str(tmp_path / "nope" / "e.json")
+    with pytest.raises(HmcpsoError) as info:
+        write_atomically(missing, b"x")
+    assert missing in str(info.value) and "\n" not in str(info.value)
 
 
 # --------------------------------------------------------------------- TRC

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import sys
 import tracemalloc
 
 import numpy as np
@@ -163,3 +164,20 @@ def test_a_streamed_export_is_the_in_memory_export_s_bytes(tmp_path, fmt):
     (tmp_path / "again").mkdir()
     again, _ = export_folder(tmp_path / "r", fmt, tmp_path / "again" / f"m.{fmt}", "joints", "pose2sim-0.8")
     assert again.read_bytes() == whole.read_bytes()
+
+
+def test_journaling_and_reading_a_frame_intern_no_name(tmp_path, monkeypatch):
+    # pathlib interns every part of a path; a record's name, new every frame and freed again,
+    # would use up the interpreter's interned-string table until it grows in a step in a long
+    # run (0.9 MB; docs/benchmarks.md, "hmcpso bench soak"). So the journal makes no Path a frame.
+    model = _model()
+    folder = ResultFolder(tmp_path / "r")
+    interned = []
+    real_intern = sys.intern
+    monkeypatch.setattr(sys, "intern", lambda text: interned.append(text) or real_intern(text))
+    for k in range(3):
+        folder.record(FrameRecord(frame=FIRST + k, pose=[0.0] * model.n_dof, cost=0.1, evaluations=10))
+    records = list(folder.iter_journal())
+    monkeypatch.undo()
+    assert [r.frame for r in records] == [FIRST, FIRST + 1, FIRST + 2]
+    assert not [name for name in interned if name.startswith("frame_")], interned

@@ -146,6 +146,7 @@ def test_constructors_round_trip():
         (a_report(), {"run": "r1", "frame": 3, "stage": 2, "iteration": 17, "swarm": 1},
          {"best_cost": 0.25, "n_evals": 600}),
         (run_messages.heartbeat(), {}, {}),
+        (run_messages.frame_ready(4, 0.125), {}, {"frame": 4, "setup_s": 0.125}),
         (run_messages.bye("shutting down"), {}, {"reason": "shutting down"}),
     ]
     for message, ids, meta in cases:

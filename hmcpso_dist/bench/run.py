@@ -57,12 +57,11 @@ def _timed(args: list[str], what: str) -> tuple[float, float]:
 def _split(out: Path, wall: float) -> dict[str, float]:
     """Where a tracker's ``wall`` seconds went: its calibration (run.json), its frames (the journal's
     search and map seconds) and the rest."""
+    from hmcpso_dist.results.folder import JOURNAL, read_journal
+
     run = json.loads((out / "run.json").read_text(encoding="utf-8"))
     calibration = float((run.get("calibration") or {}).get("wall_s") or 0.0)
-    frames = 0.0
-    for record in sorted((out / "journal").glob("frame_*.json")):
-        entry = json.loads(record.read_text(encoding="utf-8"))
-        frames += float(entry.get("wall_s", 0.0)) + float(entry.get("maps_s", 0.0))
+    frames = sum(record.wall_s + record.maps_s for record in read_journal(out / JOURNAL))
     return {"calibration_s": calibration, "frames_s": frames, "rest_s": wall - calibration - frames}
 
 
@@ -84,9 +83,11 @@ def _scratch_copy(capture: Path, folder: Path) -> Path:
 
 
 def _detector_installed() -> bool:
+    from hmcpso_dist.evidence.detector import DetectorMissing, require_mediapipe
+
     try:
-        import mediapipe  # noqa: F401
-    except ImportError:
+        require_mediapipe()
+    except DetectorMissing:
         return False
     return True
 

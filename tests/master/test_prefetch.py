@@ -12,6 +12,7 @@ from hmcpso_dist.capture.reader import Capture
 from hmcpso_dist.errors import HmcpsoError
 from hmcpso_dist.formats.pose_csv import read_poses_csv
 from hmcpso_dist.trackers.loop import FrameSource
+from maps_support import map_bytes
 from master.prefetch import ProcessFrameSource
 
 pytestmark = pytest.mark.slow  # real processes: outside the quick loop (pytest -m 'not slow')
@@ -24,12 +25,6 @@ def walk(synthetic_capture):
     return path, poses
 
 
-def buffers(maps):
-    description, arrays = maps.to_buffers()
-    description = {k: v for k, v in description.items() if k != "build_ms"}  # a timing, not the maps
-    return description, {k: np.asarray(v).tobytes() for k, v in arrays.items()}
-
-
 def test_child_process_builds_the_same_maps_in_order_ahead_of_the_search(walk):
     path, poses = walk
     with Capture.open(path) as capture:
@@ -40,7 +35,7 @@ def test_child_process_builds_the_same_maps_in_order_ahead_of_the_search(walk):
             assert ahead.pid != os.getpid()
             for k in range(4):
                 mine, theirs = here.prepare(k), ahead.prepare(k)
-                assert buffers(mine.maps) == buffers(theirs.maps), f"frame {k}"
+                assert map_bytes(mine.maps) == map_bytes(theirs.maps), f"frame {k}"
                 pose = poses[k] + 0.01  # a tracked pose moves the next frames' capture volume
                 assert np.array_equal(mine.fitness(pose[None]), theirs.fitness(pose[None]))
                 here.observe(k, pose)
@@ -113,7 +108,7 @@ def test_a_capture_without_plates_gets_the_maps_of_the_backgrounds_learned_once(
         assert known_backgrounds(capture) == {}  # the child has them: the master keeps none
         try:
             for k in range(2):
-                assert buffers(here.prepare(k).maps) == buffers(ahead.prepare(k).maps), f"frame {k}"
+                assert map_bytes(here.prepare(k).maps) == map_bytes(ahead.prepare(k).maps), f"frame {k}"
         finally:
             ahead.close()
 
@@ -170,7 +165,7 @@ def test_the_maps_scale_reaches_the_child(tmp_path):
         try:
             for k in range(3):
                 mine, theirs = here.prepare(k), ahead.prepare(k)
-                assert buffers(mine.maps) == buffers(theirs.maps), f"frame {k}"
-                assert buffers(mine.maps) != buffers(sensor.prepare(k).maps)
+                assert map_bytes(mine.maps) == map_bytes(theirs.maps), f"frame {k}"
+                assert map_bytes(mine.maps) != map_bytes(sensor.prepare(k).maps)
         finally:
             ahead.close()

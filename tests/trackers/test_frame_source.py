@@ -10,6 +10,7 @@ from hmcpso_dist.body.model import BodyModel
 from hmcpso_dist.capture.reader import Capture
 from hmcpso_dist.formats.pose_csv import read_poses_csv
 from hmcpso_dist.trackers.loop import FrameSource
+from maps_support import map_bytes
 
 
 class _FollowingKeypoints:
@@ -29,12 +30,6 @@ class _FollowingKeypoints:
         return points
 
 
-def _bytes(maps) -> dict:
-    description, arrays = maps.to_buffers()
-    return {"description": {k: v for k, v in description.items() if k != "build_ms"},
-            **{k: np.asarray(v).tobytes() for k, v in arrays.items()}}
-
-
 @pytest.fixture(scope="module")
 def walk(synthetic_capture):
     path = synthetic_capture(motion="walk", n_frames=6, seed=3, n_cameras=2, size=(328, 245), write_masks=False)
@@ -52,7 +47,7 @@ def test_maps_built_ahead_are_the_maps_built_on_demand(walk):
         try:
             for k in [0, 1, 2, 4, 5]:  # frame 3 is built ahead and never asked for: dropped, and 4 built then
                 on_demand, ahead = (source.prepare(k) for source in sources)
-                assert _bytes(on_demand.maps) == _bytes(ahead.maps), f"frame {k}"
+                assert map_bytes(on_demand.maps) == map_bytes(ahead.maps), f"frame {k}"
                 pose = poses[k] + 0.02  # a tracked pose moves the later frames' volumes and keypoints
                 assert np.array_equal(on_demand.fitness(pose[None]), ahead.fitness(pose[None]))
                 for source in sources:
@@ -93,7 +88,7 @@ def test_only_frames_whose_volume_is_known_are_built_ahead(walk):
             for k in order:
                 on_demand, ahead = (source.prepare(k) for source in sources)
                 assert sources[1]._ahead is None
-                assert _bytes(on_demand.maps) == _bytes(ahead.maps), f"frame {k}"
+                assert map_bytes(on_demand.maps) == map_bytes(ahead.maps), f"frame {k}"
                 for source in sources:
                     source.observe(k, poses[k])
         finally:

@@ -24,7 +24,6 @@ from dataclasses import dataclass
 import click
 
 from hmcpso_dist.commands.cli_support import (
-    ProgressLine,
     common_options,
     configure_logging,
     interrupt_on_sigterm,
@@ -142,19 +141,13 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
     from hmcpso_dist.results.folder import ResultFolder
     from hmcpso_dist.trackers.loop import capture_masks
     from master.local import auto_split, available_cores
+    from master.runtime import WorkerRuntime
 
     ResultFolder.check(out, force=force, resume=resume)  # a bad OUT is refused before workers start
     with resume_hint(out), Capture.open(capture_path) as capture, contextlib.ExitStack() as stack:
         frames = parse_frames(frames_text, capture.start, capture.stop)
-        # The master calibrates before any worker starts: the welcome carries the body.
         keypoints = open_subject_keypoints(capture, config.evidence, follow_subject)
         capture_masks(capture, config.silhouettes)  # a missing or malformed masks/ is refused before calibrating
-        body, calibration, start_pose = resolve_body(
-            capture, config, out, body_path=body_path, calibrate=should_calibrate(calibrate, keypoints),
-            frames=frames, resume=resume,
-            progress=say, settings=ShapeFitSettings(window=calibration_frames),
-            keypoints=keypoints if keypoint_bones else None, shape_search=shape_search,
-            definitions=keypoints if keypoint_offsets else None)
         # With the run's own keys only the workers started here can join: their reports are checked,
         # but not re-evaluated (master.reevaluation); any other worker's are spot-checked.
         own_workers_only = keys is None and local is not None and not insecure
@@ -163,17 +156,25 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
             local, master_subswarms = auto_split(config.stage_subswarms, available_cores())
             log.info("--local auto: %d workers for %d cores (the master runs %d sub-swarm(s) too)", local,
                      available_cores(), master_subswarms)
-        keys = stack.enter_context(run_keys(keys, own_workers_only))  # after every check of the input
+        keys = stack.enter_context(run_keys(keys, own_workers_only))
         settings = RunnerSettings(local=local, expect_workers=expect_workers, keys=keys, insecure=insecure,
                                   heartbeat_timeout=heartbeat_timeout, stall_timeout=stall_timeout,
                                   join_timeout=join_timeout, prefetch=prefetch, report_every=report_every,
                                   reevaluate=not own_workers_only, spot_check=spot_check,
                                   spot_check_key=spot_check_key, master_subswarms=master_subswarms,
                                   quiet_workers=verbose == 0, map_codec=resolve_map_codec(map_codec, local))
-        run_json = {"command": sys.argv, "calibration": calibration, "markers": marker_set, "trc_style": trc_style}
-        summary, runner, server = track_over_workers(
-            capture, config, out, bind, settings, body=body, start_pose=start_pose, frames=frames, force=force,
-            resume=resume, run_json=run_json, keypoints=keypoints)
+        run_json = {"command": sys.argv, "calibration": None, "markers": marker_set, "trc_style": trc_style}
+        # The workers start when there is work for them: the calibration's (which they share), else the track's.
+        runtime = stack.enter_context(WorkerRuntime(capture, config, bind, settings, run_json, keypoints))
+        body, calibration, start_pose = resolve_body(
+            capture, config, out, body_path=body_path, calibrate=should_calibrate(calibrate, keypoints),
+            frames=frames, resume=resume,
+            progress=say, settings=ShapeFitSettings(window=calibration_frames),
+            keypoints=keypoints if keypoint_bones else None, shape_search=shape_search,
+            definitions=keypoints if keypoint_offsets else None, fit_with=runtime.calibrate)
+        run_json["calibration"] = calibration
+        summary = runtime.track(out, body=body, start_pose=start_pose, frames=frames, force=force, resume=resume)
+        runner, server = runtime.runner, runtime.server
     drops = server.drop_summary()
     click.echo(f"tracked {summary.n_frames} frames with {algorithm} over workers in {summary.wall_s:.1f} s "
                f"({runner.pool.joined} joined, {runner.pool.lost} lost, {sum(drops.values())} messages dropped) "
@@ -212,7 +213,8 @@ def resolve_map_codec(choice: str, local: int | None) -> str:
 def track_over_workers(capture, config, out, bind: str, settings: RunnerSettings, *, body, start_pose, frames,
                        force: bool, resume: bool, run_json: dict, keypoints=None):
     """Bind the server, start the local workers (if any) and the maps source, and ``track()`` with a
-    :class:`~master.runner.DistributedRunner`; everything is closed again, whatever happens.
+    :class:`~master.runner.DistributedRunner` (:class:`master.runtime.WorkerRuntime`); everything is
+    closed again, whatever happens.
 
     ``keypoints``: the 2D keypoints' provider (``keypoints_for(frame) -> (n_cams, K, 3) | None``),
     whose keypoints travel to the workers with each frame's maps.
@@ -221,53 +223,11 @@ def track_over_workers(capture, config, out, bind: str, settings: RunnerSettings
     -------
     (TrackSummary, DistributedRunner, MasterServer)
     """
-    from hmcpso_dist.body.layouts import layout_by_name
-    from hmcpso_dist.trackers.loop import FrameSource, track
-    from master.local import LocalWorkers
-    from master.prefetch import ProcessFrameSource
-    from master.runner import DEFAULT_REPORT_EVERY, DistributedRunner
-    from master.server import MasterServer
+    from master.runtime import WorkerRuntime
 
-    s = settings
-    server = MasterServer(bind, keys=s.keys, insecure=s.insecure, heartbeat_timeout=s.heartbeat_timeout)
-    workers = runner = source = progress = None
-    try:
-        runner = DistributedRunner(server, config, capture.cameras, capture.model_name, body,
-                                   expect_workers=s.local or s.expect_workers, join_timeout=s.join_timeout,
-                                   stall_timeout=s.stall_timeout, run_json=run_json,
-                                   report_every=s.report_every or DEFAULT_REPORT_EVERY,
-                                   reevaluate=s.reevaluate, spot_check=s.spot_check,
-                                   spot_check_key=s.spot_check_key, master_subswarms=s.master_subswarms,
-                                   map_codec=s.map_codec)
-        if s.local:
-            workers = LocalWorkers(s.local, server.endpoint, keys=s.keys, heartbeat_timeout=s.heartbeat_timeout,
-                                   master_timeout=max(3.0, 2 * s.heartbeat_timeout), quiet=s.quiet_workers)
-            runner.local_workers_given_up = workers.restart_exited
-        model = body.model(layout_by_name(capture.model_name))
-        if s.prefetch:  # the maps of frame k+1 are built in a child process while frame k is searched
-            source = ProcessFrameSource(capture, model, config.fitness, frames, keypoints=keypoints,
-                                        evidence=config.evidence, keypoint_weight=config.keypoint_weight,
-                                        silhouettes=config.silhouettes, map_scale=config.map_scale,
-                                        map_codec=s.map_codec)
-            runner.encoded_maps = source.encoded
-        else:
-            source = FrameSource(capture, model, config.fitness, keypoints=keypoints, evidence=config.evidence,
-                                 keypoint_weight=config.keypoint_weight, silhouettes=config.silhouettes,
-                                 map_scale=config.map_scale)
-        progress = ProgressLine(extra=runner.status)
-        summary = track(capture, config, out, frames=frames, runner=runner, source=source, force=force,
-                        resume=resume, progress=progress, run_record=run_json, body=body, start_pose=start_pose)
-    finally:
-        if progress is not None:
-            progress.end()
-        if runner is not None:
-            runner.close()
-        if workers is not None:
-            workers.stop()
-        if source is not None:
-            source.close()
-        server.close()
-    return summary, runner, server
+    with WorkerRuntime(capture, config, bind, settings, run_json, keypoints) as runtime:
+        summary = runtime.track(out, body=body, start_pose=start_pose, frames=frames, force=force, resume=resume)
+    return summary, runtime.runner, runtime.server
 
 
 @contextlib.contextmanager

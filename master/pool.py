@@ -110,6 +110,12 @@ class WorkerPool:
         Called with every report from a joined worker.
     on_lost : callable(WorkerInfo, reason, kind)
         Called once per lost worker, after it left the registry (``kind``: see :meth:`lose`).
+
+    Attributes
+    ----------
+    on_result : callable(WorkerInfo, Message, now) or None
+        Called with every calibration ``result`` from a joined worker while a calibration hands out
+        tasks (``master.calibration``); None: results are dropped as stale.
     """
 
     def __init__(self, server: MasterServer, run_id: str, welcome_config: dict,
@@ -120,6 +126,7 @@ class WorkerPool:
         self.welcome_config = welcome_config
         self.on_report = on_report
         self.on_lost = on_lost
+        self.on_result: Callable[[WorkerInfo, Message, float], None] | None = None
         self.registry = Registry()
         self.expectations = Expectations(BASE_SPECS)
         self.started = False  # the first frame went out: a new worker gets work at the next one
@@ -202,6 +209,12 @@ class WorkerPool:
         if mtype == MessageType.REPORT:
             self.on_report(info, message, now)
             return
+        if mtype == MessageType.RESULT:
+            if self.on_result is None:
+                self.server.drop("stale", identity, f"result of task {message.task} outside the calibration")
+            else:
+                self.on_result(info, message, now)
+            return
         if not self.server.accepts(message, self.expectations, identity):
             return
         self.registry.seen(identity, now)
@@ -258,6 +271,16 @@ class WorkerPool:
                         name or show_identity(identity)[:MAX_NAME], theirs, speaks)
         self.server.send(identity, run_messages.reject(f"protocol version {theirs} is not supported; "
                                                    f"the master speaks {speaks}"))
+
+    def rewelcome(self, run_id: str, welcome_config: dict) -> None:
+        """A new run id and welcome (the calibrated body after the calibration's follow pass): every
+        worker in the pool is welcomed again, and so is every worker that joins from now on."""
+        self.run_id, self.welcome_config = run_id, welcome_config
+        message = wire.encode(run_messages.welcome(run_id, None, welcome_config))
+        for info in list(self.registry.workers):
+            info.ready_frame = None
+            if not self.server.send(info.identity, message):
+                self.lose(info, "could not be sent its welcome", "send")
 
     # ------------------------------------------------------------------ losses
 

@@ -100,6 +100,10 @@ FRAME_FAILURES_KEPT = 10  # failures kept in one frame's record (the rest are co
 UNANSWERED_FRAMES = 3
 
 
+def _new_run_id() -> str:
+    return f"{os.getpid():x}-{secrets.token_hex(4)}"
+
+
 class DistributedRunner:
     """Runs stages across sub-swarm workers (see the module docstring).
 
@@ -172,15 +176,10 @@ class DistributedRunner:
         #: child packs them in ``map_codec``), set by whoever makes the source; None: packed here.
         self.encoded_maps: Callable[[object], tuple[dict, dict] | None] | None = None
         self.stall_timeout = stall_timeout
-        self.run_id = f"{os.getpid():x}-{secrets.token_hex(4)}"
-        welcome_config = {
-            "tracker": config.to_dict(),
-            "model": model_name,
-            "body": type(body).from_model(body.model(model_name)).to_dict(),
-            "cameras": run_messages.encode_cameras(cameras),
-            "heartbeat_timeout": server.heartbeat_timeout,
-        }
-        self.pool = WorkerPool(server, self.run_id, welcome_config, self._on_report, self._on_lost)
+        self.cameras, self.model_name = cameras, model_name
+        self.run_id = _new_run_id()
+        self.pool = WorkerPool(server, self.run_id, self._welcome_config(config, body), self._on_report,
+                               self._on_lost)
         self.owners: dict[int, bytes | None] = {}
         self.frame: int | None = None
         self.fitness = None
@@ -198,6 +197,33 @@ class DistributedRunner:
         self._frame_reevaluated = 0  # checks["reevaluated"] at the frame's start
         self.own_iterations = OwnIterations(self.seed, self.report_every, self.stats, self.reevaluator)
         self._waited_for_workers = False
+
+    def _welcome_config(self, config, body) -> dict:
+        return {
+            "tracker": config.to_dict(),
+            "model": self.model_name,
+            "body": type(body).from_model(body.model(self.model_name)).to_dict(),
+            "cameras": run_messages.encode_cameras(self.cameras),
+            "heartbeat_timeout": self.server.heartbeat_timeout,
+        }
+
+    def use_body(self, body, config) -> None:
+        """Track on with ``body`` and ``config`` from the next frame (the calibration's follow pass
+        tracks with the starting body and the silhouettes alone; the run then tracks with the
+        calibrated body): a new run id, and every worker welcomed again. The frame timings start
+        afresh, so the run's record describes the track; its checks and failures go on counting.
+
+        ``config`` must keep the seed and the sub-swarms (the stage layout the runner was made for).
+        """
+        if config.seed != self.seed or config.stage_subswarms != self.n_subswarms:
+            raise ValueError("use_body keeps the runner's seed and sub-swarms")
+        self.config = config
+        self.run_id = _new_run_id()
+        self.frame = self.fitness = None
+        self.stats = RunnerStats()
+        self.timings = FrameTimings(self.stats)
+        self.own_iterations = OwnIterations(self.seed, self.report_every, self.stats, self.reevaluator)
+        self.pool.rewelcome(self.run_id, self._welcome_config(config, body))
 
     # ------------------------------------------------------------------ interface of LocalRunner
 

@@ -19,6 +19,8 @@ the messages to send back:
   the last iteration covered plus the *trail*, the sub-swarm's best cost
   ``(m,)`` and position ``(m, d)`` after each of the ``m`` iterations covered,
   which is all the master's step (eq 3-5) reads of it;
+* ``task``: a piece of the body calibration, or what it needs (the key frames'
+  maps), answered by its ``result`` (:mod:`workers.calibration`);
 * a take-over ``stage`` (another worker was lost) names one sub-swarm and the
   state to continue from at ``resume_iteration``; the host streams on from
   the next iteration (from 0 when the master held no state of it yet).
@@ -85,8 +87,11 @@ class SubswarmHost:
     """
 
     def __init__(self):
+        from workers.calibration import CalibrationTasks
+
         self.settings: WelcomeSettings | None = None
         self.expectations: Expectations = run_messages.worker_expectations(None)
+        self.calibration = CalibrationTasks()
         self._forget_frame()
 
     def _forget_frame(self) -> None:
@@ -107,6 +112,7 @@ class SubswarmHost:
         """Join the run of a validated ``welcome`` (forgetting any earlier one)."""
         self.settings = WelcomeSettings(message.run, message.meta["config"])
         self._forget_frame()
+        self.calibration.forget()
         self.expectations = run_messages.worker_expectations(message.run)
         log.info("welcomed into run %s (%d cameras, seed %d)", message.run, len(self.settings.cameras),
                  self.settings.seed)
@@ -126,6 +132,16 @@ class SubswarmHost:
         self.frame = message.frame
         self.expectations = self.expectations.at(frame=message.frame)
         return [run_messages.frame_ready(message.frame, time.perf_counter() - started)]
+
+    def task(self, message: Message) -> list[Message]:
+        """Compute a validated calibration ``task`` (:class:`workers.calibration.CalibrationTasks`); its result.
+
+        Raises
+        ------
+        ValueError
+            Content that does not fit the task's kind or what is held.
+        """
+        return self.calibration.answer(self.settings, message)
 
     def stage(self, message: Message) -> Iterator[Message]:
         """Run a validated ``stage`` to its end, yielding each report as it is due.

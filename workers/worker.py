@@ -14,7 +14,7 @@ The loop says ``hello`` with the protocol versions it speaks (again whenever
 the connection comes back, or the master says it forgot this worker), then
 decodes and validates every message against what the host expects now
 (:func:`hmcpso_dist.wire.decode`, :func:`hmcpso_dist.wire.validate`).
-``welcome``, ``frame`` and ``stage`` go to the host, whose replies (a heartbeat
+``welcome``, ``frame``, ``stage`` and ``task`` go to the host, whose replies (a heartbeat
 when a frame's maps are ready; the reports of a stage, each sent as soon as it
 is computed) go to the master; ``reject`` and ``bye`` end the loop with the
 reason. A message that fails a check is dropped (the first few logged).
@@ -164,6 +164,8 @@ class Worker:
             return self.host.frame_maps(message)
         if kind == MessageType.STAGE:
             return self.host.stage(message)
+        if kind == MessageType.TASK:
+            return self.host.task(message)
         if kind == MessageType.REJECT:
             versions = ", ".join(str(v) for v in message.meta["versions"])
             raise WorkerExit(EXIT_REFUSED, f"rejected by the master: {message.meta['reason']} (the master "

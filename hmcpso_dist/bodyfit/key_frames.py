@@ -70,7 +70,7 @@ class KeyFrames:
         Capture frame indices.
     poses : np.ndarray, (n_key, n_dof)
         Their poses from the follow pass.
-    maps : list of FitnessMaps
+    maps : list of FrameMaps
         Their likelihood maps.
     evaluations : int
         What the follow pass cost.
@@ -83,12 +83,15 @@ class KeyFrames:
 
 
 def follow_window(capture, config, start: BodySpec, frames: range, settings: ShapeFitSettings,
-                  say: Callable[[str], None] = lambda message: None) -> KeyFrames:
-    """Track the calibration window with ``start`` and choose its key frames (steps 1-2)."""
+                  say: Callable[[str], None] = lambda message: None, runner=None) -> KeyFrames:
+    """Track the calibration window with ``start`` and choose its key frames (steps 1-2).
+
+    ``runner``: who runs the stages (:func:`track_window`); the master's runs them on its workers.
+    """
     layout = layout_by_name(capture.model_name)
     window = settings.window_of(frames)
     say(f"calibration: following {len(window)} frames with the starting body")
-    followed = track_window(capture, config, start.model(layout), window, keep_maps=True)
+    followed = track_window(capture, config, start.model(layout), window, keep_maps=True, runner=runner)
     rows = choose_key_frames(followed.poses, followed.costs, layout.dof_names, settings.key_frames)
     say(f"calibration: key frames {[window[r] for r in rows]}")
     return KeyFrames([window[r] for r in rows], followed.poses[rows], [followed.maps[r] for r in rows],
@@ -115,17 +118,20 @@ class WindowTrack:
 
 
 def track_window(capture, config, model, window: range, *, keypoints=None, start_pose: np.ndarray | None = None,
-                 keep_maps: bool = False) -> WindowTrack:
-    """Track ``window`` with ``model`` in this process, from ``start_pose`` (None: initialised as usual).
+                 keep_maps: bool = False, runner=None) -> WindowTrack:
+    """Track ``window`` with ``model``, from ``start_pose`` (None: initialised as usual).
 
     Without ``keypoints`` the frames are scored by the silhouettes alone, as the shape calibration
-    scores them; with a keypoints provider, by ``config``'s evidence and keypoint weight.
+    scores them; with a keypoints provider, by ``config``'s evidence and keypoint weight. The maps
+    are built in this process; the stages are run by ``runner`` (default: a ``LocalRunner`` of the
+    seed; the master passes its ``DistributedRunner``, whose workers must then score the same
+    evidence, and gets the same poses).
     """
     evidence = config.evidence if keypoints is not None else "silhouettes"  # (the weight then counts for nothing)
     source = FrameSource(capture, model, config.fitness, keypoints=keypoints, evidence=evidence,
                          keypoint_weight=config.keypoint_weight, silhouettes=config.silhouettes,
                          map_scale=config.map_scale, ahead_of=window)
-    runner = LocalRunner(config.seed)
+    runner = runner if runner is not None else LocalRunner(config.seed)
     poses, costs, maps, records = [], [], [], []
     evaluations = 0
     pose = start_pose
@@ -136,14 +142,15 @@ def track_window(capture, config, model, window: range, *, keypoints=None, start
             runner.begin_frame(k, prepared.maps, prepared.fitness)
             outcome = search_frame(config, model, capture.cameras, prepared, pose, runner,
                                    reference_cost(records, config.lost_history))
+            runner.end_frame(k)
             pose = model.wrap_yaw(outcome.pose[None])[0]
             source.observe(k, pose)
             records.append(_Cost(outcome.cost, outcome.lost, outcome.initialised))
             evaluations += outcome.evaluations
             poses.append(pose)
             costs.append(outcome.cost)
-            if keep_maps:
-                maps.append(prepared.fitness.maps)
+            if keep_maps:  # the frame's maps as built (a FitnessMaps is derived from them exactly)
+                maps.append(prepared.maps)
     finally:
         source.close()
     return WindowTrack(np.array(poses), np.array(costs), maps, evaluations)

@@ -64,14 +64,17 @@ class MessageType(StrEnum):
     FRAME = "frame"  # master -> worker: the frame's maps (hmcpso_dist.wire.run_messages)
     STAGE = "stage"  # master -> worker: a stage plan and the sub-swarms to run (hmcpso_dist.wire.run_messages)
     REPORT = "report"  # worker -> master: full sub-swarm state after iteration t
+    TASK = "task"  # master -> worker: a piece of the body calibration (hmcpso_dist.wire.calibration_messages)
+    RESULT = "result"  # worker -> master: what a task computed
     HEARTBEAT = "heartbeat"  # both ways
     BYE = "bye"  # both ways: leaving, with a reason
 
 
-FROM_WORKER = frozenset({MessageType.HELLO, MessageType.REPORT, MessageType.HEARTBEAT, MessageType.BYE})
-FROM_MASTER = frozenset(MessageType) - {MessageType.HELLO, MessageType.REPORT}
+FROM_WORKER = frozenset({MessageType.HELLO, MessageType.REPORT, MessageType.RESULT, MessageType.HEARTBEAT,
+                         MessageType.BYE})
+FROM_MASTER = frozenset(MessageType) - {MessageType.HELLO, MessageType.REPORT, MessageType.RESULT}
 
-ID_NAMES = ("run", "frame", "stage", "iteration", "swarm")
+ID_NAMES = ("run", "frame", "stage", "iteration", "swarm", "task")
 #: Ids a message of each type must carry (checked by encode and decode alike).
 REQUIRED_IDS: Mapping[MessageType, tuple[str, ...]] = {
     MessageType.HELLO: (),
@@ -80,6 +83,8 @@ REQUIRED_IDS: Mapping[MessageType, tuple[str, ...]] = {
     MessageType.FRAME: ("run", "frame"),
     MessageType.STAGE: ("run", "frame", "stage"),
     MessageType.REPORT: ("run", "frame", "stage", "iteration", "swarm"),
+    MessageType.TASK: ("run", "task"),
+    MessageType.RESULT: ("run", "task"),
     MessageType.HEARTBEAT: (),
     MessageType.BYE: (),
 }
@@ -145,6 +150,7 @@ class Message:
     stage: int | None = None
     iteration: int | None = None
     swarm: int | None = None
+    task: int | None = None
     arrays: dict[str, np.ndarray] = field(default_factory=dict)
     meta: dict[str, Any] = field(default_factory=dict)
     protocol: int = PROTOCOL_VERSION

@@ -36,6 +36,7 @@ import numpy as np
 
 from hmcpso_dist.optim.swarm import STATE_FIELDS, SwarmState
 from hmcpso_dist.wire import SUPPORTED_VERSIONS, ArraySpec, Expectations, Message, MessageType
+from hmcpso_dist.wire.calibration_messages import TASK_SPEC
 
 #: Arrays of a take-over ``stage`` holding the state to continue from: ``RESUME_PREFIX + field``
 #: for each of :data:`hmcpso_dist.optim.swarm.STATE_FIELDS`.
@@ -327,6 +328,7 @@ def worker_expectations(run: str | None, frame: int | None = None, stage: int | 
         "reject": {"meta": {"reason": str, "versions": list}},
         "frame": FRAME_SPEC,
         "stage": STAGE_SPEC,
+        "task": TASK_SPEC,
         "heartbeat": {},
         "bye": {},
     }, ids={"run": run, "frame": frame if run else None, "stage": stage})

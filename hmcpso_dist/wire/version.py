@@ -2,5 +2,7 @@
 
 #: 3: a frame's maps travel as each view's non-zero box, compressed (hmcpso_dist.wire.map_codec).
 #: 4: a frame may carry its 2D keypoints (``keypoints`` (n_cams, K, 3) float64) beside the maps.
-PROTOCOL_VERSION = 4
-SUPPORTED_VERSIONS: tuple[int, ...] = (4,)
+#: 5: the body calibration's work travels too: ``task`` (master -> worker) and ``result`` (worker -> master),
+#:    with a ``task`` id (hmcpso_dist.wire.calibration_messages).
+PROTOCOL_VERSION = 5
+SUPPORTED_VERSIONS: tuple[int, ...] = (5,)

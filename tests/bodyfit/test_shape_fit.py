@@ -8,7 +8,7 @@ import sys
 
 import numpy as np
 import pytest
-from runtime_support import ITERATIONS, SEED
+from runtime_support import ITERATIONS, SEED, free_port, run_json
 
 from hmcpso_dist.body.shape import BodySpec
 
@@ -98,3 +98,39 @@ def test_capture_toml_body_table_fixes_what_it_states(capture, tmp_path):
     settings.write_text(original + "\n[body]\n[body.segments.torso]\nlength = 'long'\n")
     with Capture.open(copy) as cap, pytest.raises(HmcpsoError, match=r"capture\.toml \[body\]"):
         start_body(cap)
+
+
+def _calibrated_beside(procs, capture, out, mode: str):
+    """A master calibrating over an honest ``hmcpso-worker`` and ``tests/calibration_worker.py MODE``
+    (``--insecure``: workers it did not start, whose results it checks); its log and the run record."""
+    endpoint = f"tcp://127.0.0.1:{free_port()}"
+    master = procs.master(capture, out, "--expect-workers", 2, "--bind", endpoint, "--insecure", "--calibrate",
+                          *CALIBRATION)
+    master.wait_for(r"listening on tcp://")
+    procs.worker(endpoint, name="honest")
+    failing = procs.test_worker("calibration_worker.py", mode, endpoint, name="failing")
+    assert master.wait(300) == 0, master.text()[-3000:]
+    return master.text(), run_json(out)["distributed"], failing
+
+
+@pytest.mark.parametrize("mode, caught", [("die", "lost"), ("better", "fault"), ("pose", "fault"),
+                                          ("garbage", "schema")])
+def test_a_worker_that_fails_in_the_calibration_leaves_the_body_and_poses_as_they_were(
+        capture, calibrated, procs, tmp_path, mode, caught):
+    """A worker killed at its third candidate, or lying about its candidates' or key frames' costs, or
+    answering with a result of the wrong size: it is lost (a lie as a fault), its tasks are computed
+    again, and the body and poses are `hmcpso track`'s, byte for byte. The honest worker's results,
+    re-evaluated too, are never taken for lies."""
+    out = tmp_path / "out"
+    log, record, failing = _calibrated_beside(procs, capture, out, mode)
+    assert (out / "body.toml").read_bytes() == (calibrated / "body.toml").read_bytes()
+    assert (out / "poses.csv").read_bytes() == (calibrated / "poses.csv").read_bytes()
+    assert record["failure_counts"].get(caught, 0) >= 1, record
+    assert not any(f.startswith("worker honest") for f in record["failures"]), record["failures"]  # only the other
+    assert record["checks"].get("calibration_reevaluated", 0) > 0
+    if mode == "die":
+        assert "SIGKILL at its third score task" in failing.text()
+        assert record["checks"].get("faults", 0) == 0
+    if caught == "fault":
+        assert record["checks"]["faults"] >= 1
+        assert ("candidate cost" if mode == "better" else "pose cost") in log

@@ -65,6 +65,8 @@ def hostile_messages(run: str, rng: random.Random, count: int) -> list[list[byte
         lambda: [_header(type="evil")],  # unknown types
         lambda: [_header(type="welcome", meta={"config": {}})],  # a master-only type
         lambda: [_header(type="report", bogus=1)],
+        lambda: [_header(type="task", run=run, task=1, meta={"kind": "score"})],  # another master-only type
+        lambda: [_header(type="result", run=run, task=rng.randrange(1, 99), meta={"evaluations": 1})],  # no task out
         lambda: _report("not-this-run"),  # stale ids
         lambda: _report(run, frame=999),
         lambda: _report(run, stage=999),

@@ -131,8 +131,11 @@ class WorkerCalibration:
         return np.array([r[0] for r in results]), sum(r[2] for r in results)
 
     def close(self) -> None:
-        """Stop taking results; what is still out is dropped as stale when it comes."""
+        """Stop taking results (what is still out is dropped as stale when it comes); the counts go into
+        the runner's checks (run.json's ``distributed.checks``: ``calibration_tasks``, ...)."""
         self.pool.on_result = None
+        for name in ("tasks", "by_master", "requeued"):
+            self.runner.checks[f"calibration_{name}"] += self.counts[name]
         log.info("calibration over the workers: %d tasks, %d computed by the master, %d re-evaluated, %d requeued",
                  self.counts["tasks"], self.counts["by_master"], self.counts["reevaluated"], self.counts["requeued"])
 

@@ -1,14 +1,15 @@
 """What the master checks of a well-formed report before it believes it: pure decisions, no socket.
 
 The protocol's validation (:func:`hmcpso_dist.wire.validate`) checks a
-report's shape: dtypes, shapes, finite positions, the ids.
+report's shape: dtypes, shapes, the ids.
 :func:`report_rejection` then checks it against the stage, and says why it is
 refused, by kind:
 
 * ``sender``: the sender does not own the sub-swarm it reports;
 * ``schema``: a trail whose costs and positions differ in length, an
   evaluation count that is not the trail's iterations times the particles,
-  NaN or -inf costs, a trail that does not end at the state's best;
+  positions or velocities that are not finite, NaN or -inf costs, a trail
+  that does not end at the state's best;
 * ``stale``: not the next iterations of that sub-swarm (a repeat, a gap,
   past the stage);
 * ``fault``: a well-formed report that lies (:func:`report_fault`).
@@ -34,9 +35,11 @@ worker loses its sub-swarms and the stage starts again without it).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 
 import numpy as np
+from numba import njit
 
 from hmcpso_dist.likelihood.reference import WORST_COST
 from hmcpso_dist.optim.bounds import Bounds
@@ -89,7 +92,15 @@ def report_rejection(plan, message: Message, sender: bytes, owners: Mapping[int,
     if message.meta["n_evals"] != covered * plan.subswarm_particles:
         return "schema", (f"report with n_evals {message.meta['n_evals']}, "
                           f"expected {covered * plan.subswarm_particles}")
-    costs = message.arrays["pbest_costs"]
+    arrays = message.arrays
+    costs = arrays["pbest_costs"]
+    lower, upper, vmax = plan.bounds.lower, plan.bounds.upper, plan.bounds.vmax
+    if _values_pass(arrays["positions"], arrays["velocities"], arrays["pbest_positions"], costs, trail_costs,
+                    trail_positions, lower, upper, vmax, COST_RANGE[0], COST_RANGE[1]):
+        return None  # the honest report's path: every rule below in one compiled pass
+    for name in ("positions", "velocities", "pbest_positions", TRAIL_POSITIONS):
+        if not np.isfinite(arrays[name]).all():
+            return "schema", f"report with non-finite {name}"
     # one reduction each: a NaN (min is NaN) or a -inf fails it
     if not costs.min() > -np.inf or not trail_costs.min() > -np.inf:
         return "schema", "report with NaN or -inf costs"
@@ -99,6 +110,40 @@ def report_rejection(plan, message: Message, sender: bytes, owners: Mapping[int,
     if fault is not None:
         return "fault", f"report of sub-swarm {s} iteration {t}: {fault}"
     return None
+
+
+@njit(cache=True, nogil=True)
+def _values_pass(positions, velocities, pbest_positions, pbest_costs, trail_costs, trail_positions, lower, upper,
+                 vmax, lo, hi) -> bool:  # pragma: no cover - compiled
+    """Whether a report passes every value rule of :func:`report_rejection` after its ids and lengths
+    (finite costs within ``[lo, hi]``, the trail ending at the state's best, positions within
+    ``[lower, upper]``, velocities within ``vmax``), in one pass: the master takes every report in,
+    and the rules one numpy reduction each cost it 20 us a report. False sends the report through
+    the rules one by one, which say what is wrong."""
+    best = 0
+    for i in range(pbest_costs.shape[0]):
+        c = pbest_costs[i]
+        if not (lo <= c <= hi):  # NaN, -inf and out-of-range alike
+            return False
+        if c < pbest_costs[best]:  # the lowest index among equal costs: lowest_cost_index
+            best = i
+    for i in range(trail_costs.shape[0]):
+        if not (lo <= trail_costs[i] <= hi):
+            return False
+    if trail_costs[trail_costs.shape[0] - 1] != pbest_costs[best]:
+        return False
+    for array in (positions, pbest_positions, trail_positions):
+        for i in range(array.shape[0]):
+            for j in range(array.shape[1]):
+                x = array[i, j]
+                if not (math.isfinite(x) and lower[j] <= x <= upper[j]):
+                    return False
+    for i in range(velocities.shape[0]):
+        for j in range(velocities.shape[1]):
+            v = velocities[i, j]
+            if not (math.isfinite(v) and abs(v) <= vmax[j]):
+                return False
+    return True
 
 
 def report_fault(bounds: Bounds, arrays: Mapping[str, np.ndarray], cost_range: tuple[float, float] = COST_RANGE

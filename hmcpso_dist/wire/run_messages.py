@@ -300,13 +300,15 @@ def report_spec(subswarm_particles: int, dimensions: int) -> dict:
     -------
     dict
         A :class:`hmcpso_dist.wire.TypeSpec`'s fields: the state's arrays ``(n, d)`` / ``(n,)``
-        (positions finite, costs checked by :mod:`master.checks`), the trail ``(m,)`` / ``(m, d)``,
+        (their values checked by :mod:`master.checks`), the trail ``(m,)`` / ``(m, d)``,
         ids matching the run, frame and stage, ``best_cost`` and ``n_evals``.
     """
     shapes = SwarmState.shapes(subswarm_particles, dimensions)
-    arrays = {name: ArraySpec("<f8", shapes[name], finite=name != "pbest_costs") for name in STATE_FIELDS}
+    # Values (finite, within the stage's bounds) are master.checks.report_rejection's, in one compiled
+    # pass: a finite check here would read every array once more, for every report.
+    arrays = {name: ArraySpec("<f8", shapes[name]) for name in STATE_FIELDS}
     arrays[TRAIL_COSTS] = ArraySpec("<f8", (None,))
-    arrays[TRAIL_POSITIONS] = ArraySpec("<f8", (None, dimensions), finite=True)
+    arrays[TRAIL_POSITIONS] = ArraySpec("<f8", (None, dimensions))
     return {"arrays": arrays, "match": ("run", "frame", "stage"), "meta": {"best_cost": float, "n_evals": int}}
 
 

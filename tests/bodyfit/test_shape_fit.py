@@ -54,6 +54,10 @@ def test_master_calibrates_the_same_body_and_gives_the_same_poses(capture, calib
     assert master.wait(300) == 0, master.text()
     assert (out / "body.toml").read_bytes() == (calibrated / "body.toml").read_bytes()
     assert (out / "poses.csv").read_bytes() == (calibrated / "poses.csv").read_bytes()
+    checks = run_json(out)["distributed"]["checks"]
+    # the workers did the calibration's work: every candidate and key frame a task, none left to the master
+    assert checks["calibration_tasks"] > 0 and checks["calibration_by_master"] == 0, checks
+    assert "calibration_reevaluated" not in checks  # its own --local workers: not re-evaluated
 
 
 def test_a_given_body_is_used_as_it_is_and_round_trips(capture, calibrated, tmp_path):

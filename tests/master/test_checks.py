@@ -151,3 +151,23 @@ def test_a_cost_below_the_fitness_range_is_a_fault():
 def test_every_kind_is_a_known_one():
     assert set(REJECTION_KINDS) == {"sender", "schema", "stale", "fault"}
     assert set(REJECTION_KINDS) - {"fault"} <= set(wire.ERROR_KINDS) | {"sender"}
+
+
+@pytest.mark.parametrize("name", ["positions", "velocities", "pbest_positions", TRAIL_POSITIONS])
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_positions_or_velocities_that_are_not_finite(name, bad):
+    """The validation leaves values to these checks (one compiled pass for an honest report): a NaN or
+    an infinity anywhere in the state or the trail is refused, with bounds that would hold any number too."""
+    values = report().arrays[name].copy()
+    values[-1, 0] = bad
+    kind, detail = check(report(**{name: values}))
+    assert kind == "schema" and f"non-finite {name}" in detail
+    unbounded = StagePlan(**{**PLAN.__dict__, "bounds": Bounds(np.full(3, -np.inf), np.full(3, np.inf))})
+    assert report_rejection(unbounded, report(**{name: values}), ME, OWNERS, [2, 0, -1])[0] == "schema"
+
+
+def test_a_velocity_beyond_vmax_is_a_fault():
+    velocities = report().arrays["velocities"].copy()
+    velocities[1, 2] = 2 * PLAN.bounds.vmax[2]
+    kind, detail = check(report(velocities=velocities))
+    assert kind == "fault" and "beyond the stage's vmax" in detail

@@ -32,12 +32,13 @@ from __future__ import annotations
 import logging
 import time
 from collections import Counter, deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from hmcpso_dist import wire
-from hmcpso_dist.bodyfit.calibration_work import InProcessWork, SilhouetteCost, candidate_cost, key_frame_search
+from hmcpso_dist.bodyfit.calibration_work import SilhouetteCost, candidate_cost, key_frame_search
 from hmcpso_dist.wire import Expectations, Message, calibration_messages, run_messages
 from hmcpso_dist.wire.map_codec import encode_frame_maps
 from master.pool import BASE_SPECS, POLL_MS
@@ -58,8 +59,8 @@ class _Piece:
     kind: str  # "score" | "search"
     index: int  # its place in the batch
     size: int  # candidates (score: 1) or pose DOFs (search): the result's shape
-    message: object  # task id -> Message
-    here: object  # () -> result tuple, computed by the master itself
+    message: Callable[[int], Message]  # task id -> the task
+    here: Callable[[], tuple]  # the result, computed by the master itself
 
 
 @dataclass
@@ -97,7 +98,6 @@ class WorkerCalibration:
     def __init__(self, runner, context, keys, rounds):
         self.runner, self.pool, self.server = runner, runner.pool, runner.server
         self.context, self.frames, self.rounds = context, list(keys.frames), rounds
-        self.here = InProcessWork(context, self.frames, rounds, threads=1)
         self.run_id = runner.run_id
         self._task_id = 0
         self._prepared: set[bytes] = set()  # workers sent the fixed part and the key frames
@@ -291,15 +291,14 @@ class WorkerCalibration:
         """Each worker's searched pose scored again (``reevaluate`` only): its cost must be the one reported."""
         if not self.runner.reevaluate:
             return []
-        model, _ = self.rounds.of(round_shape)
+        _, fitnesses = self.rounds.of(round_shape)
         for j, (pose, cost, _) in enumerate(got.results):
             owner = got.done_by[j]
             if owner is None:
                 continue
             self.counts["reevaluated"] += 1
             self.runner.checks["calibration_reevaluated"] += 1
-            fitness = SilhouetteCost(self.context.key_frame_fitness(model, self.rounds.maps[j]))
-            true = float(fitness(pose[None])[0])
+            true = float(SilhouetteCost(fitnesses[j])(pose[None])[0])
             if np.float64(true).tobytes() != np.float64(cost).tobytes():
                 return self._fault(owner, got, f"key frame {j}: pose cost {cost!r}, re-evaluated {true!r}")
         return []

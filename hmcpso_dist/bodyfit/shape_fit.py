@@ -216,7 +216,7 @@ def fit_shape(capture, config, start: BodySpec, *, frames: range | None = None,
     evaluations = keys.evaluations
     key_poses = keys.poses.copy()
     rounds = RoundFitnesses(context, keys.maps)
-    model, fitnesses = rounds.of(shape)
+    _, fitnesses = rounds.of(shape)
     if fitnesses[0].backend != "numba":
         raise HmcpsoError("shape calibration needs the compiled fitness kernel (numba); give --body instead")
     if work is None:
@@ -240,7 +240,7 @@ def fit_shape(capture, config, start: BodySpec, *, frames: range | None = None,
                 evaluations += spent
             key_poses, spent = helpers.search(shape, key_poses)
             evaluations += spent
-            model, fitnesses = rounds.of(shape)
+            _, fitnesses = rounds.of(shape)
             history.append(_key_frame_cost(fitnesses, key_poses))
             say(f"calibration: round {round_ + 1}/{settings.rounds}, key-frame cost {history[-1]:.4f}")
     finally:

@@ -8,7 +8,9 @@ It runs the real ``Worker`` and computes its tasks honestly, but
 * ``better``: halves the costs of every ``score`` result (well formed and inside the range: only the
   master's re-evaluation of a region's new best can tell);
 * ``pose``: halves the cost of every ``search`` result;
-* ``garbage``: answers every ``score`` task with a result of the wrong size.
+* ``garbage``: answers every ``score`` task with a result of the wrong size;
+* ``stray``: answers every ``score`` task honestly, and also with a result for a task it was never
+  sent (another worker's id, or none at all).
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from hmcpso_dist.wire import calibration_messages  # noqa: E402
 from workers.cli import main  # noqa: E402
 from workers.host import SubswarmHost  # noqa: E402
 
-MODES = ("die", "better", "pose", "garbage")
+MODES = ("die", "better", "pose", "garbage", "stray")
 
 
 class FailingHost(SubswarmHost):
@@ -48,6 +50,11 @@ class FailingHost(SubswarmHost):
             forged = np.concatenate([costs, costs]) if self.mode == "garbage" else costs * 0.5
             replies = [calibration_messages.score_result(result.run, result.task, forged,
                                                          result.meta["evaluations"])]
+        if kind == "score" and self.mode == "stray":
+            result = replies[0]
+            for task in (result.task - 1, result.task + 10**6):  # the task before went to the other worker
+                replies.append(calibration_messages.score_result(result.run, task, result.arrays["costs"] * 0.5,
+                                                                 result.meta["evaluations"]))
         if kind == "search" and self.mode == "pose":
             result = replies[0]
             replies = [calibration_messages.search_result(result.run, result.task, result.arrays["pose"],

@@ -138,3 +138,16 @@ def test_a_worker_that_fails_in_the_calibration_leaves_the_body_and_poses_as_the
     if caught == "fault":
         assert record["checks"]["faults"] >= 1
         assert ("candidate cost" if mode == "better" else "pose cost") in log
+
+
+def test_results_for_tasks_a_worker_was_not_sent_are_dropped_and_change_nothing(capture, calibrated, procs,
+                                                                               tmp_path):
+    """A worker that answers its tasks and also sends results for tasks it does not owe (false costs
+    for another worker's task, or for none): those are dropped as stale, the worker keeps its part, the
+    body and poses are `hmcpso track`'s."""
+    out = tmp_path / "out"
+    _, record, _ = _calibrated_beside(procs, capture, out, "stray")
+    assert (out / "body.toml").read_bytes() == (calibrated / "body.toml").read_bytes()
+    assert (out / "poses.csv").read_bytes() == (calibrated / "poses.csv").read_bytes()
+    assert record["dropped_messages"].get("stale", 0) >= 2, record["dropped_messages"]
+    assert record["workers_lost"] == 0 and record["checks"].get("faults", 0) == 0, record

@@ -171,7 +171,8 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
             frames=frames, resume=resume,
             progress=say, settings=ShapeFitSettings(window=calibration_frames),
             keypoints=keypoints if keypoint_bones else None, shape_search=shape_search,
-            definitions=keypoints if keypoint_offsets else None, fit_with=runtime.calibrate)
+            definitions=keypoints if keypoint_offsets else None, fit_with=runtime.calibrate,
+            window_runner=runtime.window_runner)
         run_json["calibration"] = calibration
         summary = runtime.track(out, body=body, start_pose=start_pose, frames=frames, force=force, resume=resume)
         runner, server = runtime.runner, runtime.server

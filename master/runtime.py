@@ -74,6 +74,13 @@ class WorkerRuntime:
         return calibrate_over_workers(self.runner, capture, config, start, frames=frames, settings=settings,
                                       progress=progress)
 
+    def window_runner(self, body, config):
+        """The runner, its workers welcomed with ``body`` and ``config`` (``resolve_body``'s
+        ``window_runner``: the keypoint definitions' window is tracked over the workers)."""
+        self.start(body)
+        self.runner.use_body(body, config)
+        return self.runner
+
     def track(self, out, *, body, start_pose, frames, force: bool, resume: bool):
         """Track ``frames`` with ``body`` over the workers into ``out``; the ``TrackSummary``."""
         from hmcpso_dist.body.layouts import layout_by_name

@@ -85,7 +85,8 @@ def keypoint_offsets_from_poses(model: BodyModel, poses: np.ndarray, points: np.
 
 def estimate_keypoint_offsets(capture, config, body: BodySpec, keypoints, frames: range,
                               settings: ShapeFitSettings, start_pose: np.ndarray | None = None,
-                              say: Callable[[str], None] = lambda message: None) -> tuple[BodySpec, dict]:
+                              say: Callable[[str], None] = lambda message: None, runner=None
+                              ) -> tuple[BodySpec, dict]:
     """``body`` with the keypoint definition offsets measured over the calibration window.
 
     Parameters
@@ -101,13 +102,17 @@ def estimate_keypoint_offsets(capture, config, body: BodySpec, keypoints, frames
     settings : ShapeFitSettings
     start_pose : np.ndarray, (n_dof,), optional
         The first frame's pose from the calibration, where it ran.
+    runner : optional
+        Who runs the window's stages (:func:`~hmcpso_dist.bodyfit.key_frames.track_window`; the
+        master's ``DistributedRunner``, its workers welcomed with ``body`` and ``config``); the
+        same poses either way.
 
     Returns
     -------
     body : BodySpec
         ``body`` with ``keypoint_offsets``.
     record : dict
-        For run.json: frames, the offsets (m), the seconds.
+        For run.json: frames, the offsets (m), the seconds, who tracked the window (``tracked_by``).
     """
     from hmcpso_dist.evidence.subject_keypoints import triangulate_subject
 
@@ -115,7 +120,9 @@ def estimate_keypoint_offsets(capture, config, body: BodySpec, keypoints, frames
     window = settings.window_of(frames)
     say(f"keypoint definitions: following {len(window)} frames")
     model = body.model(layout_by_name(capture.model_name))
-    poses = track_window(capture, config, model, window, keypoints=keypoints, start_pose=start_pose).poses
+    poses = track_window(capture, config, model, window, keypoints=keypoints, start_pose=start_pose,
+                         runner=runner).poses
     offsets = keypoint_offsets_from_poses(model, poses, triangulate_subject(keypoints, window))
     fitted = BodySpec(body.height, body.segments, body.source, offsets)
-    return fitted, {"frames": len(window), "offsets_m": offsets, "seconds": time.perf_counter() - started}
+    return fitted, {"frames": len(window), "offsets_m": offsets, "seconds": time.perf_counter() - started,
+                    "tracked_by": runner.description if runner is not None else "in-process"}

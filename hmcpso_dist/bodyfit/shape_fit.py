@@ -272,7 +272,8 @@ def start_body(capture) -> BodySpec:
 def resolve_body(capture, config, out, *, body_path=None, calibrate: bool = True, frames: range | None = None,
                  resume: bool = False, settings: ShapeFitSettings | None = None,
                  progress: Callable[[str], None] | None = None, keypoints=None, shape_search: bool = True,
-                 definitions=None, fit_with: Callable | None = None) -> tuple[BodySpec, dict | None, np.ndarray | None]:
+                 definitions=None, fit_with: Callable | None = None, window_runner: Callable | None = None
+                 ) -> tuple[BodySpec, dict | None, np.ndarray | None]:
     """The body to track ``capture`` with, as ``hmcpso track`` and ``hmcpso-master`` choose it.
 
     In order: a resumed result's own body (``OUT/journal/body.toml``); the
@@ -289,7 +290,9 @@ def resolve_body(capture, config, out, *, body_path=None, calibrate: bool = True
     (:func:`~hmcpso_dist.bodyfit.keypoint_offsets.estimate_keypoint_offsets`);
     a resumed result's or a ``--body`` file's body is used as it is. ``fit_with`` replaces
     :func:`fit_shape` (same arguments, same result: ``hmcpso-master`` fits over its workers,
-    ``master.runtime.calibrate_over_workers``).
+    ``master.runtime.calibrate_over_workers``); ``window_runner(body, config)`` gives who runs the
+    stages of the keypoint definitions' window (the master's runner over its workers; None: this
+    process).
 
     Returns
     -------
@@ -316,8 +319,9 @@ def resolve_body(capture, config, out, *, body_path=None, calibrate: bool = True
     if definitions is not None:
         settings = settings or ShapeFitSettings()
         frames = frames if frames is not None else range(capture.start, capture.stop)
+        runner = window_runner(body, config) if window_runner is not None else None
         body, offsets = estimate_keypoint_offsets(capture, config, body, definitions, frames, settings, first_pose,
-                                                  progress or (lambda message: None))
+                                                  progress or (lambda message: None), runner=runner)
         record = dict(record or {}, keypoint_offsets=offsets)
     return body, record, first_pose
 

@@ -135,3 +135,6 @@ def test_track_measures_the_offsets_records_them_and_the_master_gets_the_same_bo
     assert master.returncode == 0, master.stderr
     assert (tmp_path / "master" / "body.toml").read_bytes() == (tmp_path / "track" / "body.toml").read_bytes()
     assert (tmp_path / "master" / "poses.csv").read_bytes() == (tmp_path / "track" / "poses.csv").read_bytes()
+    assert record["tracked_by"] == "in-process"
+    master_record = json.loads((tmp_path / "master" / "run.json").read_text())["calibration"]["keypoint_offsets"]
+    assert master_record["tracked_by"].startswith("distributed")  # the window over the master's worker

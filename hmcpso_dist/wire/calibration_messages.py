@@ -25,7 +25,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from hmcpso_dist.wire import ArraySpec, Message, MessageType
+from hmcpso_dist.wire import ArraySpec, Expectations, Message, MessageType, ProtocolError, validate
 
 __all__ = [
     "MAX_CANDIDATES", "MAX_KEY_FRAMES", "TASK_KINDS", "TASK_SPEC", "calibration_task", "key_frame_task",
@@ -113,14 +113,13 @@ def parse_key(message: Message, held: int | None = None) -> int:
     return key
 
 
-def _array(message: Message, name: str, dtype: str, shape: tuple) -> np.ndarray:
-    array = message.arrays.get(name)
-    if array is None or array.dtype != np.dtype(dtype) or array.ndim != len(shape) or any(
-            want is not None and have != want for have, want in zip(array.shape, shape)):
-        raise ValueError(f"task array {name!r} missing or not {dtype} of shape {shape}")
-    if array.dtype.kind == "f" and not np.all(np.isfinite(array)):
-        raise ValueError(f"task array {name!r} is not finite")
-    return array
+def _arrays_fit(message: Message, arrays: dict) -> None:
+    """The task holds exactly ``arrays`` (name -> :class:`ArraySpec`): the protocol's own array check
+    (:func:`hmcpso_dist.wire.validate`), its refusal raised as the ValueError the worker drops."""
+    try:
+        validate(message, Expectations({MessageType.TASK: {"arrays": arrays}}))
+    except ProtocolError as exc:
+        raise ValueError(exc.detail) from None
 
 
 def parse_batch(message: Message, n_shape: int, n_dof: int, n_key: int):
@@ -128,30 +127,27 @@ def parse_batch(message: Message, n_shape: int, n_dof: int, n_key: int):
     against ``n_shape`` shape parameters, ``n_dof`` pose DOFs and ``n_key`` key frames held."""
     from hmcpso_dist.bodyfit.calibration_work import CandidateBatch
 
-    if set(message.arrays) != set(_BATCH_ARRAYS):
-        raise ValueError("score task with other arrays than a candidate batch's")
-    shape_dims = _array(message, "shape_dims", "<i8", (None,))
-    pose_dims = _array(message, "pose_dims", "<i8", (None,))
+    _arrays_fit(message, {"round_shape": ArraySpec("<f8", (n_shape,), True), "shape": ArraySpec("<f8", (n_shape,), True),
+                          "shape_dims": ArraySpec("<i8", (None,)), "pose_dims": ArraySpec("<i8", (None,)),
+                          "key_poses": ArraySpec("<f8", (n_key, n_dof), True),
+                          "positions": ArraySpec("<f8", (None, None), True)})
+    arrays = message.arrays
+    shape_dims, pose_dims, positions = arrays["shape_dims"], arrays["pose_dims"], arrays["positions"]
     for name, dims, limit in (("shape_dims", shape_dims, n_shape), ("pose_dims", pose_dims, n_dof)):
         if not 0 < len(dims) <= limit or np.any(dims < 0) or np.any(dims >= limit) or len(np.unique(dims)) < len(dims):
             raise ValueError(f"score task: {name} are not distinct indices below {limit}")
-    positions = _array(message, "positions", "<f8", (None, len(shape_dims)))
+    if positions.shape[1] != len(shape_dims):
+        raise ValueError(f"score task: candidates of {positions.shape[1]} values for {len(shape_dims)} shape_dims")
     if not 0 < len(positions) <= MAX_CANDIDATES:
         raise ValueError(f"score task with {len(positions)} candidates (1..{MAX_CANDIDATES})")
-    return CandidateBatch(round_shape=np.array(_array(message, "round_shape", "<f8", (n_shape,))),
-                          shape=np.array(_array(message, "shape", "<f8", (n_shape,))),
-                          shape_dims=np.array(shape_dims), pose_dims=np.array(pose_dims),
-                          key_poses=np.array(_array(message, "key_poses", "<f8", (n_key, n_dof))),
-                          positions=np.array(positions))
+    return CandidateBatch(**{name: np.array(arrays[name]) for name in _BATCH_ARRAYS})
 
 
 def parse_search(message: Message, n_shape: int, n_dof: int, n_key: int) -> tuple[int, np.ndarray, np.ndarray]:
     """``(key, round_shape (n_shape,), pose (n_dof,))`` of a ``search`` task."""
-    if set(message.arrays) != {"round_shape", "pose"}:
-        raise ValueError("search task with other arrays than round_shape and pose")
+    _arrays_fit(message, {"round_shape": ArraySpec("<f8", (n_shape,), True), "pose": ArraySpec("<f8", (n_dof,), True)})
     key = parse_key(message, n_key)
-    return (key, np.array(_array(message, "round_shape", "<f8", (n_shape,))),
-            np.array(_array(message, "pose", "<f8", (n_dof,))))
+    return key, np.array(message.arrays["round_shape"]), np.array(message.arrays["pose"])
 
 
 # --------------------------------------------------------------------------- results

@@ -199,13 +199,9 @@ class DistributedRunner:
         self._waited_for_workers = False
 
     def _welcome_config(self, config, body) -> dict:
-        return {
-            "tracker": config.to_dict(),
-            "model": self.model_name,
-            "body": type(body).from_model(body.model(self.model_name)).to_dict(),
-            "cameras": run_messages.encode_cameras(self.cameras),
-            "heartbeat_timeout": self.server.heartbeat_timeout,
-        }
+        return run_messages.welcome_config(config.to_dict(), self.model_name,
+                                           type(body).from_model(body.model(self.model_name)).to_dict(), self.cameras,
+                                           self.server.heartbeat_timeout)
 
     def use_body(self, body, config) -> None:
         """Track on with ``body`` and ``config`` from the next frame (the calibration's follow pass

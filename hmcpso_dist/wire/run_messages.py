@@ -59,6 +59,27 @@ def hello(name: str, versions: Sequence[int] = SUPPORTED_VERSIONS,
     return Message(MessageType.HELLO, meta={"name": name, "versions": list(versions), **(meta or {})})
 
 
+def welcome_config(tracker: Mapping[str, Any], model: str, body: Mapping[str, Any], cameras,
+                   heartbeat_timeout: float) -> dict:
+    """A ``welcome``'s ``config``: what a worker builds its settings from (``workers.host.WelcomeSettings``).
+
+    Parameters
+    ----------
+    tracker : mapping
+        ``TrackerConfig.to_dict()``.
+    model : str
+        The layout's name (``"34dof"``, ``"31dof"``, ``"36dof"``).
+    body : mapping
+        ``BodySpec.to_dict()`` with every dimension (``BodySpec.from_model``), so the worker's model is the master's.
+    cameras : sequence of Camera
+        Sent as exact float64 values (:func:`encode_cameras`).
+    heartbeat_timeout : float
+        The master's ZMTP heartbeat timeout, s.
+    """
+    return {"tracker": dict(tracker), "model": model, "body": dict(body), "cameras": encode_cameras(cameras),
+            "heartbeat_timeout": heartbeat_timeout}
+
+
 def welcome(run: str, swarm: int | None, config: Mapping[str, Any],
             meta: Mapping[str, Any] | None = None) -> Message:
     """Master -> worker: the run id, its sub-swarm index (None for a standby) and the run configuration."""

@@ -43,9 +43,8 @@ def calibration(synthetic_capture):
         source = FrameSource(capture, model, CONFIG.fitness)
         prepared = [source.prepare(k) for k in (capture.start, capture.start + 1)]
         cameras = capture.cameras
-        config = {"tracker": CONFIG.to_dict(), "model": capture.model_name,
-                  "body": BodySpec.from_model(model).to_dict(),
-                  "cameras": run_messages.encode_cameras(cameras), "heartbeat_timeout": 2.0}
+        config = run_messages.welcome_config(CONFIG.to_dict(), capture.model_name,
+                                             BodySpec.from_model(model).to_dict(), cameras, 2.0)
     context = CalibrationContext.from_start(start, None, SETTINGS, CONFIG, cameras, layout)
     frames = [p.frame for p in prepared]
     maps = [p.maps for p in prepared]

@@ -43,9 +43,8 @@ def frame(synthetic_capture):
         model = body.model(layout)
         prepared = FrameSource(capture, model, CONFIG.fitness).prepare(capture.start)
         cameras = capture.cameras
-        config = {"tracker": CONFIG.to_dict(), "model": capture.model_name,
-                  "body": BodySpec.from_model(model).to_dict(),
-                  "cameras": run_messages.encode_cameras(cameras), "heartbeat_timeout": 2.0}
+        config = run_messages.welcome_config(CONFIG.to_dict(), capture.model_name,
+                                             BodySpec.from_model(model).to_dict(), cameras, 2.0)
     start = truncated_pose(model, cameras, prepared.silhouettes)
     own = hierarchy_stages(layout)[0]
     plan = make_plan(layout, prepared.frame, 0, "root", own, (), start, np.full(len(own), 0.05),

@@ -140,8 +140,7 @@ def calibrate_over_workers(runner, capture, config, start, *, frames, settings=N
     ShapeFit
         Its ``wall_s`` counts the follow pass too, as the in-process one does.
     """
-    from hmcpso_dist.body.shape import fitted_body
-    from hmcpso_dist.bodyfit.calibration_work import shape_to_fit
+    from hmcpso_dist.bodyfit.calibration_work import follow_body
     from hmcpso_dist.bodyfit.key_frames import follow_window
     from hmcpso_dist.bodyfit.settings import ShapeFitSettings
     from hmcpso_dist.bodyfit.shape_fit import fit_shape
@@ -150,8 +149,7 @@ def calibrate_over_workers(runner, capture, config, start, *, frames, settings=N
     started = time.perf_counter()
     settings = settings or ShapeFitSettings()
     frames = frames if frames is not None else range(capture.start, capture.stop)
-    shape, _, _ = shape_to_fit(start, None)
-    body = fitted_body(start, shape, "calibration start")
+    body = follow_body(start)
     runner.use_body(body, dataclasses.replace(config, evidence="silhouettes"))  # what the follow pass scores
     keys = follow_window(capture, config, body, frames, settings, progress or (lambda message: None), runner=runner)
     fit = fit_shape(capture, config, start, frames=frames, settings=settings, progress=progress, keys=keys,

@@ -46,7 +46,7 @@ from hmcpso_dist.optim.bounds import Bounds
 from hmcpso_dist.trackers.loop import LocalRunner, search_frame
 
 __all__ = ["CalibrationContext", "CandidateBatch", "InProcessWork", "RoundFitnesses", "SilhouetteCost",
-           "candidate_cost", "key_frame_search", "refit", "shape_to_fit"]
+           "candidate_cost", "follow_body", "key_frame_search", "refit", "shape_to_fit"]
 
 
 def shape_to_fit(start: BodySpec, fixed: list[str] | None) -> tuple[np.ndarray, list[str], np.ndarray]:
@@ -62,6 +62,13 @@ def shape_to_fit(start: BodySpec, fixed: list[str] | None) -> tuple[np.ndarray, 
         raise HmcpsoError(f"unknown shape parameter {unknown[0]!r} (known: {', '.join(SHAPE_NAMES)})")
     free = np.array([i for i, name in enumerate(SHAPE_NAMES) if name not in fixed], dtype=np.int64)
     return shape, fixed, free
+
+
+def follow_body(start: BodySpec) -> BodySpec:
+    """The body the follow pass tracks with (step 1): ``start``'s shape vector as a body, every dimension
+    ``start`` gives by hand kept exactly."""
+    shape, _, _ = shape_to_fit(start, None)
+    return fitted_body(start, shape, "calibration start")
 
 
 def _bounds_holding(shape: np.ndarray, height: float) -> tuple[np.ndarray, np.ndarray]:

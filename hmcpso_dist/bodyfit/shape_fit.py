@@ -48,6 +48,7 @@ from hmcpso_dist.bodyfit.calibration_work import (
     InProcessWork,
     RoundFitnesses,
     SilhouetteCost,
+    follow_body,
     refit,
 )
 from hmcpso_dist.bodyfit.key_frames import KeyFrames, follow_window
@@ -211,8 +212,7 @@ def fit_shape(capture, config, start: BodySpec, *, frames: range | None = None,
     shape = context.shape0
 
     frames = frames if frames is not None else range(capture.start, capture.stop)
-    keys = keys or follow_window(capture, config, fitted_body(start, shape, "calibration start"), frames,
-                                 settings, say)
+    keys = keys or follow_window(capture, config, follow_body(start), frames, settings, say)
     evaluations = keys.evaluations
     key_poses = keys.poses.copy()
     rounds = RoundFitnesses(context, keys.maps)

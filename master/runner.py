@@ -57,7 +57,7 @@ the state. Anything else is counted by kind (``MasterServer.drops``) and
 dropped.
 
 A well-formed report can still lie: the master re-evaluates every stage's
-final bests and a spot-checked sample of the other bests it reads
+winner and a spot-checked sample of the other bests it reads
 (:mod:`master.reevaluation`), and a lie is a *fault*: the worker is dropped
 and the stage starts again from its plan without it.
 """
@@ -137,7 +137,7 @@ class DistributedRunner:
         (False only when every worker that can join is one this master started).
     spot_check : float
         With ``reevaluate``, the fraction of reports whose bests that become p^S_g are re-evaluated
-        (:class:`master.reevaluation.SpotSample`); every stage's final bests always are. 1: all.
+        (:class:`master.reevaluation.SpotSample`); every stage's winner always is. 1: all.
     spot_check_key : bytes, optional
         The spot check's key (default: a fresh one); the same key and seed draw the same reports.
     master_subswarms : int
@@ -195,7 +195,8 @@ class DistributedRunner:
         self.reevaluator = BestReevaluator(reevaluate, self.checks, self._fault,
                                            SpotSample(spot_check, self.seed, spot_check_key))
         self._frame_reevaluated = 0  # checks["reevaluated"] at the frame's start
-        self.own_iterations = OwnIterations(self.seed, self.report_every, self.stats, self.reevaluator)
+        self.own_iterations = OwnIterations(self.seed, self.report_every, self.stats, self.reevaluator,
+                                            self.server.wake)
         self._waited_for_workers = False
 
     def _welcome_config(self, config, body) -> dict:
@@ -218,7 +219,9 @@ class DistributedRunner:
         self.frame = self.fitness = None
         self.stats = RunnerStats()
         self.timings = FrameTimings(self.stats)
-        self.own_iterations = OwnIterations(self.seed, self.report_every, self.stats, self.reevaluator)
+        self.own_iterations.close()
+        self.own_iterations = OwnIterations(self.seed, self.report_every, self.stats, self.reevaluator,
+                                            self.server.wake)
         self.pool.rewelcome(self.run_id, self._welcome_config(config, body))
 
     # ------------------------------------------------------------------ interface of LocalRunner
@@ -310,36 +313,45 @@ class DistributedRunner:
 
     def _drive(self, stage: StageState) -> None:
         """Run the stage's barrier until it is done or a fault calls for a restart."""
-        barrier = stage.barrier
+        barrier, own = stage.barrier, self.own_iterations
         stall_check = time.monotonic()
-        while not barrier.done and not stage.restart:
-            worked = False
-            due = barrier.master_due()
-            if due is not None:
-                self.own_iterations.master_span(stage, due, barrier.master_due_through(), self.fitness)
-                worked = True
-            if self.own_iterations.advance_unowned(stage, self.owners, self.fitness):
-                worked = True
-            if worked:
-                self._traffic(0)
-                continue
-            self._traffic(POLL_MS)
-            now = time.monotonic()
-            if now - stall_check > 0.1:
-                stall_check = now
-                self._check_stalls(stage)
+        try:
+            while not barrier.done and not stage.restart:
+                worked = own.collect(stage)
+                due = None if own.busy else barrier.master_due()
+                if due is not None:  # the master's next span starts in its thread; the loop goes on
+                    own.master_span(stage, due, barrier.master_due_through(), self.fitness)
+                    worked = True
+                if own.advance_unowned(stage, self.owners, self.fitness):
+                    worked = True
+                if worked:
+                    self._traffic(0)
+                    continue
+                self._traffic(POLL_MS)  # a span done wakes it (MasterServer.wake)
+                now = time.monotonic()
+                if now - stall_check > 0.1:
+                    stall_check = now
+                    self._check_stalls(stage)
+        finally:
+            own.collect(stage, wait=True)  # a fault, or an error: the span under way ends before the stage
 
     def _traffic(self, timeout_ms: float) -> None:
         """Handle the workers' traffic: the seconds blocked waiting for it are the barrier's wait, the
-        rest (receiving, decoding and checking reports) the master's work, which grows with the reports."""
-        started, blocked = time.perf_counter(), self.server.poll_blocked_s
+        rest (receiving, decoding and checking reports) the master's work, which grows with the reports.
+
+        Blocked while its own swarm's span runs, the master is not waiting but computing (the poll
+        ends when the span does, ``MasterServer.wake``): those seconds are its work, and the span's
+        own are not counted again. ``intake_cpu_s`` is this thread's CPU here, the intake alone."""
+        own_span = self.own_iterations.busy
+        started, cpu, blocked = time.perf_counter(), time.thread_time(), self.server.poll_blocked_s
         self.pool.handle_traffic(timeout_ms)
-        waited = self.server.poll_blocked_s - blocked
+        waited = 0.0 if own_span else self.server.poll_blocked_s - blocked
+        self.stats.intake_cpu_s += time.thread_time() - cpu
         self.stats.wait_s += waited
         self.stats.master_s += time.perf_counter() - started - waited
 
     def _verify_final(self, stage: StageState) -> bool:
-        """The stage's final bests re-evaluated (:meth:`BestReevaluator.verify_final`), timed as the master's work."""
+        """The stage's winner re-evaluated (:meth:`BestReevaluator.verify_final`), timed as the master's work."""
         started = time.perf_counter()
         verified = self.reevaluator.verify_final(stage)
         self.stats.master_s += time.perf_counter() - started
@@ -364,6 +376,7 @@ class DistributedRunner:
         runtime = {
             "barrier_wait_s": spent["barrier_wait_s"],
             "master_work_s": spent["master_work_s"],
+            "master_intake_cpu_s": spent["master_intake_cpu_s"],
             "master_eval_s": spent["eval_s"] - spent["worker_eval_s"],
             "worker_eval_s": dict(sorted(self.frame_worker_eval_s.items())),
             "map_bytes": dict(sorted(self.frame_map_bytes.items())),
@@ -406,7 +419,8 @@ class DistributedRunner:
         }
 
     def close(self, reason: str = "run finished") -> None:
-        """Tell every worker the run is over (they exit)."""
+        """Tell every worker the run is over (they exit), and end the master swarm's thread."""
+        self.own_iterations.close()
         self.pool.close(reason)
 
     # ------------------------------------------------------------------ workers

@@ -31,6 +31,7 @@ admits only the public keys of the allow-list and logs every refusal.
 from __future__ import annotations
 
 import logging
+import os
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -220,6 +221,12 @@ class MasterServer:
         self.poller = zmq.Poller()
         self.poller.register(self.sock, zmq.POLLIN)
         self.poller.register(self.monitor, zmq.POLLIN)
+        # A pipe that ends a poll from another thread: the master's own swarm computes its spans
+        # in a thread beside the intake (master.own_iterations) and wakes the loop when one is done.
+        self._wake_read, self._wake_write = os.pipe()
+        os.set_blocking(self._wake_read, False)
+        os.set_blocking(self._wake_write, False)
+        self.poller.register(self._wake_read, zmq.POLLIN)
         log.info("listening on %s (%s)", self.endpoint, "CURVE" if self.curve else "no encryption")
 
     def _configure(self, keys) -> None:
@@ -285,6 +292,8 @@ class MasterServer:
         started = time.perf_counter()
         events = dict(self.poller.poll(timeout_ms))
         self.poll_blocked_s += time.perf_counter() - started
+        if self._wake_read in events:
+            self._drain_wakes()
         closed = self._monitor_events() if events else []
         messages: list[Incoming] = []
         if self.sock in events:
@@ -296,6 +305,23 @@ class MasterServer:
                 if incoming is not None:
                     messages.append(incoming)
         return messages, closed
+
+    def wake(self) -> None:
+        """End the poll under way, or the next one, at once; safe from any thread."""
+        fd = self._wake_write
+        if fd is None:
+            return  # closed
+        try:
+            os.write(fd, b"w")
+        except BlockingIOError:
+            pass  # a wake is pending already (the pipe is full)
+
+    def _drain_wakes(self) -> None:
+        try:
+            while os.read(self._wake_read, 4096):
+                pass
+        except BlockingIOError:
+            pass
 
     def _monitor_events(self) -> list[int]:
         closed = []
@@ -389,3 +415,8 @@ class MasterServer:
         if self.auth is not None:
             self.auth.stop()
             self.auth = None
+        for name in ("_wake_read", "_wake_write"):
+            fd = getattr(self, name, None)
+            if fd is not None:
+                os.close(fd)
+                setattr(self, name, None)

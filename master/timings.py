@@ -17,9 +17,10 @@ from dataclasses import dataclass, field
 class RunnerStats:
     """Seconds spent by the master, summed over the run (the frame benchmark's split)."""
 
-    wait_s: float = 0.0  # blocked at the barrier, waiting for reports
+    wait_s: float = 0.0  # blocked at the barrier, waiting for reports, with no span of its own swarm under way
     master_s: float = 0.0  # its own swarm, any sub-swarm it runs itself, report intake and re-evaluations
-    eval_s: float = 0.0  # of master_s: the fitness evaluations
+    eval_s: float = 0.0  # the fitness evaluations of master_s (its swarm's spans run in a thread, within it)
+    intake_cpu_s: float = 0.0  # CPU of the loop's thread taking reports in (thread_time: no wait for a core)
     worker_eval_s: float = 0.0  # the workers' evaluations, as they report them
     stages: int = 0
     barriers: int = 0
@@ -44,10 +45,10 @@ class FrameTimings:
 
     def now(self) -> dict[str, float]:
         """The sums so far: ``eval_s`` (master and workers), ``worker_eval_s``, ``barrier_wait_s``,
-        ``master_work_s``."""
+        ``master_work_s``, ``master_intake_cpu_s``."""
         st = self.stats
         return {"eval_s": st.eval_s + st.worker_eval_s, "worker_eval_s": st.worker_eval_s,
-                "barrier_wait_s": st.wait_s, "master_work_s": st.master_s}
+                "barrier_wait_s": st.wait_s, "master_work_s": st.master_s, "master_intake_cpu_s": st.intake_cpu_s}
 
     def begin_frame(self) -> None:
         self._frame_start = self.now()
@@ -71,7 +72,8 @@ class FrameTimings:
         st = self.stats
         return {
             "timing_s": {"barrier_wait": st.wait_s, "master_work": st.master_s,
-                         "master_eval": st.eval_s, "worker_eval": st.worker_eval_s},
+                         "master_eval": st.eval_s, "worker_eval": st.worker_eval_s,
+                         "master_intake_cpu": st.intake_cpu_s},
             "timing_first_frame": dict(self.first_frame or {}),
             "timing_mean_later_frames": {k: v / max(1, self.frames_timed - 1)
                                          for k, v in self.later_frames.items()},

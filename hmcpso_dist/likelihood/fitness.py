@@ -51,7 +51,7 @@ log = logging.getLogger(__name__)
 BACKENDS = ("auto", "numba", "numpy")
 
 _KERNEL = None  # the imported kernel module, or False when numba is unusable
-_COUNT_LOCK = threading.Lock()  # guards Fitness.evaluations where threads share a fitness
+_COUNT_LOCK = threading.Lock()  # guards Fitness.evaluations where threads share a fitness (Fitness.count)
 
 
 def _kernel():
@@ -246,7 +246,7 @@ class Fitness:
         """
         p = self._as_poses(poses)
         n = p.shape[0]
-        self.evaluations += n
+        self.count(n)
         if self._tables is None:
             costs, terms, valid = reference.score(self.model, self.cameras, self._centres, self.plan, self.maps, p,
                                                   self.kind)
@@ -287,8 +287,7 @@ class Fitness:
             raise RuntimeError("evaluate_body needs the compiled kernel (numba)")
         p = self._as_poses(poses)
         n = p.shape[0]
-        with _COUNT_LOCK:  # the shape calibration scores its candidates in threads, over one fitness a key frame
-            self.evaluations += n
+        self.count(n)  # the shape calibration scores its candidates in threads, over one fitness a key frame
         costs = np.empty(n)
         terms = np.empty((n, N_TERMS))
         valid = np.empty(n, dtype=bool)
@@ -305,6 +304,12 @@ class Fitness:
         callers (``likelihood.span_kernel``); None on the numpy backend. Count their
         evaluations in :attr:`evaluations` yourself."""
         return self._args if self._tables is not None else None
+
+    def count(self, n: int) -> None:
+        """Add ``n`` to :attr:`evaluations`, safe where threads share the fitness (the shape
+        calibration's candidates; the master's own swarm beside its re-evaluations)."""
+        with _COUNT_LOCK:
+            self.evaluations += n
 
     def __call__(self, poses) -> np.ndarray:
         """(n,) float64 costs of poses (n, n_dof) (or (n_dof,) -> (1,)); lower is better."""

@@ -385,7 +385,7 @@ def _span_by_steps(state: SwarmState, m: int, d: int, step) -> Span:
 def _finish_span(pose_fitness, ok: bool, x, v, p, pc, costs, positions) -> Span:
     if not ok:
         raise ValueError("positions or velocities hold a non-finite value")
-    pose_fitness.evaluations += x.shape[0] * costs.shape[0]
+    pose_fitness.count(x.shape[0] * costs.shape[0])  # the compiled Fitness: a thread may share it
     return Span(SwarmState._trusted(x, v, p, pc), costs, positions, x.shape[0] * costs.shape[0])
 
 

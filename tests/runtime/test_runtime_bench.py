@@ -97,7 +97,7 @@ def test_bench_frame_json_tiny_several_locals():
     # process), so what is left on the frame's path is the wait for them and the fitness over them
     assert figures["frame_maps_s_inprocess"] > 0
     for n in (1, 2):
-        for key in ("speedup", "cpu_ratio", "frame_worker_eval_s"):
+        for key in ("speedup", "cpu_ratio", "frame_worker_eval_s", "frame_master_intake_cpu_s"):
             value = figures[f"{key}_local{n}"]
             assert math.isfinite(value) and value > 0, (key, n)
         assert 0 < figures[f"frame_maps_s_local{n}"] < figures[f"frame_s_local{n}"], n

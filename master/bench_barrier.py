@@ -5,7 +5,7 @@ What is timed is the synchronisation path production uses (master/runner.py):
 iteration, each worker runs its sub-swarms' iterations back to back and reports
 every ``report_every`` of them, and the master computes its own swarm as the
 trails come in. A stage's wall time runs from that message to the last report
-(and the master's last iteration and check of the final bests).
+(and the master's last iteration and check of the stage's winner).
 
 Setup: a small synthetic capture (``synth.make_capture``, 2 frames), frame 0's
 maps and fitness built as ``trackers.loop.FrameSource`` builds them, and the

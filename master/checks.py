@@ -26,7 +26,7 @@ rules that catch the lies that are cheap to catch:
 * a reported best re-evaluated by the master costs the same, bit for bit
   (:func:`same_cost`): the run is deterministic, so an honest worker's cost
   of a position is the master's. The runner does this where it is cheap: each
-  stage's final bests, and the sub-swarm bests that become p^S_g of the
+  stage's winner, and the sub-swarm bests that become p^S_g of the
   reports its spot check draws (:mod:`master.reevaluation`).
 
 :func:`report_fault` returns what is wrong (or None); the runner acts (the

@@ -108,7 +108,7 @@ class LocalWorkersType(click.ParamType):
 @click.option("--spot-check", type=click.FloatRange(0.0, 1.0), default=DEFAULT_SPOT_CHECK, show_default=True,
               metavar="FRACTION",
               help="Fraction of the workers' reports whose bests the master re-evaluates when they become the "
-                   "sub-swarms' best (a seeded, keyed sample); every stage's final bests always are. 1: every "
+                   "sub-swarms' best (a seeded, keyed sample); every stage's winner always is. 1: every "
                    "report. Not used with the run's own --local workers, which are not re-evaluated. The poses "
                    "do not depend on it.")
 @click.option("--spot-check-key", type=HexKey(), default=None,

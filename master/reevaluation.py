@@ -11,9 +11,14 @@ last verified state), so the outcome is the fault-free one.
 
 What is re-evaluated (docs/protocol.md, "What the master checks"):
 
-* always, every sub-swarm's final best (:meth:`BestReevaluator.verify_final`):
-  the stage's outcome is the best of them and of the master's own swarm, whose
-  costs the master computed, so no pose a stage hands on carries a false cost;
+* always, the stage's winner (:meth:`BestReevaluator.verify_final`): the
+  stage's outcome is the best of the sub-swarms' final bests and of the
+  master's own swarm, whose costs the master computed, so when the best is a
+  worker's it is re-evaluated, and no pose a stage hands on carries a false
+  cost. A final best that does not win is not: whatever it claims, the
+  outcome does not read it (a cost claimed too low would have made it the
+  winner, and so been checked; one claimed too high only loses its sub-swarm
+  the stage, which is steering, as below);
 * the sub-swarm bests that become p^S_g, of the reports the *spot check*
   draws (:class:`SpotSample`): a fraction ``q`` of them (``--spot-check``), each
   report drawn or not by a keyed hash of the run's seed and the report's ids,
@@ -25,7 +30,7 @@ What is re-evaluated (docs/protocol.md, "What the master checks"):
 
 Re-evaluating costs the master about one evaluation in 60 of a frame's (62 of
 3,600 at the paper's sizes: one p^S_g an iteration at most, 7 to 10 a stage
-measured, and the final bests), so the default draws every report
+measured, and the winner), so the default draws every report
 (:data:`DEFAULT_SPOT_CHECK`). It is left out altogether where no stranger can
 join: ``hmcpso-master --local`` with the run's own CURVE
 keys, whose allow-list holds only the key of the workers it started
@@ -42,13 +47,13 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from hmcpso_dist.optim.swarm import evaluate
+from hmcpso_dist.optim.swarm import evaluate, lowest_cost_index, sanitize_costs
 from master.checks import same_cost
 from master.stage_state import ReportedState, StageState
 
 #: ``--spot-check`` default: every report's p^S_g bests re-evaluated. A sample buys little: a stage
 #: re-evaluates at most one p^S_g an iteration (measured: 7 to 10 a stage of 30 iterations) beside the
-#: final bests, which are re-evaluated whatever the sample, and the master's intake of the reports
+#: stage's winner, which is re-evaluated whatever the sample, and the master's intake of the reports
 #: costs more; at 32 workers the model puts weak efficiency 1 to 4 points higher with 5 % of the
 #: reports drawn than with all (docs/scaling.md, "Spot checks"), while at 5 % a forger lying in one
 #: report that p^S_g reads would escape with 95 %. A smaller fraction is for a master whose own
@@ -170,11 +175,19 @@ class BestReevaluator:
         return True
 
     def verify_final(self, stage: StageState) -> bool:
-        """Re-evaluate every sub-swarm's final best (what the stage's outcome reads), drawn or not;
-        False after a fault."""
-        for s, reported in enumerate(stage.states):
-            if isinstance(reported, ReportedState) and reported.by is not None:
-                best = [(s, reported.best_cost, reported.best_position, reported.by)]
-                if not self.verify_bests(stage, best):
-                    return False
-        return True
+        """Re-evaluate the stage's winner when a worker reported it, drawn or not: the final best
+        that ``outcome_of`` reads (the best of the sub-swarms' final states, in id order, then the
+        master's own swarm, ties to the lowest id); False after a fault.
+
+        One re-evaluation a stage at most, whatever the sub-swarms (it was one a sub-swarm: every
+        final best): the others' final bests change no pose the run writes."""
+        states = list(stage.states)
+        if stage.master_state is not None:
+            states.append(stage.master_state)
+        if not states or any(s is None for s in states):
+            return True  # nothing reported yet: no outcome to check
+        winner = int(lowest_cost_index(sanitize_costs([s.best_cost for s in states])))
+        reported = states[winner]
+        if not isinstance(reported, ReportedState) or reported.by is None:
+            return True  # the master computed it
+        return self.verify_bests(stage, [(winner, reported.best_cost, reported.best_position, reported.by)])

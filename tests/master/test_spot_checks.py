@@ -99,21 +99,51 @@ def _true_cost(positions):
     return np.sum(np.asarray(positions) ** 2, axis=1)
 
 
-def test_final_bests_are_re_evaluated_whatever_the_sample_draws():
-    """q = 0 draws no report, yet a false final best is a fault, and true ones pass."""
-    honest = _stage([[9.0, 9.0, 9.0]] * 2)
-    for state in honest.states:
+def _true_states(n_swarms: int) -> StageState:
+    stage = _stage([[9.0, 9.0, 9.0]] * n_swarms)
+    for state in stage.states:
         state.arrays["pbest_costs"] = _true_cost(state.arrays["pbest_positions"])
+    return stage
+
+
+def _winner(stage: StageState) -> int:
+    return min(range(len(stage.states)), key=lambda s: (stage.states[s].best_cost, s))
+
+
+def test_the_stage_winner_is_re_evaluated_whatever_the_sample_draws():
+    """q = 0 draws no report, yet a false final best that wins the stage is a fault, and a true
+    one passes: one re-evaluation a stage, whatever the sub-swarms."""
     faults, checks = [], Counter()
     reevaluator = BestReevaluator(True, checks, lambda by, detail: faults.append(by), SpotSample(0.0, 7, KEY))
     assert not reevaluator.draws(0, 0, 0, 3)
-    assert reevaluator.verify_final(honest) and not faults and checks["reevaluated"] == 2
+    assert reevaluator.verify_final(_true_states(4)) and not faults and checks["reevaluated"] == 1
 
-    forged = _stage([[9.0, 9.0, 9.0]] * 2)
-    forged.states[0].arrays["pbest_costs"] = _true_cost(forged.states[0].arrays["pbest_positions"])
-    forged.states[1].arrays["pbest_costs"] = _true_cost(forged.states[1].arrays["pbest_positions"]) * 0.5
+    forged = _true_states(4)
+    liar = next(s for s in range(4) if s != _winner(forged))
+    forged.states[liar].arrays["pbest_costs"][:] = -1.0  # below every true cost: it wins the stage
+    assert _winner(forged) == liar
     assert not reevaluator.verify_final(forged)
     assert faults == [b"w1"] and checks["mismatches"] == 1
+
+
+def test_a_false_final_best_that_does_not_win_changes_no_outcome_and_is_not_re_evaluated():
+    """A sub-swarm that claims more than its best costs, or less but still not the least, only
+    loses the stage: the outcome is the honest winner's, and its cost is true."""
+    for factor in (2.0, 0.999):
+        stage = _true_states(3)
+        winner = _winner(stage)
+        liar = next(s for s in range(3) if s != winner)
+        true_best = stage.states[liar].best_cost
+        stage.states[liar].arrays["pbest_costs"] *= factor
+        if stage.states[liar].best_cost < stage.states[winner].best_cost:
+            continue  # the lie would win: the test above
+        faults, checks = [], Counter()
+        reevaluator = BestReevaluator(True, checks, lambda by, detail, seen=faults: seen.append(by),
+                                      SpotSample(0.0, 7, KEY))
+        assert reevaluator.verify_final(stage) and not faults
+        assert checks["reevaluated"] == 1 and stage.states[liar].best_cost != true_best
+        assert _winner(stage) == winner
+        assert stage.verified[winner][0] == _true_cost(stage.states[winner].best_position[None])[0]
 
 
 def test_the_run_record_counts_reports_seen_and_drawn():

@@ -272,6 +272,7 @@ def _figures(capture: Path, result: Path, point: Point, samples: list[dict],
             "map_bytes": [runtime["map_bytes"].get(n, 0) for n in names],
             "barrier_wait_s": runtime["barrier_wait_s"],
             "master_work_s": runtime["master_work_s"],
+            "master_intake_cpu_s": runtime.get("master_intake_cpu_s", float("nan")),
             "reevaluations": runtime.get("reevaluations", 0),
             **{key: after[key] - before[key] for key in ("master_cpu_s", "master_runq_s", "maps_cpu_s",
                                                           "maps_runq_s")},
@@ -310,6 +311,7 @@ def _split(later: list[dict]) -> dict:
         return {}
     return {"worker_eval_s": statistics.median(sum(f["worker_eval_s"]) for f in later),
             "master_work_s": statistics.median(f["master_work_s"] for f in later),
+            "master_intake_cpu_s": statistics.median(f["master_intake_cpu_s"] for f in later),
             "barrier_wait_s": statistics.median(f["barrier_wait_s"] for f in later)}
 
 

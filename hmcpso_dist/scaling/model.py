@@ -12,17 +12,19 @@ one evaluation, a frame's terms are
   slowest sub-swarm's last report is in: ``l = ((I - 2) mod r) + 1`` iterations (a worker runs
   its sub-swarms by turns, one report interval each, so the master's earlier spans overlap
   the workers' work; workers/host.py);
-* master: ``S * (p_m * I * c + K * R * m_q)``, ``m_q`` the master's work per report
-  beyond its own swarm's evaluations: a fixed part ``m`` (bookkeeping, the
-  span's set-up) and its re-evaluations of reported bests,
-  ``m_q = m + c (K + q (V - K)) / (K R)``. A stage re-evaluates ``K`` final
-  bests whatever ``q`` (one a sub-swarm) and, of the ``V - K`` others, the
-  drawn ones, ``q`` of them (docs/protocol.md, "What the master checks"),
-  ``q`` being the spot check's fraction. ``V = min(K R v, I - 1 + K)`` is a
-  stage's re-evaluations when every report is drawn (``--spot-check 1``):
-  ``v`` a report, as fitted, but never more than one p^S_g a master
-  iteration and one final best a sub-swarm, so they grow with ``K`` by one a
-  sub-swarm, not by ``R v``;
+* master: ``S * max(p_m * I * c, K * R * m_q)``: the master computes its own
+  swarm's spans in a thread beside the loop that takes the reports in
+  (master/own_iterations.py), so a stage costs it the longer of the two, not
+  their sum (the model gives the master two cores); ``m_q`` is the master's
+  work per report beyond its own swarm's evaluations: a fixed part ``m``
+  (taking the report in: decoding, validation, checks, bookkeeping) and its
+  re-evaluations of reported bests, ``m_q = m + c (1 + q (V - 1)) / (K R)``.
+  A stage re-evaluates its winner whatever ``q`` (the one final best the
+  outcome reads) and, of the ``V - 1`` others, the drawn ones, ``q`` of them
+  (docs/protocol.md, "What the master checks"), ``q`` being the spot check's
+  fraction. ``V = min(K R v, I)`` is a stage's re-evaluations when every
+  report is drawn (``--spot-check 1``): ``v`` a report, as fitted, but never
+  more than one p^S_g a master iteration and the winner;
 * cores: everything's CPU over the ``C`` cores,
   ``(S * ((K p + p_m) I c + K R m_q) + maps) / C``, ``maps`` the maps child's CPU per frame;
 * synchronisation: ``S * (sigma + rtt)``: at every stage's end the last report
@@ -101,10 +103,12 @@ WALLS = {"worker": "evaluation on the busiest worker (then the master's last spa
 
 
 def stage_reevaluations(machine: Machine, config: Config) -> float:
-    """The master's re-evaluations a stage at the spot check's ``q``: ``K + q (V - K)`` (module docstring)."""
-    k = config.subswarms
-    every = min(k * config.reports_per_stage * machine.reevaluations_per_report, config.iterations - 1 + k)
-    return k + config.spot_check * (every - k)
+    """The master's re-evaluations a stage at the spot check's ``q``: ``1 + q (V - 1)`` (module docstring);
+    none where the fitted point re-evaluated none (``v = 0``: a master that checks nothing)."""
+    every = min(config.subswarms * config.reports_per_stage * machine.reevaluations_per_report, config.iterations)
+    if every <= 0:
+        return 0.0
+    return 1 + config.spot_check * (max(1.0, every) - 1)
 
 
 def report_work_s(machine: Machine, config: Config) -> float:
@@ -122,7 +126,7 @@ def terms(machine: Machine, config: Config) -> dict[str, float]:
     reports, m = k * config.reports_per_stage, report_work_s(machine, config)
     tail = pm * config.last_interval * c + k * m
     worker = s * (math.ceil(k / config.workers) * p * i * c + tail)
-    master = s * (pm * i * c + reports * m)
+    master = s * max(pm * i * c, reports * m)  # its swarm in a thread beside the intake
     cpu = s * ((k * p + pm) * i * c + reports * m) + machine.maps_cpu_s
     down_bits, up_bits = 8 * config.bytes_down, 8 * config.bytes_up
     link = max(down_bits / config.link_bit_s, config.workers * down_bits / config.master_link_bit_s)
@@ -163,7 +167,11 @@ def fit(point: dict, iterations: int, stages: int, report_every: int, cores: flo
     reports = stages * k * (1 + math.ceil((iterations - 1) / report_every))
     reevaluations = point.get("reevaluations_per_frame", 0.0)
     v = reevaluations / reports if math.isfinite(reevaluations) else 0.0
-    m = max(0.0, (split["master_work_s"] - stages * pm * iterations * c) / reports - v * c)
+    intake = split.get("master_intake_cpu_s", math.nan)
+    if math.isfinite(intake):  # the CPU of the master's intake, measured in the run: no wait for a core in it
+        m = intake / reports
+    else:  # a point measured before the intake was timed apart: its work, less its swarm and re-evaluations
+        m = max(0.0, (split["master_work_s"] - stages * pm * iterations * c) / reports - v * c)
     base = Machine(c, m, 0.0, point["maps_cpu_s_per_frame"], v)
     config = config_of(point, iterations, stages, report_every, cores, rtt_s)
     sigma = max(0.0, (point["frame_s"] - frame_s(base, config)) / stages)
@@ -224,7 +232,16 @@ def predictions(machine: Machine, iterations: int, bytes_down: float, bytes_up_p
                 workers=(8, 32, 128, 512), rtts_s=(1e-4, 1e-3), rates_bit_s=(1e9, 1e10),
                 spot_checks=PREDICTED_SPOT_CHECKS) -> list[dict]:
     """Predicted frame time, efficiency and wall for every spot check x mode x workers x round trip x
-    rate; a configuration's efficiency is against 1 worker at the same spot check."""
+    rate; a configuration's efficiency is against 1 worker at the same spot check.
+
+    The maps child's CPU is left out of the terms: on a cluster it has cores of its own (it builds
+    frame ``k + 1``'s maps during frame ``k``), where pooled with the workers' it would make a
+    1-worker point core-bound that the 32-worker point is not, and weak efficiency read over 100 %.
+    So these are the search's frame and efficiency; each row's ``maps_cpu_s`` is the maps' CPU a
+    frame, the floor a frame cannot go below with the maps on one core.
+    """
+    maps_cpu_s = machine.maps_cpu_s
+    machine = replace(machine, maps_cpu_s=0.0)
     rows = []
     for q in spot_checks:
         for mode in ("strong", "weak"):
@@ -237,7 +254,8 @@ def predictions(machine: Machine, iterations: int, bytes_down: float, bytes_up_p
                         rows.append({"spot_check": q, "mode": mode, "workers": w, "rtt_s": rtt, "rate_bit_s": rate,
                                      "frame_s": frame_s(machine, config),
                                      "efficiency": efficiency(machine, mode, config, one),
-                                     "wall": wall(machine, config), "terms": terms(machine, config)})
+                                     "wall": wall(machine, config), "terms": terms(machine, config),
+                                     "maps_cpu_s": maps_cpu_s})
     return rows
 
 

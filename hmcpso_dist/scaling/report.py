@@ -235,10 +235,13 @@ def _prediction_lines(m: dict) -> list[str]:
     lines = ["## Predictions", "",
              f"Bytes per worker and frame as measured here: {m['bytes_down_per_worker_frame'] / 1e3:.1f} kB to it, "
              f"{m['bytes_up_per_subswarm_frame'] / 1e3:.1f} kB from it per sub-swarm. Each worker on a core of its "
-             "own, the master on two, every link at the rate given.", "",
+             "own, the master on two, every link at the rate given. The maps child on cores of its own: these "
+             "are the search's frame and efficiency; a frame cannot be shorter than the maps' "
+             f"{m['predictions'][0]['maps_cpu_s'] * 1e3 if m['predictions'] else math.nan:.1f} ms CPU on one core "
+             "(`model.predictions`).", "",
              "Compute is max(busiest worker, master, cores); communication is the synchronisation, the round "
              "trips and the bytes. q is the spot check's fraction of reports re-evaluated (1: all; "
-             "every stage's final bests always are); efficiency is against 1 worker at the same q.", "",
+             "every stage's winner always is); efficiency is against 1 worker at the same q.", "",
              "| q | mode | workers | rtt ms | Gbit/s | frame ms | compute ms | communication ms | efficiency | wall |",
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in m["predictions"]:

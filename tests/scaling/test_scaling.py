@@ -169,7 +169,8 @@ def test_the_models_terms_by_hand():
     assert config.last_interval == 9  # iterations 21-29
     # 2 of 3 sub-swarms on the busiest worker, then the master's last span and its 3 last reports
     assert t["worker"] == pytest.approx(6 * (2 * 5 * 30 * 100e-6 + 5 * 9 * 100e-6 + 3 * 50e-6))
-    assert t["master"] == pytest.approx(6 * (5 * 30 * 100e-6 + 12 * 50e-6))
+    # its own swarm in a thread beside the intake of its 12 reports a stage: the longer of the two
+    assert t["master"] == pytest.approx(6 * max(5 * 30 * 100e-6, 12 * 50e-6))
     assert t["cores"] == pytest.approx((6 * (20 * 30 * 100e-6 + 12 * 50e-6) + 10e-3) / 2)
     assert t["sync"] == pytest.approx(12e-3) and t["rtt"] == pytest.approx(6e-3)
     assert t["bytes"] == pytest.approx(2 * 8e6 / 1e9 + 8e4 / 1e9)  # the master's link carries both copies
@@ -189,7 +190,8 @@ def _one_worker_point(machine, **extra) -> dict:
             "particles": 20, "frame_s": model.frame_s(machine, config), "maps_cpu_s_per_frame": 10e-3,
             "bytes_down_per_worker_frame": [1e6], "bytes_up_per_worker_frame": [1e4], **extra,
             "split_later_frames": {"worker_eval_s": 6 * 15 * 30 * 100e-6,
-                                   "master_work_s": model.terms(machine, config)["master"]}}
+                                   "master_work_s": model.terms(machine, config)["master"],
+                                   "master_intake_cpu_s": 6 * 3 * 4 * machine.master_report_s}}
 
 
 def test_the_model_fits_its_constants_back_from_a_point_it_made():
@@ -208,19 +210,28 @@ FEW = model.Machine(eval_s=100e-6, master_report_s=50e-6, sync_stage_s=2e-3, map
 
 
 def test_the_spot_check_scales_the_re_evaluations_of_a_report():
-    """A stage re-evaluates K + q (V - K): its K final bests whatever q, and q of the others; V = K R v at
-    q = 1, but never more than one p^S_g an iteration after the first and one final best a sub-swarm."""
+    """A stage re-evaluates 1 + q (V - 1): its winner whatever q, and q of the others; V = K R v at
+    q = 1, but never more than one p^S_g an iteration after the first and the winner."""
     config = _config(spot_check=1.0)  # K = 3, R = 4: 12 reports a stage
-    assert model.stage_reevaluations(FEW, config) == pytest.approx(18)  # 3 x 4 x 1.5, under 29 + 3
-    assert model.stage_reevaluations(CHECKING, config) == pytest.approx(32)  # 3 x 4 x 6 = 72, bounded by 29 + 3
-    assert model.stage_reevaluations(FEW, _config(spot_check=0.0)) == pytest.approx(3)  # the final bests
-    assert model.stage_reevaluations(FEW, _config(spot_check=0.5)) == pytest.approx((18 + 3) / 2)
+    assert model.stage_reevaluations(FEW, config) == pytest.approx(18)  # 3 x 4 x 1.5, under 29 + 1
+    assert model.stage_reevaluations(CHECKING, config) == pytest.approx(30)  # 3 x 4 x 6 = 72, bounded by 29 + 1
+    assert model.stage_reevaluations(FEW, _config(spot_check=0.0)) == pytest.approx(1)  # the winner
+    assert model.stage_reevaluations(FEW, _config(spot_check=0.5)) == pytest.approx(1 + (18 - 1) / 2)
     full, none = (model.report_work_s(FEW, _config(spot_check=q)) for q in (1.0, 0.0))
-    assert full == pytest.approx(50e-6 + 100e-6 * 18 / 12) and none == pytest.approx(50e-6 + 100e-6 * 3 / 12)
-    assert model.report_work_s(MACHINE, _config()) == pytest.approx(50e-6)  # v = 0: a fit of an older point
+    assert full == pytest.approx(50e-6 + 100e-6 * 18 / 12) and none == pytest.approx(50e-6 + 100e-6 * 1 / 12)
+    assert model.report_work_s(MACHINE, _config()) == pytest.approx(50e-6)  # v = 0: a master that checks nothing
     t = model.terms(FEW, _config(spot_check=0.0))
-    assert t["master"] == pytest.approx(6 * (5 * 30 * 100e-6 + 12 * none))
+    assert t["master"] == pytest.approx(6 * max(5 * 30 * 100e-6, 12 * none))
     assert t["worker"] == pytest.approx(6 * (2 * 5 * 30 * 100e-6 + 5 * 9 * 100e-6 + 3 * none))
+
+
+def test_a_point_measured_before_the_intake_was_timed_apart_is_fitted_from_the_masters_work():
+    """Such a master ran its swarm and its intake one after the other: its work, less its swarm's
+    evaluations and its re-evaluations, over its reports, is m."""
+    point = _one_worker_point(FEW, reevaluations_per_frame=1.5 * 6 * 3 * 4)
+    del point["split_later_frames"]["master_intake_cpu_s"]
+    point["split_later_frames"]["master_work_s"] = 6 * (5 * 30 * 100e-6 + 12 * 50e-6 + 18 * 100e-6)
+    assert model.fit(point, 30, 6, 10, 2).master_report_s == pytest.approx(50e-6)
 
 
 def test_the_fit_splits_the_masters_report_work_into_its_fixed_part_and_re_evaluations():

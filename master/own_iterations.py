@@ -11,7 +11,10 @@ one compiled call that releases the GIL, so with many workers the master's
 intake of a report interval's reports overlaps its swarm's span over the
 interval before, where one after the other they made the master the wall of
 weak scaling (docs/scaling.md, "The master's own swarm beside its intake").
-The thread wakes the loop (``MasterServer.wake``) when its span is done. A sub-swarm with no worker (kept by
+The thread wakes the loop (``MasterServer.wake``) when its span is done.
+Where the master also runs a sub-swarm itself (``--local auto`` on fewer cores
+than swarms: the cores are full), the span is computed in the loop, as a
+second thread there only competed for them (docs/benchmarks.md). A sub-swarm with no worker (kept by
 ``master_subswarms``, or left after a loss with no worker to take it) runs
 here one report interval at a time, so that the master's own swarm and the
 messages are served in between. The numbers are those of
@@ -66,10 +69,10 @@ class OwnIterations:
         """A span of the master's swarm is under way (its next one waits for it)."""
         return self._running is not None
 
-    def master_span(self, stage: StageState, first: int, last: int, pose_fitness) -> None:
+    def master_span(self, stage: StageState, first: int, last: int, pose_fitness, in_thread: bool = True) -> None:
         """Start the master's iterations ``first .. last``: its initialisation, computed here, or one
         span (eq 3-5) from p^S_g after each of them, once the bests that make p^S_g are verified,
-        computed in the span's thread (:meth:`collect` takes it in).
+        computed in the span's thread (:meth:`collect` takes it in), or here when not ``in_thread``.
 
         ``pose_fitness``: full poses ``(n, n_dof)`` -> costs ``(n,)``, the frame's.
         """
@@ -97,6 +100,12 @@ class OwnIterations:
                 stage.pending[t] = bests  # not consumed: the stage starts again
             self.stats.master_s += time.perf_counter() - started
             return
+        if not in_thread:
+            span, seconds = _timed_span(plan, stage.master_state, first, costs, positions, self.seed, pose_fitness)
+            self.stats.eval_s += seconds  # a span is the fitness, nearly all of it
+            self._take(stage, first, last, span)
+            self.stats.master_s += time.perf_counter() - started
+            return
         if self._thread is None:
             self._thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="master-swarm")
         future = self._thread.submit(_timed_span, plan, stage.master_state, first, costs, positions, self.seed,
@@ -120,10 +129,14 @@ class OwnIterations:
         self.stats.eval_s += seconds  # a span is the fitness, nearly all of it; the runner counts its
         # seconds as the master's work while the loop waits for traffic (master.runner._traffic)
         if running.stage is stage and not stage.restart:
-            stage.master_state = span.state
-            stage.evaluations += span.evaluations
-            stage.barrier.master_computed(running.first, running.last)
+            self._take(stage, running.first, running.last, span)
         return True
+
+    @staticmethod
+    def _take(stage: StageState, first: int, last: int, span: Span) -> None:
+        stage.master_state = span.state
+        stage.evaluations += span.evaluations
+        stage.barrier.master_computed(first, last)
 
     def close(self) -> None:
         """Wait for a span under way and end the span's thread."""

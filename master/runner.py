@@ -320,7 +320,9 @@ class DistributedRunner:
                 worked = own.collect(stage)
                 due = None if own.busy else barrier.master_due()
                 if due is not None:  # the master's next span starts in its thread; the loop goes on
-                    own.master_span(stage, due, barrier.master_due_through(), self.fitness)
+                    # (in the loop where the master runs a sub-swarm too: the cores are full)
+                    in_thread = all(owner is not None for owner in self.owners.values())
+                    own.master_span(stage, due, barrier.master_due_through(), self.fitness, in_thread)
                     worked = True
                 if own.advance_unowned(stage, self.owners, self.fitness):
                     worked = True

@@ -120,3 +120,20 @@ def test_the_servers_wake_ends_a_poll_from_another_thread():
     finally:
         server.close()
     server.wake()  # after close: nothing, no error
+
+
+def test_where_the_master_runs_a_sub_swarm_too_its_span_is_computed_in_the_loop():
+    plan, fitness = _plan(), SlowFitness()
+    threaded, in_line = _reported_stage(plan, fitness), _reported_stage(plan, fitness)
+    for stage, in_thread in ((threaded, True), (in_line, False)):
+        own = _own()
+        own.master_span(stage, 0, 0, fitness)
+        fitness.threads.clear()
+        own.master_span(stage, 1, plan.iterations - 1, fitness, in_thread)
+        assert own.busy is in_thread
+        own.collect(stage, wait=True)
+        assert stage.barrier.done and (threading.current_thread().name in fitness.threads) is not in_thread
+        own.close()
+    for name in ("positions", "velocities", "pbest_positions", "pbest_costs"):
+        assert np.array_equal(getattr(threaded.master_state, name), getattr(in_line.master_state, name)), name
+    assert threaded.evaluations == in_line.evaluations

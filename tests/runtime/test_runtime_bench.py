@@ -85,9 +85,11 @@ def test_summarise_takes_medians_over_rounds_and_ratios_within_rounds():
 
 
 def test_bench_frame_json_tiny_several_locals():
+    # 2 rounds: a tiny frame costs a side 2-3 of /proc's 10 ms CPU ticks, so one round's CPU step (3 frames:
+    # one step) can read 0, as it did once in CI; the median of two rounds (their mean) needs both to
     figures = _figures(frame.command, ["--frames", "3", "--cameras", "2", "--size", "96x72", "--iterations", "3",
-                                       "--local", "1,2", "--rounds", "1"])
-    assert figures["rounds"] == 1
+                                       "--local", "1,2", "--rounds", "2"])
+    assert figures["rounds"] == 2
     for side in ("inprocess", "local1", "local2"):
         for key in ("frame_s", "frame0_s", "cpu_s_per_frame", "frame_search_s", "frame_eval_s",
                     "frame_master_work_s"):

@@ -54,10 +54,10 @@ from master.stage_state import ReportedState, StageState
 #: ``--spot-check`` default: every report's p^S_g bests re-evaluated. A sample buys little: a stage
 #: re-evaluates at most one p^S_g an iteration (measured: 7 to 10 a stage of 30 iterations) beside the
 #: stage's winner, which is re-evaluated whatever the sample, and the master's intake of the reports
-#: costs more; at 32 workers the model puts weak efficiency 1 to 4 points higher with 5 % of the
-#: reports drawn than with all (docs/scaling.md, "Spot checks"), while at 5 % a forger lying in one
-#: report that p^S_g reads would escape with 95 %. A smaller fraction is for a master whose own
-#: evaluations are its bottleneck.
+#: costs more; at 32 workers the model puts weak efficiency 1 to 2 points higher with 5 % of the
+#: reports drawn than with all (docs/scaling.md, "The master's own swarm beside its intake"), while at
+#: 5 % a forger lying in one report that p^S_g reads would escape with 95 %. A smaller fraction is for
+#: a master whose own evaluations are its bottleneck.
 DEFAULT_SPOT_CHECK = 1.0
 
 _DRAW_BYTES = 8  # a draw is a 64-bit fraction of the keyed hash

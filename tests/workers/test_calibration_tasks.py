@@ -12,16 +12,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from host_support import over_the_wire, tiny_run
 
 from hmcpso_dist import wire
-from hmcpso_dist.body.layouts import layout_by_name
-from hmcpso_dist.body.shape import SHAPE_NAMES, BodySpec
+from hmcpso_dist.body.shape import SHAPE_NAMES
 from hmcpso_dist.bodyfit.calibration_work import CalibrationContext, CandidateBatch, InProcessWork, RoundFitnesses
 from hmcpso_dist.bodyfit.settings import ShapeFitSettings
-from hmcpso_dist.capture.reader import Capture
 from hmcpso_dist.trackers.config import TrackerConfig
 from hmcpso_dist.trackers.initialisation import truncated_pose
-from hmcpso_dist.trackers.loop import FrameSource
 from hmcpso_dist.wire import calibration_messages as messages
 from hmcpso_dist.wire import run_messages
 from hmcpso_dist.wire.map_codec import encode_frame_maps
@@ -35,40 +33,26 @@ SETTINGS = ShapeFitSettings(window=2, key_frames=2, inner_particles=4, inner_ite
 @pytest.fixture(scope="module")
 def calibration(synthetic_capture):
     """Two key frames of a tiny capture, the welcome's config, and the in-process work over them."""
-    path = synthetic_capture.tiny(n_frames=2)
-    with Capture.open(path) as capture:
-        layout = layout_by_name(capture.model_name)
-        start = BodySpec(capture.subject_height, source="subject_height")
-        model = start.model(layout)
-        source = FrameSource(capture, model, CONFIG.fitness)
-        prepared = [source.prepare(k) for k in (capture.start, capture.start + 1)]
-        cameras = capture.cameras
-        config = run_messages.welcome_config(CONFIG.to_dict(), capture.model_name,
-                                             BodySpec.from_model(model).to_dict(), cameras, 2.0)
-    context = CalibrationContext.from_start(start, None, SETTINGS, CONFIG, cameras, layout)
-    frames = [p.frame for p in prepared]
-    maps = [p.maps for p in prepared]
-    pose = truncated_pose(model, cameras, prepared[0].silhouettes)
-    return {"config": config, "context": context, "frames": frames, "maps": maps,
+    run = tiny_run(synthetic_capture.tiny(n_frames=2), CONFIG, 2)
+    context = CalibrationContext.from_start(run.body, None, SETTINGS, CONFIG, run.cameras, run.layout)
+    frames = [p.frame for p in run.prepared]
+    maps = [p.maps for p in run.prepared]
+    pose = truncated_pose(run.model, run.cameras, run.prepared[0].silhouettes)
+    return {"config": run.config, "context": context, "frames": frames, "maps": maps,
             "work": InProcessWork(context, frames, RoundFitnesses(context, maps), threads=1),
-            "key_poses": np.stack([pose, pose]), "layout": layout}
-
-
-def over_the_wire(message: wire.Message, host: SubswarmHost) -> wire.Message:
-    """``message`` as the host's worker gets it: encoded, decoded and validated."""
-    return wire.validate(wire.decode([bytes(f) for f in wire.encode(message)]), host.expectations)
+            "key_poses": np.stack([pose, pose]), "layout": run.layout}
 
 
 def prepared_host(calibration) -> SubswarmHost:
     """A host welcomed into the run and sent the calibration's fixed part and both key frames."""
     host = SubswarmHost()
-    host.welcome(over_the_wire(run_messages.welcome(RUN, None, calibration["config"]), host))
+    host.welcome(over_the_wire(run_messages.welcome(RUN, None, calibration["config"]), host.expectations))
     context = calibration["context"]
     sent = [messages.calibration_task(RUN, 1, context.start.to_dict(), context.fixed, context.settings.to_dict())]
     for j, (frame, maps) in enumerate(zip(calibration["frames"], calibration["maps"])):
         sent.append(messages.key_frame_task(RUN, 2 + j, j, frame, *encode_frame_maps(maps, "up-zlib")))
     for message in sent:
-        assert host.task(over_the_wire(message, host)) == []
+        assert host.task(over_the_wire(message, host.expectations)) == []
     return host
 
 
@@ -85,8 +69,9 @@ def test_a_workers_candidate_costs_are_the_in_process_ones_bit_for_bit(calibrati
     host, batch = prepared_host(calibration), a_batch(calibration)
     expected, evaluations = calibration["work"].score(batch)
     for row in range(len(batch.positions)):  # one task a candidate, as the master sends them
-        (result,) = host.task(over_the_wire(messages.score_task(RUN, 10 + row, batch.part([row])), host))
-        received = wire.decode([bytes(f) for f in wire.encode(result)])
+        task = messages.score_task(RUN, 10 + row, batch.part([row]))
+        (result,) = host.task(over_the_wire(task, host.expectations))
+        received = over_the_wire(result)
         assert received.type == wire.MessageType.RESULT and received.task == 10 + row
         wire.validate(received, wire.Expectations({"result": messages.result_spec("score", 1)}, ids={"run": RUN}))
         assert received.arrays["costs"].tobytes() == expected[row : row + 1].tobytes()
@@ -99,7 +84,7 @@ def test_a_workers_key_frame_search_is_the_in_process_one_bit_for_bit(calibratio
     n_dof = calibration["layout"].n_dof
     for j in range(2):
         (result,) = host.task(over_the_wire(messages.search_task(RUN, 20 + j, j, context.shape0,
-                                                                 calibration["key_poses"][j]), host))
+                                                                 calibration["key_poses"][j]), host.expectations))
         wire.validate(result, wire.Expectations({"result": messages.result_spec("search", n_dof)}, ids={"run": RUN}))
         assert result.arrays["pose"].tobytes() == expected[j].tobytes()
         assert result.meta["evaluations"] > 0
@@ -136,15 +121,15 @@ def test_content_that_does_not_fit_is_refused_before_any_work(calibration, broke
     }[broken]
     if message is None:  # a score task to a host that was never sent the calibration
         host = SubswarmHost()
-        host.welcome(over_the_wire(run_messages.welcome(RUN, None, calibration["config"]), host))
+        host.welcome(over_the_wire(run_messages.welcome(RUN, None, calibration["config"]), host.expectations))
         message = score
     with pytest.raises(ValueError):
-        host.task(over_the_wire(message, host))
+        host.task(over_the_wire(message, host.expectations))
 
 
 def test_a_new_welcome_forgets_the_calibration(calibration):
     host = prepared_host(calibration)
-    host.welcome(over_the_wire(run_messages.welcome(RUN + "-2", None, calibration["config"]), host))
+    host.welcome(over_the_wire(run_messages.welcome(RUN + "-2", None, calibration["config"]), host.expectations))
     assert host.calibration.context is None and host.calibration.maps == {}
     with pytest.raises(ValueError):
-        host.task(over_the_wire(messages.score_task(RUN + "-2", 1, a_batch(calibration)), host))
+        host.task(over_the_wire(messages.score_task(RUN + "-2", 1, a_batch(calibration)), host.expectations))

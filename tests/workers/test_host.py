@@ -11,16 +11,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from host_support import over_the_wire, tiny_run
 
 from hmcpso_dist import wire
-from hmcpso_dist.body.layouts import hierarchy_stages, layout_by_name
-from hmcpso_dist.body.shape import BodySpec
-from hmcpso_dist.capture.reader import Capture
+from hmcpso_dist.body.layouts import hierarchy_stages
 from hmcpso_dist.likelihood.fitness import Fitness
 from hmcpso_dist.optim.swarm import STATE_FIELDS
 from hmcpso_dist.trackers.config import TrackerConfig
 from hmcpso_dist.trackers.initialisation import truncated_pose
-from hmcpso_dist.trackers.loop import FrameSource
 from hmcpso_dist.trackers.plans import make_plan
 from hmcpso_dist.trackers.stages import advance_subswarm, init_state, stage_fitness
 from hmcpso_dist.wire import run_messages
@@ -36,29 +34,16 @@ CONFIG = TrackerConfig(seed=11, iterations=6, subswarms=3, particles=16)
 @pytest.fixture(scope="module")
 def frame(synthetic_capture):
     """The first frame of a tiny capture: the welcome's config, the maps, a stage plan, the fitness."""
-    path = synthetic_capture.tiny(n_frames=1)
-    with Capture.open(path) as capture:
-        layout = layout_by_name(capture.model_name)
-        body = BodySpec(capture.subject_height, source="subject_height")
-        model = body.model(layout)
-        prepared = FrameSource(capture, model, CONFIG.fitness).prepare(capture.start)
-        cameras = capture.cameras
-        config = run_messages.welcome_config(CONFIG.to_dict(), capture.model_name,
-                                             BodySpec.from_model(model).to_dict(), cameras, 2.0)
-    start = truncated_pose(model, cameras, prepared.silhouettes)
-    own = hierarchy_stages(layout)[0]
-    plan = make_plan(layout, prepared.frame, 0, "root", own, (), start, np.full(len(own), 0.05),
+    run = tiny_run(synthetic_capture.tiny(n_frames=1), CONFIG, 1)
+    (prepared,) = run.prepared
+    start = truncated_pose(run.model, run.cameras, prepared.silhouettes)
+    own = hierarchy_stages(run.layout)[0]
+    plan = make_plan(run.layout, prepared.frame, 0, "root", own, (), start, np.full(len(own), 0.05),
                      np.full(len(own), 0.2), n_subswarms=CONFIG.subswarms,
                      subswarm_particles=CONFIG.subswarm_particles, master_particles=CONFIG.master_particles,
                      iterations=CONFIG.iterations, g_max=CONFIG.iterations)
-    fitness = stage_fitness(plan, Fitness(model, cameras, prepared.maps, kind=CONFIG.fitness))
-    return {"config": config, "maps": prepared.maps, "plan": plan, "fitness": fitness}
-
-
-def over_the_wire(message: wire.Message, expectations=None) -> wire.Message:
-    """``message`` as its receiver gets it: encoded, decoded and (given ``expectations``) validated."""
-    received = wire.decode([bytes(f) for f in wire.encode(message)])
-    return received if expectations is None else wire.validate(received, expectations)
+    fitness = stage_fitness(plan, Fitness(run.model, run.cameras, prepared.maps, kind=CONFIG.fitness))
+    return {"config": run.config, "maps": prepared.maps, "plan": plan, "fitness": fitness}
 
 
 def direct_states(frame, swarm: int) -> list:

@@ -39,8 +39,9 @@ import numpy as np
 
 from hmcpso_dist import wire
 from hmcpso_dist.bodyfit.calibration_work import SilhouetteCost, candidate_cost, key_frame_search
-from hmcpso_dist.wire import Expectations, Message, calibration_messages, run_messages
+from hmcpso_dist.wire import Expectations, Message, calibration_messages
 from hmcpso_dist.wire.map_codec import encode_frame_maps
+from master.checks import same_cost
 from master.pool import BASE_SPECS, POLL_MS
 
 log = logging.getLogger("hmcpso.master")
@@ -264,8 +265,7 @@ class WorkerCalibration:
 
     def _lose(self, info, reason: str, kind: str) -> None:
         """Lose a worker whose result was wrong; its tasks go back in the queue (``_requeue_lost``)."""
-        self.pool.lose(info, reason, kind)
-        self.server.send(info.identity, run_messages.bye(f"declared lost: {reason}"))
+        self.pool.lose(info, reason, kind, bye=f"declared lost: {reason}")
 
     # ------------------------------------------------------------------ checks
 
@@ -282,7 +282,7 @@ class WorkerCalibration:
             self.counts["reevaluated"] += 1
             self.runner.checks["calibration_reevaluated"] += 1
             true = self._score_here(batch, row)[0][0]
-            if true.tobytes() != costs[row].tobytes():
+            if not same_cost(costs[row], true):
                 return self._fault(owner, got, f"candidate cost {costs[row]!r}, re-evaluated {true!r}")
         self._region_best = (key, float(min(best, costs[row])))
         return []
@@ -299,7 +299,7 @@ class WorkerCalibration:
             self.counts["reevaluated"] += 1
             self.runner.checks["calibration_reevaluated"] += 1
             true = float(SilhouetteCost(fitnesses[j])(pose[None])[0])
-            if np.float64(true).tobytes() != np.float64(cost).tobytes():
+            if not same_cost(cost, true):
                 return self._fault(owner, got, f"key frame {j}: pose cost {cost!r}, re-evaluated {true!r}")
         return []
 

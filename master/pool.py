@@ -284,19 +284,21 @@ class WorkerPool:
 
     # ------------------------------------------------------------------ losses
 
-    def lose(self, info: WorkerInfo, reason: str, kind: str = "lost") -> None:
+    def lose(self, info: WorkerInfo, reason: str, kind: str = "lost", bye: str | None = None) -> None:
         """Forget a worker (once) and tell the runner; ``kind`` classes the loss in :attr:`failures`
-        (``lost``, ``left``, ``rehello``, ``stalled``, ``send``, ``fault``, ...)."""
-        if self.registry.remove(info.identity) is None:
-            return
-        self.lost += 1
-        self.on_lost(info, reason, kind)
+        (``lost``, ``left``, ``rehello``, ``stalled``, ``send``, ``fault``, ...). ``bye``: then tell the
+        worker too, with this reason (it exits), once its sub-swarms have new owners."""
+        if self.registry.remove(info.identity) is not None:
+            self.lost += 1
+            self.on_lost(info, reason, kind)
+        if bye is not None:
+            self.server.send(info.identity, run_messages.bye(bye))
 
     def check_stalls(self, owing: set[bytes], stall_timeout: float) -> None:
         """Lose the workers in ``owing`` that have been silent for ``stall_timeout`` s."""
         for info in self.registry.stalled(time.monotonic(), owing, stall_timeout):
-            self.lose(info, f"owes a report and sent nothing for {stall_timeout:.0f} s (stalled)", "stalled")
-            self.server.send(info.identity, run_messages.bye("declared lost: stalled"))
+            self.lose(info, f"owes a report and sent nothing for {stall_timeout:.0f} s (stalled)", "stalled",
+                      bye="declared lost: stalled")
 
     def close(self, reason: str) -> None:
         """Say bye to every worker (they exit) and log the drop counts."""

@@ -366,8 +366,7 @@ class DistributedRunner:
             self.stage.restart = True
         info = self.pool.registry.get(identity)
         if info is not None:
-            self.pool.lose(info, f"fault: {detail}", "fault")
-            self.server.send(identity, run_messages.bye("declared lost: its report was false"))
+            self.pool.lose(info, f"fault: {detail}", "fault", bye="declared lost: its report was false")
 
     def end_frame(self, frame: int) -> FrameEnd:
         """The workers used, the failures seen and the frame's split of time and bytes."""

@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hmcpso_dist import wire
-from hmcpso_dist.bodyfit.calibration_work import SilhouetteCost, candidate_cost, key_frame_search
+from hmcpso_dist.bodyfit.calibration_work import InProcessWork, SilhouetteCost, candidate_cost
 from hmcpso_dist.wire import Expectations, Message, calibration_messages
 from hmcpso_dist.wire.map_codec import encode_frame_maps
 from master.checks import same_cost
@@ -107,6 +107,7 @@ class WorkerCalibration:
         self._queue: deque = deque()
         self._region_best: tuple[bytes, float] | None = None  # (the region's inputs, its best cost so far)
         self._encoded = [encode_frame_maps(maps, runner.map_codec) for maps in keys.maps]
+        self._here = InProcessWork(context, self.frames, rounds, threads=1)  # the pieces the master computes
         self.counts = {"tasks": 0, "by_master": 0, "reevaluated": 0, "requeued": 0}
         self.pool.on_result = self._on_result
 
@@ -125,9 +126,11 @@ class WorkerCalibration:
     def search(self, round_shape: np.ndarray, key_poses: np.ndarray) -> tuple[np.ndarray, int]:
         """Every key frame searched with the round's body, one task per key frame."""
         d = key_poses.shape[1]
-        pieces = [_Piece("search", j, d, lambda task, j=j: calibration_messages.search_task(
-            self.run_id, task, j, round_shape, key_poses[j]), lambda j=j: self._search_here(round_shape, j, key_poses[j]))
-            for j in range(len(self.frames))]
+        pieces = [_Piece("search", j, d,
+                         lambda task, j=j: calibration_messages.search_task(self.run_id, task, j, round_shape,
+                                                                            key_poses[j]),
+                         lambda j=j: self._here.search_key(round_shape, j, key_poses[j]))
+                  for j in range(len(self.frames))]
         results = self._run(pieces, lambda got: self._check_searches(round_shape, got))
         return np.array([r[0] for r in results]), sum(r[2] for r in results)
 
@@ -146,10 +149,6 @@ class WorkerCalibration:
         _, fitnesses = self.rounds.of(batch.round_shape)
         cost, evaluations = candidate_cost(self.context, fitnesses, batch, row)
         return np.array([cost]), evaluations
-
-    def _search_here(self, round_shape, j: int, pose) -> tuple[np.ndarray, float, int]:
-        model, _ = self.rounds.of(round_shape)
-        return key_frame_search(self.context, model, self.frames[j], self.rounds.maps[j], pose)
 
     # ------------------------------------------------------------------ the queue
 

@@ -72,11 +72,8 @@ class CalibrationTasks:
         if kind == "search":
             key, round_shape, pose = calibration_messages.parse_search(message, len(SHAPE_NAMES), n_dof,
                                                                        len(work.frames))
-            from hmcpso_dist.bodyfit.calibration_work import key_frame_search
-
-            model = self._model(work, round_shape)
-            pose, cost, evaluations = key_frame_search(self.context, model, work.frames[key], work.rounds.maps[key],
-                                                       pose)
+            self._model(work, round_shape)  # a shape no body has is refused before any work
+            pose, cost, evaluations = work.search_key(round_shape, key, pose)
             return [calibration_messages.search_result(settings.run_id, message.task, pose, cost, evaluations)]
         raise ValueError(f"unknown task kind {kind!r}"[:80])
 
@@ -122,9 +119,8 @@ class CalibrationTasks:
             self._work = InProcessWork(self.context, [self.frames[j] for j in range(n)], rounds, threads=1)
         return self._work
 
-    def _model(self, work, round_shape):
+    def _model(self, work, round_shape) -> None:
         try:
-            model, _ = work.rounds.of(round_shape)
+            work.rounds.of(round_shape)
         except HmcpsoError as exc:  # a shape no body has
             raise ValueError(str(exc)) from None
-        return model

@@ -381,11 +381,15 @@ class InProcessWork:
     def search(self, round_shape: np.ndarray, key_poses: np.ndarray) -> tuple[np.ndarray, int]:
         """Every key frame searched with the round's body from ``key_poses`` ``(n_key, n_dof)``: the new
         poses ``(n_key, n_dof)`` and the evaluations spent."""
-        model, _ = self.rounds.of(round_shape)
-        searched = map_in_threads(
-            lambda j: key_frame_search(self.context, model, self.frames[j], self.rounds.maps[j], key_poses[j]),
-            range(len(self.frames)), self.threads)
+        searched = map_in_threads(lambda j: self.search_key(round_shape, j, key_poses[j]), range(len(self.frames)),
+                                  self.threads)
         return np.array([pose for pose, _, _ in searched]), sum(evaluations for _, _, evaluations in searched)
+
+    def search_key(self, round_shape: np.ndarray, key: int, pose: np.ndarray) -> tuple[np.ndarray, float, int]:
+        """Key frame ``key`` searched with the round's body from ``pose`` ``(n_dof,)``
+        (:func:`key_frame_search`: the pose, its cost, the evaluations): one piece of :meth:`search`."""
+        model, _ = self.rounds.of(round_shape)
+        return key_frame_search(self.context, model, self.frames[key], self.rounds.maps[key], pose)
 
     def close(self) -> None:
         """Nothing to let go of here (the master's tells its workers)."""

@@ -85,7 +85,7 @@ class WorkerRuntime:
         """Track ``frames`` with ``body`` over the workers into ``out``; the ``TrackSummary``."""
         from hmcpso_dist.body.layouts import layout_by_name
         from hmcpso_dist.commands.cli_support import ProgressLine
-        from hmcpso_dist.trackers.loop import FrameSource, track
+        from hmcpso_dist.trackers.loop import FrameSource, source_options, track
         from master.prefetch import ProcessFrameSource
 
         if self.runner is None:
@@ -97,15 +97,11 @@ class WorkerRuntime:
         source = progress = None
         try:
             if s.prefetch:  # the maps of frame k+1 are built in a child process while frame k is searched
-                source = ProcessFrameSource(capture, model, config.fitness, frames, keypoints=self.keypoints,
-                                            evidence=config.evidence, keypoint_weight=config.keypoint_weight,
-                                            silhouettes=config.silhouettes, map_scale=config.map_scale,
-                                            map_codec=s.map_codec)
+                source = ProcessFrameSource(capture, model, config.fitness, frames,
+                                            **source_options(config, self.keypoints), map_codec=s.map_codec)
                 runner.encoded_maps = source.encoded
             else:
-                source = FrameSource(capture, model, config.fitness, keypoints=self.keypoints,
-                                     evidence=config.evidence, keypoint_weight=config.keypoint_weight,
-                                     silhouettes=config.silhouettes, map_scale=config.map_scale)
+                source = FrameSource(capture, model, config.fitness, **source_options(config, self.keypoints))
             progress = ProgressLine(extra=runner.status)
             return track(capture, config, out, frames=frames, runner=runner, source=source, force=force,
                          resume=resume, progress=progress, run_record=self.run_json, body=body,

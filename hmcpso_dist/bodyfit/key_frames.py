@@ -17,7 +17,7 @@ import numpy as np
 
 from hmcpso_dist._util.interrupts import raise_if_pending
 from hmcpso_dist.body.layouts import layout_by_name
-from hmcpso_dist.trackers.loop import FrameSource, LocalRunner, reference_cost, search_frame
+from hmcpso_dist.trackers.loop import FrameSource, LocalRunner, reference_cost, search_frame, source_options
 
 if TYPE_CHECKING:
     from hmcpso_dist.body.shape import BodySpec
@@ -127,10 +127,10 @@ def track_window(capture, config, model, window: range, *, keypoints=None, start
     seed; the master passes its ``DistributedRunner``, whose workers must then score the same
     evidence, and gets the same poses).
     """
-    evidence = config.evidence if keypoints is not None else "silhouettes"  # (the weight then counts for nothing)
-    source = FrameSource(capture, model, config.fitness, keypoints=keypoints, evidence=evidence,
-                         keypoint_weight=config.keypoint_weight, silhouettes=config.silhouettes,
-                         map_scale=config.map_scale, ahead_of=window)
+    options = source_options(config, keypoints)
+    if keypoints is None:
+        options["evidence"] = "silhouettes"  # (the weight then counts for nothing)
+    source = FrameSource(capture, model, config.fitness, **options, ahead_of=window)
     runner = runner if runner is not None else LocalRunner(config.seed)
     poses, costs, maps, records = [], [], [], []
     evaluations = 0

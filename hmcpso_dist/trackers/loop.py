@@ -100,6 +100,13 @@ def with_keypoints(maps, keypoints, frame: int):
     return dataclasses.replace(maps, keypoints=np.asarray(points, dtype=np.float64))
 
 
+def source_options(config: TrackerConfig, keypoints=None) -> dict:
+    """The keyword arguments of :class:`FrameSource` (and ``master.prefetch.ProcessFrameSource``) that
+    ``config`` sets: the evidence and how the maps are built, with the run's 2D ``keypoints``."""
+    return {"keypoints": keypoints, "evidence": config.evidence, "keypoint_weight": config.keypoint_weight,
+            "silhouettes": config.silhouettes, "map_scale": config.map_scale}
+
+
 class FrameSource:
     """Builds each frame's maps and fitness from a capture (in order, on demand).
 
@@ -390,9 +397,7 @@ def track(capture: Capture, config: TrackerConfig, out, *, frames: range | None 
     runner = runner or LocalRunner(config.seed)
     if source is None:
         _check_evidence(capture, config, keypoints)  # before the expensive FrameSource too
-        source = FrameSource(capture, model, config.fitness, keypoints=keypoints, evidence=config.evidence,
-                             keypoint_weight=config.keypoint_weight, silhouettes=config.silhouettes,
-                             map_scale=config.map_scale, ahead_of=frames)
+        source = FrameSource(capture, model, config.fitness, **source_options(config, keypoints), ahead_of=frames)
     else:
         _check_evidence(capture, config, getattr(source, "keypoints", None), source)
     result = ResultFolder(out, force=force, resume=resume)

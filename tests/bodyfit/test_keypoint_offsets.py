@@ -131,7 +131,8 @@ def test_track_measures_the_offsets_records_them_and_the_master_gets_the_same_bo
     assert list(keypoints["missing_files"].values()) == [0, 1, 0]
     master = subprocess.run(
         [sys.executable, "-m", "master.cli", str(capture), "--out", str(tmp_path / "master"), "--local", "1",
-         *common], capture_output=True, text=True, timeout=300, cwd=REPO, env=clean_env())
+         "--bind", "tcp://127.0.0.1:0", *common],  # any free port: the default may be another run's
+        capture_output=True, text=True, timeout=300, cwd=REPO, env=clean_env())
     assert master.returncode == 0, master.stderr
     assert (tmp_path / "master" / "body.toml").read_bytes() == (tmp_path / "track" / "body.toml").read_bytes()
     assert (tmp_path / "master" / "poses.csv").read_bytes() == (tmp_path / "track" / "poses.csv").read_bytes()

@@ -51,6 +51,7 @@ __all__ = [
     "frame_gain",
     "apply_gain",
     "gain_field",
+    "grey_cells",
     "work_factor",
     "work_shape",
     "downscale",
@@ -152,13 +153,18 @@ class BackgroundModel:
         shift = np.float32(math.log(delta) - math.log(self.delta))
         return BackgroundModel(self.means, self.weights, self.thresholds + shift, float(delta), self.source)
 
-    def _excess(self, pixels: np.ndarray, m: int, region) -> np.ndarray:
-        """(h_r, w_r) float32: ``sum_c w (I - mu)^2 - threshold`` of component m (> 0: unlike it);
-        ``pixels`` are the image's pixels in ``region``."""
+    def _weighted_square(self, pixels: np.ndarray, m: int, region) -> np.ndarray:
+        """(h_r, w_r) float32: ``sum_c w (I - mu)^2`` of component m; ``pixels`` are the image's
+        pixels in ``region``."""
         ys, xs = region
         d = cv2.absdiff(pixels, self.means[m, ys, xs]).astype(np.float32)
         q = cv2.multiply(cv2.multiply(d, d), self.weights[m, ys, xs])
-        return cv2.subtract(cv2.transform(q, _ONES3), self.thresholds[m, ys, xs])
+        return cv2.transform(q, _ONES3)
+
+    def _excess(self, pixels: np.ndarray, m: int, region) -> np.ndarray:
+        """(h_r, w_r) float32: ``sum_c w (I - mu)^2 - threshold`` of component m (> 0: unlike it)."""
+        ys, xs = region
+        return cv2.subtract(self._weighted_square(pixels, m, region), self.thresholds[m, ys, xs])
 
     def foreground(self, image: np.ndarray, roi: tuple[slice, slice] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Eq 11: pixels unlikely under the background, and the best-matching component.
@@ -206,7 +212,9 @@ class BackgroundModel:
             As :meth:`foreground`'s, in the region.
         """
         if self.n_components == 1:
-            return self._excess(pixels, 0, region) > 0, np.zeros(pixels.shape[:2], np.uint8)
+            # s - t > 0 exactly where s > t (finite float32): one comparison, not a subtraction and one.
+            unlike = np.greater(self._weighted_square(pixels, 0, region), self.thresholds[0, region[0], region[1]])
+            return unlike, np.zeros(pixels.shape[:2], np.uint8)
         # log p_m = threshold_m - excess_m - LOG_UNIFORM - log delta; the mixture is
         # foreground iff log((1/m) sum_m exp(log p_m)) < -(LOG_UNIFORM + log delta),
         # i.e. iff logsumexp_m(-excess_m) < log m.
@@ -362,8 +370,16 @@ def apply_gain(image: np.ndarray, gain, tolerance: float = 0.004) -> np.ndarray:
     return cv2.multiply(image, cv2.merge([inv, inv, inv]), dtype=cv2.CV_8U)
 
 
+def grey_cells(image: np.ndarray, cell: int = 16) -> np.ndarray:
+    """(max(1, h // cell), max(1, w // cell)) float32: the grey image averaged over ``cell`` x ``cell``
+    blocks, what :func:`gain_field` compares (``image`` (h, w, 3) uint8 BGR)."""
+    h, w = image.shape[:2]
+    size = (max(1, w // cell), max(1, h // cell))
+    return cv2.resize(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), size, interpolation=cv2.INTER_AREA).astype(np.float32)
+
+
 def gain_field(image: np.ndarray, mean: np.ndarray, cell: int = 16, sigma_px: float = 96.0,
-               max_diff: float = 30.0) -> np.ndarray:
+               max_diff: float = 30.0, mean_cells: np.ndarray | None = None) -> np.ndarray:
     """A smooth per-pixel light gain of a frame against a background.
 
     Real lighting changes are not uniform (a window's light, automatic
@@ -378,6 +394,9 @@ def gain_field(image: np.ndarray, mean: np.ndarray, cell: int = 16, sigma_px: fl
     Parameters
     ----------
     image, mean : np.ndarray, (h, w, 3) uint8
+    mean_cells : np.ndarray, (h // cell, w // cell) float32, optional
+        :func:`grey_cells` of ``mean``, where the caller keeps it (a background's mean is the same
+        every frame); computed here otherwise.
 
     Returns
     -------
@@ -385,9 +404,8 @@ def gain_field(image: np.ndarray, mean: np.ndarray, cell: int = 16, sigma_px: fl
         ``image ~ gain * mean``; a float when the field is uniform to 1 %.
     """
     h, w = image.shape[:2]
-    size = (max(1, w // cell), max(1, h // cell))
-    a = cv2.resize(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), size, interpolation=cv2.INTER_AREA).astype(np.float32)
-    b = cv2.resize(cv2.cvtColor(mean, cv2.COLOR_BGR2GRAY), size, interpolation=cv2.INTER_AREA).astype(np.float32)
+    a = grey_cells(image, cell)
+    b = grey_cells(mean, cell) if mean_cells is None else mean_cells
     ok = (b >= 24) & (b <= 232)
     g0 = float(np.median(a[ok] / b[ok])) if ok.sum() >= 10 else 1.0
     g0 = g0 if 0.5 < g0 < 2.0 else 1.0

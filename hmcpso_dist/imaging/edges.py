@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+from numba import njit
 
 __all__ = ["PB_KERNEL", "EDGE_THRESHOLD2", "gradient_edges", "edge_map"]
 
@@ -36,16 +37,39 @@ def gradient_edges(grey: np.ndarray, threshold2: float = EDGE_THRESHOLD2) -> np.
     -------
     np.ndarray, (h, w) bool
     """
-    # Integer Sobel ([-1 0 1; -2 0 2; -1 0 1]) is 8x the weighted one: compare
-    # against 64 * threshold2 in int32, exactly.
-    gx = cv2.Sobel(grey, cv2.CV_16S, 1, 0, ksize=3).astype(np.int32)
-    gy = cv2.Sobel(grey, cv2.CV_16S, 0, 1, ksize=3).astype(np.int32)
-    return gx * gx + gy * gy >= 64.0 * threshold2
+    grey = np.ascontiguousarray(grey, dtype=np.uint8)
+    out = np.empty(grey.shape, np.bool_)
+    if grey.size:
+        # The integer Sobel ([-1 0 1; -2 0 2; -1 0 1]) is 8x the weighted one: compare against
+        # 64 * threshold2, exactly. One compiled pass of integer arithmetic gives what OpenCV's two
+        # 16-bit Sobels, their squares in int32 and the comparison gave, in a fraction of the time.
+        _sobel_edges(grey, 64.0 * float(threshold2), out)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _sobel_edges(grey, limit, out):  # pragma: no cover - compiled
+    """``out = gx^2 + gy^2 >= limit`` of OpenCV's integer 3 x 3 Sobel of ``grey`` (h, w) uint8, with its
+    default border."""
+    h, w = grey.shape
+    for y in range(h):
+        # BORDER_REFLECT_101: row -1 is row 1, row h is row h - 2; a single row reflects to itself.
+        ya = y - 1 if y > 0 else min(1, h - 1)
+        yb = y + 1 if y < h - 1 else max(h - 2, 0)
+        for x in range(w):
+            xa = x - 1 if x > 0 else min(1, w - 1)
+            xb = x + 1 if x < w - 1 else max(w - 2, 0)
+            tl, tc, tr = np.int32(grey[ya, xa]), np.int32(grey[ya, x]), np.int32(grey[ya, xb])
+            ml, mr = np.int32(grey[y, xa]), np.int32(grey[y, xb])
+            bl, bc, br = np.int32(grey[yb, xa]), np.int32(grey[yb, x]), np.int32(grey[yb, xb])
+            gx = (tr - tl) + 2 * (mr - ml) + (br - bl)
+            gy = (bl - tl) + 2 * (bc - tc) + (br - tr)
+            out[y, x] = gx * gx + gy * gy >= limit
 
 
 def edge_map(image: np.ndarray, silhouette: np.ndarray, dilate_px: int = 5,
              kernel: np.ndarray | None = PB_KERNEL, sigma: float | None = None,
-             threshold2: float = EDGE_THRESHOLD2) -> np.ndarray:
+             threshold2: float = EDGE_THRESHOLD2, box: tuple[int, int, int, int] | None = None) -> np.ndarray:
     """The §4 edge map of one view, as uint8 levels (value = level / 255).
 
     Parameters
@@ -61,6 +85,9 @@ def edge_map(image: np.ndarray, silhouette: np.ndarray, dilate_px: int = 5,
         Use a full Gaussian of this sigma (px, cut at 3 sigma) instead.
     threshold2 : float
         Squared gradient threshold.
+    box : (int, int, int, int), optional
+        The silhouette's bounding box ``(x, y, w, h)`` where the caller knows it
+        (:func:`~hmcpso_dist.imaging.working_scale.full_silhouette_and_box`); found here otherwise.
 
     Returns
     -------
@@ -73,7 +100,9 @@ def edge_map(image: np.ndarray, silhouette: np.ndarray, dilate_px: int = 5,
     out = np.zeros((h, w), np.uint8)
     # Work inside the dilated silhouette's bounding box plus the blur's reach:
     # everything outside is 0 after the AND and stays 0 beyond the kernel.
-    bx, by, bw, bh = cv2.boundingRect(sil if sil.dtype == np.uint8 else (sil > 0).astype(np.uint8))
+    if box is None:
+        box = cv2.boundingRect(sil if sil.dtype == np.uint8 else (sil > 0).astype(np.uint8))
+    bx, by, bw, bh = box
     if bw == 0 or bh == 0:
         return out
     reach = (int(np.ceil(3 * sigma)) if sigma else len(kernel) // 2) + 1
@@ -86,11 +115,12 @@ def edge_map(image: np.ndarray, silhouette: np.ndarray, dilate_px: int = 5,
     patch = image[gy0:gy1, gx0:gx1]
     grey = patch if patch.ndim == 2 else cv2.cvtColor(np.ascontiguousarray(patch), cv2.COLOR_BGR2GRAY)
     edges = gradient_edges(grey, threshold2)[y0 - gy0:y1 - gy0, x0 - gx0:x1 - gx0]
-    box = (sil[y0:y1, x0:x1] > 0).astype(np.uint8)
+    # A dilation is a maximum, so a uint8 map dilates to nonzero where its > 0 mask would.
+    near = sil[y0:y1, x0:x1] if sil.dtype == np.uint8 else (sil[y0:y1, x0:x1] > 0).astype(np.uint8)
     if dilate_px > 0:
         disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * dilate_px + 1, 2 * dilate_px + 1))
-        box = cv2.dilate(box, disk)
-    masked = (edges & (box > 0)).astype(np.float32)
+        near = cv2.dilate(near, disk)
+    masked = (edges & (near > 0)).astype(np.float32)
     if sigma:
         blurred = cv2.GaussianBlur(masked, (0, 0), sigmaX=sigma, sigmaY=sigma, borderType=cv2.BORDER_CONSTANT)
     else:

@@ -50,16 +50,12 @@ from hmcpso_dist.imaging.map_scales import DEFAULT_MAP_SCALE, MAP_SCALES
 from hmcpso_dist.imaging.person_masks import DEFAULT_SILHOUETTES, check_silhouette_source, person_silhouette
 from hmcpso_dist.imaging.shadows import ShadowParams
 from hmcpso_dist.imaging.silhouette import FILL_HOLES_LEARNED, RefineParams
-from hmcpso_dist.imaging.subtraction import subtracted_silhouette
+from hmcpso_dist.imaging.subtraction import PreparedBackground, subtracted_silhouette
 from hmcpso_dist.imaging.volume import CaptureVolume, volume_mask
-from hmcpso_dist.imaging.working_scale import (
-    silhouette_factors,
-    silhouette_to_full,
-    working_factors,
-)
+from hmcpso_dist.imaging.working_scale import full_silhouette_and_box, silhouette_factors, working_factors
 
 # The fitness defines the bidirectional term's foreground sample; the builder draws it once per frame.
-from hmcpso_dist.likelihood.inputs import FG_SAMPLES, subsample_points
+from hmcpso_dist.likelihood.inputs import FG_SAMPLES, pick_points
 from hmcpso_dist.likelihood.keypoint_term import check_keypoints
 
 __all__ = ["FRAME_MAPS_VERSION", "FrameMaps", "MapParams", "MapBuilder"]
@@ -92,7 +88,7 @@ class FrameMaps:
         §4 edge map levels, value = level / 255 in [0, 1] (255 on the view's strongest edge).
     fg_points : np.ndarray, (n_cams, k, 2) int32
         Per camera up to ``k`` foreground pixels ``(u, v)`` (column, row), evenly
-        spread in raster order (:func:`subsample_points`), sorted by v then u;
+        spread in raster order (:func:`~hmcpso_dist.likelihood.inputs.subsample_points`), sorted by v then u;
         rows from ``fg_counts[c]`` on are padding (-1).
     fg_counts : np.ndarray, (n_cams,) int32
         Valid rows of ``fg_points`` per camera: ``min(k, fg_pixels[c])``.
@@ -370,6 +366,7 @@ class MapBuilder:
         deltas = self.params.deltas(len(self.cameras))
         self.factors = silhouette_factors(self.cameras, [bg.shape for bg in backgrounds])
         self.backgrounds = [bg if bg.delta == d else bg.with_delta(d) for bg, d in zip(backgrounds, deltas)]
+        self._prepared = [PreparedBackground.of(bg) for bg in self.backgrounds]
         # fill_holes=None: fill the holes a learned background leaves, not those of plates.
         r = self.params.refine
         self._refine = [r if r.fill_holes is not None else
@@ -487,14 +484,15 @@ class MapBuilder:
             ``shadow`` (eq 12), ``volume`` (bool masks) and ``gain`` (a 0-d or
             (h', w') float32 array). Its step times are added to :attr:`last_timings`.
         """
-        out, timings = self._view(c, image, stages, mask)
+        out, timings, _ = self._view(c, image, stages, mask)
         for key, ms in timings.items():
             self.last_timings[key] = self.last_timings.get(key, 0.0) + ms
         return out
 
     def _view(self, c: int, image: np.ndarray, stages: bool,
-              mask: np.ndarray | None) -> tuple[dict[str, np.ndarray], dict[str, float]]:
-        """:meth:`view` and its step times, ms (touches no state: the cameras run in threads)."""
+              mask: np.ndarray | None) -> tuple[dict[str, np.ndarray], dict[str, float], tuple | None]:
+        """:meth:`view`, its step times (ms) and the silhouette's bounding box ``(x, y, w, h)`` where it
+        is known without a search (None otherwise); touches no state: the cameras run in threads."""
         image = np.asarray(image)
         cam = self.cameras[c]
         full = (int(cam.size[1]), int(cam.size[0]))
@@ -507,14 +505,15 @@ class MapBuilder:
         else:
             mask = None
         clock = time.perf_counter
-        out, sil, timings = {}, None, {}
+        out, sil, timings, box = {}, None, {}, None
         if mask is None or source != "learned" or stages:  # "learned" with a mask needs no subtraction
             out, timings = subtracted_silhouette(image, self.backgrounds[c], self.factors[c], self._rois[c],
                                                  self._masks[c], self._floors[c], self.params.gain,
-                                                 self.params.shadows, self._refine[c], stages)
+                                                 self.params.shadows, self._refine[c], stages,
+                                                 prepared=self._prepared[c])
             t0 = clock()
             # Back to full size: bilinear then threshold at half, a smoother outline than repeating pixels.
-            sil = silhouette_to_full(out.pop("silhouette"), self.factors[c], full)
+            sil, box = full_silhouette_and_box(out.pop("silhouette"), self.factors[c], full)
             timings["refine"] += 1e3 * (clock() - t0)
         t0 = clock()
         if mask is not None:
@@ -522,11 +521,12 @@ class MapBuilder:
             # image, scaled up.
             volume = self._masks[c]
             sil = person_silhouette(mask, None if volume is None else _mask_resized_to(volume, full), source, sil)
+            box = None
             timings["masks"] = 1e3 * (clock() - t0)
             t0 = clock()
-        edge = edge_map(image, sil, self.params.edge_dilate_px, PB_KERNEL, self.params.edge_sigma)
+        edge = edge_map(image, sil, self.params.edge_dilate_px, PB_KERNEL, self.params.edge_sigma, box=box)
         timings["edges"] = 1e3 * (clock() - t0)
-        return {**(out if stages else {}), "silhouette": sil, "edge": edge}, timings
+        return {**(out if stages else {}), "silhouette": sil, "edge": edge}, timings, box
 
     # ----------------------------------------------------------------- one frame
 
@@ -556,8 +556,8 @@ class MapBuilder:
         k = int(self.params.fg_samples)
 
         def one_view(c: int):
-            maps, timings = self._view(c, images[c], False, None if masks is None else masks[c])
-            return maps, timings, _foreground_sample(maps["silhouette"], k)
+            maps, timings, box = self._view(c, images[c], False, None if masks is None else masks[c])
+            return maps, timings, _foreground_sample(maps["silhouette"], k, box)
 
         views = map_in_threads(one_view, range(len(self.cameras)), self.threads)
         points = np.full((len(self.cameras), k, 2), -1, np.int32)
@@ -578,11 +578,12 @@ class MapBuilder:
                          fg_counts=_frozen(counts), fg_pixels=_frozen(pixels), build_ms=ms)
 
 
-def _foreground_sample(silhouette: np.ndarray, k: int) -> tuple[np.ndarray, int]:
+def _foreground_sample(silhouette: np.ndarray, k: int, box: tuple | None = None) -> tuple[np.ndarray, int]:
     """:func:`~hmcpso_dist.likelihood.inputs.subsample_points` of a 0 / 255 silhouette, looked for in its
-    bounding box only: the same points (the box holds every foreground pixel, in the same raster order)."""
-    x, y, w, h = cv2.boundingRect(silhouette)
-    pts, n = subsample_points(silhouette[y:y + h, x:x + w], k)
+    bounding box ``box`` (x, y, w, h; None: found here) only: the same points (the box holds every
+    foreground pixel, in the same raster order; in a 0 / 255 map, nonzero is >= 128)."""
+    x, y, w, h = cv2.boundingRect(silhouette) if box is None else box
+    pts, n = pick_points(np.flatnonzero(silhouette[y:y + h, x:x + w]), w, k)
     pts += np.array([x, y], np.int32)
     return pts, n
 

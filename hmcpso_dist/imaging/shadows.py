@@ -71,20 +71,24 @@ class ShadowParams:
     highlight: float = 1.3
 
 
-def shadow_mask(image: np.ndarray, background: np.ndarray, candidates: np.ndarray,
-                params: ShadowParams = ShadowParams()) -> np.ndarray:
+def shadow_mask(image: np.ndarray, background: np.ndarray | None, candidates: np.ndarray,
+                params: ShadowParams = ShadowParams(), background_hsv: np.ndarray | None = None) -> np.ndarray:
     """Eq 12: which candidate pixels are cast shadows on the background.
 
     Parameters
     ----------
     image : np.ndarray, (h, w, 3) uint8 BGR
         The frame (gain-corrected like the foreground test).
-    background : np.ndarray, (h, w, 3) uint8 BGR
+    background : np.ndarray, (h, w, 3) uint8 BGR, or None with ``background_hsv``
         The background to compare with (the best-matching component's mean).
     candidates : np.ndarray, (h, w) bool
         Pixels to test (the eq-11 foreground, within the floor's image when
         ``params.floor_only``); others are never shadows.
     params : ShadowParams
+    background_hsv : np.ndarray, (h, w, 3) uint8, optional
+        ``background`` in OpenCV's HSV, where the caller keeps it (a background model's means
+        are the same every frame); converted here otherwise (the conversion is per pixel, so
+        either gives the same bytes).
 
     Returns
     -------
@@ -102,7 +106,8 @@ def shadow_mask(image: np.ndarray, background: np.ndarray, candidates: np.ndarra
     H, W = candidates.shape
     ys, xs = slice(max(0, y - r), min(H, y + h + r)), slice(max(0, x - r), min(W, x + w + r))
     hsv_i = cv2.cvtColor(np.ascontiguousarray(image[ys, xs]), cv2.COLOR_BGR2HSV)
-    hsv_b = cv2.cvtColor(np.ascontiguousarray(background[ys, xs]), cv2.COLOR_BGR2HSV)
+    hsv_b = (cv2.cvtColor(np.ascontiguousarray(background[ys, xs]), cv2.COLOR_BGR2HSV) if background_hsv is None
+             else np.ascontiguousarray(background_hsv[ys, xs]))
     vi = hsv_i[..., 2].astype(np.float32)
     vb = hsv_b[..., 2].astype(np.float32)
     # ratio in [v_low, v_high]  <=>  v_low * B <= I <= v_high * B, with B > 0

@@ -108,13 +108,15 @@ def fill_small_holes(mask: np.ndarray, max_area: float) -> np.ndarray:
     -------
     np.ndarray, (h, w) uint8, 0 / 255
     """
-    out = np.where(mask > 0, np.uint8(255), np.uint8(0))
+    mask = np.asarray(mask)
+    out = (cv2.threshold(mask, 0, 255, cv2.THRESH_BINARY)[1] if mask.dtype == np.uint8 and mask.ndim == 2
+           else np.where(mask > 0, np.uint8(255), np.uint8(0)))
     if max_area <= 0 or not out.any():
         return out
     h, w = out.shape
     # 4-connected background components that touch no border are holes (the
     # foreground being 8-connected).
-    n, labels, stats, _ = cv2.connectedComponentsWithStats((out == 0).astype(np.uint8), connectivity=4)
+    _, labels, stats, _ = cv2.connectedComponentsWithStats(cv2.compare(out, 0, cv2.CMP_EQ), connectivity=4)
     x, y, bw, bh, area = (stats[:, i] for i in range(5))
     hole = (x > 0) & (y > 0) & (x + bw < w) & (y + bh < h) & (area <= max_area)
     hole[0] = False  # label 0: the silhouette itself
@@ -159,7 +161,10 @@ def refine_silhouette(raw: np.ndarray, params: RefineParams = RefineParams(),
     np.ndarray, (h, w) uint8
         0 / 255.
     """
-    m = (np.asarray(raw) > 0).astype(np.uint8)
+    raw = np.asarray(raw)
+    # A bool mask is 0 / 1 bytes already: OpenCV takes it as it is, where a comparison and a cast
+    # made two copies of it.
+    m = raw.view(np.uint8) if raw.dtype == np.bool_ else (raw > 0).astype(np.uint8)
     h, w = m.shape
     image_h, image_w = (h, w) if image_shape is None else image_shape
     r_open, r_close = _radii(params, (image_h, image_w))

@@ -19,15 +19,57 @@ subject is small in the view.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
-from hmcpso_dist.imaging.background import BackgroundModel, apply_gain, downscale, frame_gain, gain_field
+from hmcpso_dist.imaging.background import (
+    BackgroundModel,
+    apply_gain,
+    downscale,
+    frame_gain,
+    gain_field,
+    grey_cells,
+)
 from hmcpso_dist.imaging.shadows import ShadowParams, shadow_mask
 from hmcpso_dist.imaging.silhouette import RefineParams, refine_reach, refine_silhouette
 from hmcpso_dist.imaging.working_scale import grown
 
-__all__ = ["subtracted_silhouette", "work_region"]
+__all__ = ["PreparedBackground", "subtracted_silhouette", "work_region"]
+
+
+@dataclass(frozen=True, eq=False)
+class PreparedBackground:
+    """What every frame's subtraction reads of one background model and would otherwise derive
+    from it again each frame: its means' grey cells (the gain field's reference) and their HSV
+    (the shadow test's). Derived once per camera by the map builder; the same bytes either way.
+
+    Attributes
+    ----------
+    model : BackgroundModel
+    mean_cells : np.ndarray, (h // 16, w // 16) float32
+        :func:`~hmcpso_dist.imaging.background.grey_cells` of the first component's mean.
+    means_hsv : np.ndarray, (n_components, h, w, 3) uint8
+        Each component's mean in OpenCV's HSV.
+    """
+
+    model: BackgroundModel
+    mean_cells: np.ndarray
+    means_hsv: np.ndarray
+
+    @classmethod
+    def of(cls, model: BackgroundModel) -> PreparedBackground:
+        """Derive it from ``model``."""
+        hsv = np.stack([cv2.cvtColor(np.ascontiguousarray(mean), cv2.COLOR_BGR2HSV) for mean in model.means])
+        return cls(model, grey_cells(model.mean_image), hsv)
+
+    def best_hsv(self, best: np.ndarray, region: tuple[slice, slice]) -> np.ndarray:
+        """(h_r, w_r, 3) uint8: the HSV of ``model.best_means(best, region)``."""
+        hsv = self.means_hsv[:, region[0], region[1]]
+        if len(hsv) == 1:
+            return hsv[0]
+        return np.take_along_axis(hsv, best[None, :, :, None].astype(np.intp), axis=0)[0]
 
 
 def work_region(roi: tuple[slice, slice] | None, shape: tuple[int, int], shadows: ShadowParams,
@@ -55,7 +97,8 @@ def work_region(roi: tuple[slice, slice] | None, shape: tuple[int, int], shadows
 def subtracted_silhouette(image: np.ndarray, background: BackgroundModel, factor: int,
                           roi: tuple[slice, slice] | None, volume: np.ndarray | None, floor: np.ndarray | None,
                           gain_mode: str, shadows: ShadowParams, refine: RefineParams,
-                          stages: bool = False) -> tuple[dict[str, np.ndarray], dict[str, float]]:
+                          stages: bool = False,
+                          prepared: PreparedBackground | None = None) -> tuple[dict[str, np.ndarray], dict[str, float]]:
     """The silhouette of one view at the working resolution.
 
     Parameters
@@ -76,6 +119,8 @@ def subtracted_silhouette(image: np.ndarray, background: BackgroundModel, factor
         With ``fill_holes`` resolved.
     stages : bool
         Also return the intermediate masks.
+    prepared : PreparedBackground, optional
+        ``background`` with what each frame reads of it derived once (derived here otherwise).
 
     Returns
     -------
@@ -90,7 +135,10 @@ def subtracted_silhouette(image: np.ndarray, background: BackgroundModel, factor
     t0 = clock()
     small = downscale(image, factor)
     shape = background.shape
-    gain = (gain_field(small, background.mean_image) if gain_mode == "field" else
+    if prepared is not None and prepared.model is not background:
+        raise ValueError("the prepared background is another model's")
+    gain = (gain_field(small, background.mean_image, mean_cells=None if prepared is None else prepared.mean_cells)
+            if gain_mode == "field" else
             frame_gain(small, background.mean_image) if gain_mode == "global" else 1.0)
     region = work_region(roi, shape, shadows, refine)
     silhouette = np.zeros(shape, np.uint8)
@@ -104,8 +152,11 @@ def subtracted_silhouette(image: np.ndarray, background: BackgroundModel, factor
         if volume is not None:
             fg &= volume[region]
         t1 = clock()
-        shadow = shadow_mask(pixels, background.best_means(best, region),
-                             fg & floor[region] if floor is not None else fg, shadows)
+        candidates = fg & floor[region] if floor is not None else fg
+        if prepared is None:
+            shadow = shadow_mask(pixels, background.best_means(best, region), candidates, shadows)
+        else:
+            shadow = shadow_mask(pixels, None, candidates, shadows, background_hsv=prepared.best_hsv(best, region))
         raw = fg & ~shadow
         t2 = clock()
         silhouette[region] = refine_silhouette(raw, refine, image_shape=shape)

@@ -38,6 +38,7 @@ from hmcpso_dist.imaging.volume import CaptureVolume
 
 __all__ = [
     "factor_of",
+    "full_silhouette_and_box",
     "grown",
     "silhouette_factors",
     "silhouette_to_full",
@@ -154,18 +155,32 @@ def silhouette_to_full(silhouette: np.ndarray, factor: int, full: tuple[int, int
     -------
     np.ndarray, (h, w) uint8, 0 / 255
     """
+    return full_silhouette_and_box(silhouette, factor, full)[0]
+
+
+def full_silhouette_and_box(silhouette: np.ndarray, factor: int,
+                            full: tuple[int, int]) -> tuple[np.ndarray, tuple[int, int, int, int]]:
+    """:func:`silhouette_to_full` and the full-size silhouette's bounding box ``(x, y, w, h)``
+    (``cv2.boundingRect`` of it; w = h = 0 when it is empty).
+
+    The box is read off the interpolated crop alone, where the steps after (the edge map, the
+    foreground sample) would each look for it over the whole full-size view.
+    """
     if factor == 1:
-        return silhouette
+        return silhouette, tuple(int(v) for v in cv2.boundingRect(silhouette))
     x, y, bw, bh = cv2.boundingRect(silhouette)
     out = np.zeros(full, np.uint8)
     if bw == 0 or bh == 0:
-        return out
+        return out, (0, 0, 0, 0)
     ys, xs = grown((x, y, bw, bh), 1, silhouette.shape)
     crop = silhouette[ys, xs]
     big = cv2.resize(crop, (crop.shape[1] * factor, crop.shape[0] * factor), interpolation=cv2.INTER_LINEAR)
+    # > 127, i.e. >= 128 (uint8): one OpenCV pass where a where() over the crop took four.
+    _, big = cv2.threshold(big, 127, 255, cv2.THRESH_BINARY)
     y0, x0 = ys.start * factor, xs.start * factor
-    out[y0:y0 + big.shape[0], x0:x0 + big.shape[1]] = np.where(big >= 128, np.uint8(255), np.uint8(0))
-    return out
+    out[y0:y0 + big.shape[0], x0:x0 + big.shape[1]] = big
+    bx, by, bw, bh = cv2.boundingRect(big)
+    return out, ((x0 + bx, y0 + by, bw, bh) if bw and bh else (0, 0, 0, 0))
 
 
 def silhouette_factors(cameras: Sequence, shapes: Sequence[tuple[int, int]]) -> list[int]:

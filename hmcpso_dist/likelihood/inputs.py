@@ -26,7 +26,7 @@ from hmcpso_dist.body.kinematic_tables import KinematicTables
 
 __all__ = [
     "FG_SAMPLES", "as_levels", "FitnessMaps", "BodyTables", "camera_constants", "camera_centres",
-    "subsample_foreground", "subsample_points",
+    "pick_points", "subsample_foreground", "subsample_points",
 ]
 
 #: Observed foreground pixels per camera tested by the bidirectional term (§5 BiS).
@@ -57,13 +57,34 @@ def subsample_points(silhouette: np.ndarray, count: int = FG_SAMPLES) -> tuple[n
         ``N``, the foreground pixel count.
     """
     levels = as_levels(silhouette, "silhouette", zero_one=True)
-    # Flat raster indices, then rows and columns of the picked ones only: the same points as
-    # np.nonzero's, in the same order, for a fifth of the time on a 1088 x 1920 view.
-    flat = np.flatnonzero(levels >= 128)
+    return pick_points(np.flatnonzero(levels >= 128), levels.shape[1], count)
+
+
+def pick_points(flat: np.ndarray, width: int, count: int = FG_SAMPLES) -> tuple[np.ndarray, int]:
+    """:func:`subsample_points`' pick from the foreground's flat raster indices.
+
+    Flat raster indices, then rows and columns of the picked ones only: the same
+    points as ``np.nonzero``'s, in the same order, for a fifth of the time on a
+    1088 x 1920 view.
+
+    Parameters
+    ----------
+    flat : np.ndarray, (N,) int
+        Row-major indices of the foreground pixels, increasing (``np.flatnonzero``).
+    width : int
+        The map's width, px.
+    count : int
+
+    Returns
+    -------
+    points : np.ndarray, (min(count, N), 2) int32
+    n : int
+        As :func:`subsample_points`'.
+    """
     n = int(flat.size)
     if n > count:
         flat = flat[((np.arange(count) + 0.5) * (n / count)).astype(np.int64)]
-    rows, cols = np.divmod(flat, levels.shape[1])
+    rows, cols = np.divmod(flat, width)
     return np.stack([cols, rows], axis=1).astype(np.int32), n
 
 

@@ -274,6 +274,11 @@ def test_refine_drops_speckle_and_fills_small_holes():
     ring[40:160, 40:160] = 0
     assert fill_small_holes(ring, 100)[100, 100] == 0
     assert fill_small_holes(ring, 120 * 120)[100, 100] == 255
+    # Any mask type, the same silhouette (a bool mask is read as its bytes, a uint8 one thresholded).
+    for mask in (raw.astype(np.uint8), raw.astype(np.uint8) * 255, raw.astype(np.float32)):
+        np.testing.assert_array_equal(refine_silhouette(mask, RefineParams()), out)
+    np.testing.assert_array_equal(fill_small_holes(ring.astype(bool), 120 * 120), fill_small_holes(ring * 7, 120 * 120))
+    assert set(np.unique(fill_small_holes(ring * 7, 0))) == {0, 255}
 
 
 # --------------------------------------------------------------------------- capture volume
@@ -339,6 +344,44 @@ def test_gradient_threshold_matches_weighted_sobel():
     gx = cv2.filter2D(grey.astype(np.float64), -1, kx, borderType=cv2.BORDER_REFLECT_101)
     gy = cv2.filter2D(grey.astype(np.float64), -1, kx.T, borderType=cv2.BORDER_REFLECT_101)
     np.testing.assert_array_equal(gradient_edges(grey), gx**2 + gy**2 >= 16)
+
+
+def test_gradient_edges_are_opencvs_integer_sobel_at_every_size_and_border():
+    """The compiled pass gives what OpenCV's two 16-bit Sobels, squared in int32, give: on random
+    images of every shape down to one pixel (its border reflects as OpenCV's does), on a view of a
+    larger image, at the full range of grey levels and at several thresholds."""
+    rng = np.random.default_rng(11)
+
+    def opencv(grey, threshold2):
+        gx = cv2.Sobel(grey, cv2.CV_16S, 1, 0, ksize=3).astype(np.int32)
+        gy = cv2.Sobel(grey, cv2.CV_16S, 0, 1, ksize=3).astype(np.int32)
+        return gx * gx + gy * gy >= 64.0 * threshold2
+
+    shapes = [(1, 1), (1, 2), (2, 1), (1, 9), (9, 1), (2, 2), (3, 3), (2, 7), (37, 53), (120, 80)]
+    for h, w in shapes:
+        for grey in (rng.integers(0, 256, (h, w), dtype=np.uint8), np.full((h, w), 255, np.uint8),
+                     (rng.integers(0, 2, (h, w)) * 255).astype(np.uint8)):
+            for threshold2 in (16.0, 0.0, 2.5, 4000.0):
+                np.testing.assert_array_equal(gradient_edges(grey, threshold2), opencv(grey, threshold2),
+                                              err_msg=f"{h}x{w} at {threshold2}")
+    big = rng.integers(0, 256, (60, 90), dtype=np.uint8)
+    view = big[7:50:2, 5:80]  # not contiguous: the rows step over the image
+    np.testing.assert_array_equal(gradient_edges(view), opencv(np.ascontiguousarray(view), 16.0))
+    assert gradient_edges(np.zeros((0, 5), np.uint8)).shape == (0, 5)
+
+
+def test_edge_map_with_the_silhouettes_box_given_or_found_and_from_any_mask(scene):
+    """The box the builder passes is the one edge_map would find; a bool, 0/1 or 0/255 silhouette
+    gives the same map (a uint8 one is dilated as it is)."""
+    cam, bg, person, shadow, frame, plate = scene
+    sil = person.astype(np.uint8) * 255
+    expected = edge_map(frame, sil)
+    assert expected.any()
+    np.testing.assert_array_equal(edge_map(frame, sil, box=cv2.boundingRect(sil)), expected)
+    np.testing.assert_array_equal(edge_map(frame, person), expected)
+    np.testing.assert_array_equal(edge_map(frame, person.astype(np.uint8)), expected)
+    np.testing.assert_array_equal(edge_map(frame, person.astype(np.float32) * 0.7), expected)
+    assert not edge_map(frame, sil, box=(0, 0, 0, 0)).any()
 
 
 # --------------------------------------------------------------------------- FrameMaps

@@ -24,10 +24,11 @@ from hmcpso_dist.imaging.background import (
 from hmcpso_dist.imaging.maps import MapBuilder, MapParams
 from hmcpso_dist.imaging.shadows import ShadowParams, shadow_mask
 from hmcpso_dist.imaging.silhouette import RefineParams, refine_silhouette
-from hmcpso_dist.imaging.subtraction import subtracted_silhouette
+from hmcpso_dist.imaging.subtraction import PreparedBackground, subtracted_silhouette
 from hmcpso_dist.imaging.volume import CaptureVolume, volume_mask
 from hmcpso_dist.imaging.working_scale import (
     factor_of,
+    full_silhouette_and_box,
     silhouette_to_full,
     volume_height_px,
     working_factor,
@@ -92,7 +93,18 @@ def test_silhouette_back_to_full_size_is_the_whole_maps_interpolation():
         expected = np.zeros(full, np.uint8)
         expected[: whole.shape[0], : whole.shape[1]] = np.where(whole >= 128, 255, 0)
         np.testing.assert_array_equal(silhouette_to_full(work, f, full), expected)
+        back, box = full_silhouette_and_box(work, f, full)
+        np.testing.assert_array_equal(back, expected)
+        assert box == tuple(cv2.boundingRect(expected))  # read off the crop, as the whole view gives it
     assert not silhouette_to_full(np.zeros((10, 10), np.uint8), 2, (20, 20)).any()
+    assert full_silhouette_and_box(np.zeros((10, 10), np.uint8), 2, (20, 20))[1] == (0, 0, 0, 0)
+    one = np.zeros((20, 30), np.uint8)
+    one[4:9, 21:30] = 255
+    assert full_silhouette_and_box(one, 1, (20, 30))[1] == (21, 4, 9, 5)
+    # A speck that interpolates to nothing at full size leaves an empty box.
+    faint = np.zeros((10, 10), np.uint8)
+    faint[4, 4] = 100
+    assert full_silhouette_and_box(faint, 2, (20, 20))[1] == (0, 0, 0, 0)
 
 
 # --------------------------------------------------------------------------- the region
@@ -125,6 +137,38 @@ def test_the_subtraction_in_the_volumes_region_is_the_whole_images():
     np.testing.assert_array_equal(got["foreground"], fg)
     np.testing.assert_array_equal(got["shadow"], shadow)
     assert set(timings) == {"background", "shadows", "refine"}
+    # With what each frame reads of the model derived once (the builder's way), the same bytes.
+    prepared = PreparedBackground.of(model)
+    again, _ = subtracted_silhouette(image, model, factor, roi, volume, None, "field", shadows, refine, True,
+                                     prepared=prepared)
+    for name in ("silhouette", "foreground", "shadow", "gain"):
+        np.testing.assert_array_equal(again[name], got[name])
+    with pytest.raises(ValueError, match="another model"):
+        subtracted_silhouette(image, model, factor, roi, volume, None, "field", shadows, refine,
+                              prepared=PreparedBackground.of(model.with_delta(2.0)))
+
+
+def test_a_prepared_background_is_what_each_frame_derived_from_the_model():
+    """Its grey cells are the gain field's reference, its HSV the shadow test's, with any number of
+    components (the best one per pixel)."""
+    rng = np.random.default_rng(8)
+    room = textured((240, 320), 5)
+    plates = [np.clip(np.rint(room + rng.normal(0, s, room.shape)), 0, 255).astype(np.uint8) for s in (0, 9)]
+    model = background_from_plates(plates)
+    assert model.n_components == 2
+    prepared = PreparedBackground.of(model)
+    image = np.clip(np.rint(room * 1.1), 0, 255).astype(np.uint8)
+    np.testing.assert_array_equal(gain_field(image, model.mean_image, mean_cells=prepared.mean_cells),
+                                  gain_field(image, model.mean_image))
+    region = (slice(30, 200), slice(40, 290))
+    _, best = model.foreground_in(image[region], region)
+    assert 0 < best.mean() < 1  # both components are someone's best
+    np.testing.assert_array_equal(prepared.best_hsv(best, region),
+                                  cv2.cvtColor(model.best_means(best, region), cv2.COLOR_BGR2HSV))
+    candidates = np.ones(best.shape, bool)
+    np.testing.assert_array_equal(
+        shadow_mask(image[region], None, candidates, background_hsv=prepared.best_hsv(best, region)),
+        shadow_mask(image[region], model.best_means(best, region), candidates))
 
 
 # --------------------------------------------------------------------------- threads

@@ -157,8 +157,9 @@ class BackgroundModel:
         """(h_r, w_r) float32: ``sum_c w (I - mu)^2`` of component m; ``pixels`` are the image's
         pixels in ``region``."""
         ys, xs = region
-        d = cv2.absdiff(pixels, self.means[m, ys, xs]).astype(np.float32)
-        q = cv2.multiply(cv2.multiply(d, d), self.weights[m, ys, xs])
+        d = cv2.absdiff(pixels, self.means[m, ys, xs])
+        # The 8-bit difference squared straight into float32: exact (at most 255^2), one pass fewer.
+        q = cv2.multiply(cv2.multiply(d, d, dtype=cv2.CV_32F), self.weights[m, ys, xs])
         return cv2.transform(q, _ONES3)
 
     def _excess(self, pixels: np.ndarray, m: int, region) -> np.ndarray:

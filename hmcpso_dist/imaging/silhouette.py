@@ -116,7 +116,21 @@ def fill_small_holes(mask: np.ndarray, max_area: float) -> np.ndarray:
     h, w = out.shape
     # 4-connected background components that touch no border are holes (the
     # foreground being 8-connected).
-    _, labels, stats, _ = cv2.connectedComponentsWithStats(cv2.compare(out, 0, cv2.CMP_EQ), connectivity=4)
+    background = cv2.compare(out, 0, cv2.CMP_EQ)
+    if not (out[0].any() or out[-1].any() or out[:, 0].any() or out[:, -1].any()):
+        # A frame of background all round (refine_silhouette pads one) is one 4-connected component
+        # with every border pixel in it: clearing it by a flood fill from a corner leaves the holes
+        # alone, and only their bounding box needs labelling (the same holes, a third of the time).
+        cv2.floodFill(background, None, (0, 0), 0, flags=4)
+        x, y, bw, bh = cv2.boundingRect(background)
+        if bw == 0 or bh == 0:
+            return out
+        _, labels, stats, _ = cv2.connectedComponentsWithStats(background[y:y + bh, x:x + bw], connectivity=4)
+        hole = stats[:, cv2.CC_STAT_AREA] <= max_area
+        hole[0] = False  # label 0: the silhouette and the outside
+        _paint(out[y:y + bh, x:x + bw], labels, stats, np.flatnonzero(hole))
+        return out
+    _, labels, stats, _ = cv2.connectedComponentsWithStats(background, connectivity=4)
     x, y, bw, bh, area = (stats[:, i] for i in range(5))
     hole = (x > 0) & (y > 0) & (x + bw < w) & (y + bh < h) & (area <= max_area)
     hole[0] = False  # label 0: the silhouette itself

@@ -281,6 +281,39 @@ def test_refine_drops_speckle_and_fills_small_holes():
     assert set(np.unique(fill_small_holes(ring * 7, 0))) == {0, 255}
 
 
+def test_small_holes_are_the_enclosed_components_with_or_without_a_background_frame():
+    """With a background frame all round, the holes are found by clearing the outside and labelling
+    what is left; without one, by labelling everything: both are the background's 4-connected
+    components that touch no border, up to the area cap."""
+    rng = np.random.default_rng(21)
+
+    def enclosed(mask, max_area):  # the definition, labelled over the whole mask
+        out = np.where(mask > 0, np.uint8(255), np.uint8(0))
+        n, labels, stats, _ = cv2.connectedComponentsWithStats((out == 0).astype(np.uint8), connectivity=4)
+        h, w = out.shape
+        for label in range(1, n):
+            x, y, bw, bh, area = stats[label]
+            if x > 0 and y > 0 and x + bw < w and y + bh < h and area <= max_area:
+                out[labels == label] = 255
+        return out
+
+    for trial in range(40):
+        h, w = int(rng.integers(20, 90)), int(rng.integers(20, 90))
+        mask = (cv2.GaussianBlur(rng.random((h, w)), (0, 0), float(rng.uniform(1, 4))) > 0.5).astype(np.uint8)
+        if trial % 2:
+            mask = cv2.copyMakeBorder(mask[1:-1, 1:-1], 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)  # framed
+        for max_area in (0, 5, 40, float(mask.size)):
+            np.testing.assert_array_equal(fill_small_holes(mask * 255, max_area), enclosed(mask, max_area),
+                                          err_msg=f"trial {trial}, cap {max_area}")
+    # a framed mask whose holes are all filled, and one with none
+    ring = np.zeros((30, 30), np.uint8)
+    ring[5:25, 5:25] = 255
+    ring[10:20, 10:20] = 0
+    assert fill_small_holes(ring, 100)[10:20, 10:20].all()
+    ring[10:20, 10:20] = 255
+    np.testing.assert_array_equal(fill_small_holes(ring, 100), ring)
+
+
 # --------------------------------------------------------------------------- capture volume
 
 
@@ -373,7 +406,7 @@ def test_gradient_edges_are_opencvs_integer_sobel_at_every_size_and_border():
 def test_edge_map_with_the_silhouettes_box_given_or_found_and_from_any_mask(scene):
     """The box the builder passes is the one edge_map would find; a bool, 0/1 or 0/255 silhouette
     gives the same map (a uint8 one is dilated as it is)."""
-    cam, bg, person, shadow, frame, plate = scene
+    _, _, person, _, frame, _ = scene
     sil = person.astype(np.uint8) * 255
     expected = edge_map(frame, sil)
     assert expected.any()

@@ -105,16 +105,17 @@ def shadow_mask(image: np.ndarray, background: np.ndarray | None, candidates: np
     r = int(params.window) // 2
     H, W = candidates.shape
     ys, xs = slice(max(0, y - r), min(H, y + h + r)), slice(max(0, x - r), min(W, x + w + r))
-    hsv_i = cv2.cvtColor(np.ascontiguousarray(image[ys, xs]), cv2.COLOR_BGR2HSV)
-    hsv_b = (cv2.cvtColor(np.ascontiguousarray(background[ys, xs]), cv2.COLOR_BGR2HSV) if background_hsv is None
-             else np.ascontiguousarray(background_hsv[ys, xs]))
-    vi = hsv_i[..., 2].astype(np.float32)
-    vb = hsv_b[..., 2].astype(np.float32)
+    # Each channel as a plane of its own: every step below reads contiguous bytes.
+    h_i, s_i, v_i = cv2.split(cv2.cvtColor(np.ascontiguousarray(image[ys, xs]), cv2.COLOR_BGR2HSV))
+    h_b, s_b, v_b = cv2.split(cv2.cvtColor(np.ascontiguousarray(background[ys, xs]), cv2.COLOR_BGR2HSV)
+                              if background_hsv is None else np.ascontiguousarray(background_hsv[ys, xs]))
+    vi = v_i.astype(np.float32)
+    vb = v_b.astype(np.float32)
     # ratio in [v_low, v_high]  <=>  v_low * B <= I <= v_high * B, with B > 0
     dark = (vi >= params.v_low * vb) & (vi <= max(params.v_high, params.highlight) * vb) & (vb > 0)
-    dh = cv2.absdiff(hsv_i[..., 0], hsv_b[..., 0])
+    dh = cv2.absdiff(h_i, h_b)
     dh = np.minimum(dh, 180 - dh).astype(np.float32)  # OpenCV hue wraps at 180
-    ds = hsv_i[..., 1].astype(np.float32) - hsv_b[..., 1].astype(np.float32)
+    ds = cv2.subtract(s_i, s_b, dtype=cv2.CV_32F)  # 8-bit levels: the difference is exact in float32
     if params.window > 1:
         k = (int(params.window), int(params.window))
         dh = cv2.blur(dh, k, borderType=cv2.BORDER_REPLICATE)

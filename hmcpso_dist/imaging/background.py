@@ -46,6 +46,7 @@ __all__ = [
     "LOG_UNIFORM",
     "BackgroundModel",
     "background_from_plates",
+    "best_of_components",
     "pixel_variance",
     "estimate_noise_sigma",
     "frame_gain",
@@ -227,10 +228,17 @@ class BackgroundModel:
     def best_means(self, best: np.ndarray, region: tuple[slice, slice] | None = None) -> np.ndarray:
         """(h, w, 3) uint8: per pixel the mean of component ``best`` (from :meth:`foreground`);
         with ``region``, ``best`` is :meth:`foreground_in`'s and so is the result's shape."""
-        means = self.means if region is None else self.means[:, region[0], region[1]]
-        if self.n_components == 1:
-            return means[0]
-        return np.take_along_axis(means, best[None, :, :, None].astype(np.intp), axis=0)[0]
+        return best_of_components(self.means, best, region)
+
+
+def best_of_components(stack: np.ndarray, best: np.ndarray, region: tuple[slice, slice] | None = None) -> np.ndarray:
+    """(h, w, c): per pixel the plane of component ``best`` of a per-component ``stack`` (m, H, W, c)
+    (the means, or anything derived from them pixel by pixel); with ``region``, ``best`` covers the
+    region only and so does the result."""
+    planes = stack if region is None else stack[:, region[0], region[1]]
+    if len(planes) == 1:
+        return planes[0]
+    return np.take_along_axis(planes, best[None, :, :, None].astype(np.intp), axis=0)[0]
 
 
 # --------------------------------------------------------------------------- working resolution

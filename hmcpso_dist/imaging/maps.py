@@ -507,10 +507,9 @@ class MapBuilder:
         clock = time.perf_counter
         out, sil, timings, box = {}, None, {}, None
         if mask is None or source != "learned" or stages:  # "learned" with a mask needs no subtraction
-            out, timings = subtracted_silhouette(image, self.backgrounds[c], self.factors[c], self._rois[c],
+            out, timings = subtracted_silhouette(image, self._prepared[c], self.factors[c], self._rois[c],
                                                  self._masks[c], self._floors[c], self.params.gain,
-                                                 self.params.shadows, self._refine[c], stages,
-                                                 prepared=self._prepared[c])
+                                                 self.params.shadows, self._refine[c], stages)
             t0 = clock()
             # Back to full size: bilinear then threshold at half, a smoother outline than repeating pixels.
             sil, box = full_silhouette_and_box(out.pop("silhouette"), self.factors[c], full)

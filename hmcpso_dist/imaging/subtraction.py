@@ -27,6 +27,7 @@ import numpy as np
 from hmcpso_dist.imaging.background import (
     BackgroundModel,
     apply_gain,
+    best_of_components,
     downscale,
     frame_gain,
     gain_field,
@@ -66,10 +67,7 @@ class PreparedBackground:
 
     def best_hsv(self, best: np.ndarray, region: tuple[slice, slice]) -> np.ndarray:
         """(h_r, w_r, 3) uint8: the HSV of ``model.best_means(best, region)``."""
-        hsv = self.means_hsv[:, region[0], region[1]]
-        if len(hsv) == 1:
-            return hsv[0]
-        return np.take_along_axis(hsv, best[None, :, :, None].astype(np.intp), axis=0)[0]
+        return best_of_components(self.means_hsv, best, region)
 
 
 def work_region(roi: tuple[slice, slice] | None, shape: tuple[int, int], shadows: ShadowParams,
@@ -94,19 +92,19 @@ def work_region(roi: tuple[slice, slice] | None, shape: tuple[int, int], shadows
     return grown((xs.start, ys.start, xs.stop - xs.start, ys.stop - ys.start), margin, shape)
 
 
-def subtracted_silhouette(image: np.ndarray, background: BackgroundModel, factor: int,
+def subtracted_silhouette(image: np.ndarray, prepared: PreparedBackground, factor: int,
                           roi: tuple[slice, slice] | None, volume: np.ndarray | None, floor: np.ndarray | None,
                           gain_mode: str, shadows: ShadowParams, refine: RefineParams,
-                          stages: bool = False,
-                          prepared: PreparedBackground | None = None) -> tuple[dict[str, np.ndarray], dict[str, float]]:
+                          stages: bool = False) -> tuple[dict[str, np.ndarray], dict[str, float]]:
     """The silhouette of one view at the working resolution.
 
     Parameters
     ----------
     image : np.ndarray, (h, w, 3) uint8 BGR
         The frame at full size.
-    background : BackgroundModel
-        At the working resolution ``(h // factor, w // factor)``.
+    prepared : PreparedBackground
+        The view's background model (at the working resolution ``(h // factor, w // factor)``), with
+        what each frame reads of it derived once.
     factor : int
     roi : (slice, slice) or None
         The volume's bounding box at the working resolution (None: the whole image).
@@ -119,8 +117,6 @@ def subtracted_silhouette(image: np.ndarray, background: BackgroundModel, factor
         With ``fill_holes`` resolved.
     stages : bool
         Also return the intermediate masks.
-    prepared : PreparedBackground, optional
-        ``background`` with what each frame reads of it derived once (derived here otherwise).
 
     Returns
     -------
@@ -134,11 +130,9 @@ def subtracted_silhouette(image: np.ndarray, background: BackgroundModel, factor
     clock = time.perf_counter
     t0 = clock()
     small = downscale(image, factor)
+    background = prepared.model
     shape = background.shape
-    if prepared is not None and prepared.model is not background:
-        raise ValueError("the prepared background is another model's")
-    gain = (gain_field(small, background.mean_image, mean_cells=None if prepared is None else prepared.mean_cells)
-            if gain_mode == "field" else
+    gain = (gain_field(small, background.mean_image, mean_cells=prepared.mean_cells) if gain_mode == "field" else
             frame_gain(small, background.mean_image) if gain_mode == "global" else 1.0)
     region = work_region(roi, shape, shadows, refine)
     silhouette = np.zeros(shape, np.uint8)
@@ -152,11 +146,8 @@ def subtracted_silhouette(image: np.ndarray, background: BackgroundModel, factor
         if volume is not None:
             fg &= volume[region]
         t1 = clock()
-        candidates = fg & floor[region] if floor is not None else fg
-        if prepared is None:
-            shadow = shadow_mask(pixels, background.best_means(best, region), candidates, shadows)
-        else:
-            shadow = shadow_mask(pixels, None, candidates, shadows, background_hsv=prepared.best_hsv(best, region))
+        shadow = shadow_mask(pixels, None, fg & floor[region] if floor is not None else fg, shadows,
+                             background_hsv=prepared.best_hsv(best, region))
         raw = fg & ~shadow
         t2 = clock()
         silhouette[region] = refine_silhouette(raw, refine, image_shape=shape)

@@ -124,7 +124,8 @@ def test_the_subtraction_in_the_volumes_region_is_the_whole_images():
     roi = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))
     assert volume.mean() < 0.5  # the region is a part of the view
     shadows, refine = ShadowParams(floor_only=False), RefineParams(fill_holes=0.1)
-    got, timings = subtracted_silhouette(image, model, factor, roi, volume, None, "field", shadows, refine, True)
+    got, timings = subtracted_silhouette(image, PreparedBackground.of(model), factor, roi, volume, None, "field",
+                                         shadows, refine, True)
     # The steps on the whole working image, as the maps were made before regions.
     small = downscale(image, factor)
     corrected = apply_gain(small, gain_field(small, model.mean_image))
@@ -137,15 +138,7 @@ def test_the_subtraction_in_the_volumes_region_is_the_whole_images():
     np.testing.assert_array_equal(got["foreground"], fg)
     np.testing.assert_array_equal(got["shadow"], shadow)
     assert set(timings) == {"background", "shadows", "refine"}
-    # With what each frame reads of the model derived once (the builder's way), the same bytes.
-    prepared = PreparedBackground.of(model)
-    again, _ = subtracted_silhouette(image, model, factor, roi, volume, None, "field", shadows, refine, True,
-                                     prepared=prepared)
-    for name in ("silhouette", "foreground", "shadow", "gain"):
-        np.testing.assert_array_equal(again[name], got[name])
-    with pytest.raises(ValueError, match="another model"):
-        subtracted_silhouette(image, model, factor, roi, volume, None, "field", shadows, refine,
-                              prepared=PreparedBackground.of(model.with_delta(2.0)))
+    np.testing.assert_array_equal(got["gain"], np.asarray(gain_field(small, model.mean_image), np.float32))
 
 
 def test_a_prepared_background_is_what_each_frame_derived_from_the_model():

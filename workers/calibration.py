@@ -66,13 +66,13 @@ class CalibrationTasks:
         n_dof = self.context.layout.n_dof
         if kind == "score":
             batch = calibration_messages.parse_batch(message, len(SHAPE_NAMES), n_dof, len(work.frames))
-            self._model(work, batch.round_shape)  # a shape no body has is refused before any work
+            self._check_shape(work, batch.round_shape)  # a shape no body has is refused before any work
             costs, evaluations = work.score(batch)
             return [calibration_messages.score_result(settings.run_id, message.task, costs, evaluations)]
         if kind == "search":
             key, round_shape, pose = calibration_messages.parse_search(message, len(SHAPE_NAMES), n_dof,
                                                                        len(work.frames))
-            self._model(work, round_shape)  # a shape no body has is refused before any work
+            self._check_shape(work, round_shape)  # a shape no body has is refused before any work
             pose, cost, evaluations = work.search_key(round_shape, key, pose)
             return [calibration_messages.search_result(settings.run_id, message.task, pose, cost, evaluations)]
         raise ValueError(f"unknown task kind {kind!r}"[:80])
@@ -119,7 +119,8 @@ class CalibrationTasks:
             self._work = InProcessWork(self.context, [self.frames[j] for j in range(n)], rounds, threads=1)
         return self._work
 
-    def _model(self, work, round_shape) -> None:
+    def _check_shape(self, work, round_shape) -> None:
+        """Refuse (ValueError) a round shape no body has; the round's model is built here for the work after."""
         try:
             work.rounds.of(round_shape)
         except HmcpsoError as exc:  # a shape no body has

@@ -55,6 +55,10 @@ MAPS_NICENESS = 10
 #: search ends, and threads of a niced process beside busy workers made the master wait longer
 #: for the maps (real capture, --local 3 on 2 cores: 0.09 s a frame with a thread per core).
 MAPS_THREADS = 1
+#: Threads of OpenCV's own pool in the child: one, as where ``hmcpso track`` builds frames ahead
+#: (``trackers.loop.AHEAD_OPENCV_THREADS``, which says why): the child's frame is wanted only when
+#: the search ends, and on two cores the pool's extra CPU is taken from the master and its worker.
+MAPS_OPENCV_THREADS = 1
 
 
 def _serve(connection, capture_path: str, body: dict, fitness_kind: str, silhouettes: str, map_scale: str,
@@ -68,6 +72,9 @@ def _serve(connection, capture_path: str, body: dict, fitness_kind: str, silhoue
     import os
 
     os.nice(MAPS_NICENESS)
+    import cv2
+
+    cv2.setNumThreads(MAPS_OPENCV_THREADS)
     from hmcpso_dist.body.layouts import layout_by_name
     from hmcpso_dist.body.shape import BodySpec
     from hmcpso_dist.capture.reader import Capture

@@ -187,6 +187,10 @@ class FrameSource:
         self._following = {} if ahead_of is None else {k: n for k, n in zip(ahead_of, list(ahead_of)[1:])}
         self._ahead_pool = ThreadPoolExecutor(1, thread_name_prefix="hmcpso-maps-ahead") if ahead_of else None
         self._ahead: tuple[int, Future] | None = None  # the frame being built ahead, and its maps to come
+        # Beside the search, OpenCV's pool costs CPU the search needs (its threads wait hot for work):
+        # one thread for OpenCV while frames are built ahead, given back at close (the background,
+        # learned above before anything else runs, kept the pool). The maps do not depend on it.
+        self._opencv_threads = _single_threaded_opencv() if ahead_of else None
 
     def observe(self, frame: int, pose: np.ndarray) -> None:
         """Record a finished frame's pose (its root centres later frames' capture volume; the keypoints'
@@ -245,6 +249,27 @@ class FrameSource:
         if self._ahead_pool is not None:
             self._ahead_pool.shutdown(wait=True, cancel_futures=True)
             self._ahead = None
+        if self._opencv_threads is not None:
+            import cv2
+
+            cv2.setNumThreads(self._opencv_threads)
+            self._opencv_threads = None
+
+
+#: OpenCV's threads while a FrameSource builds frames ahead beside the search. The real capture's
+#: maps (4 x 1088x1920, one frame) took 102 ms of CPU for 62 ms of wall time with OpenCV's pool of
+#: two threads and 55 ms of CPU for 54 ms with one, the same maps byte for byte (docs/benchmarks.md,
+#: "Two cores"): on two cores the pool's other 47 ms were the search's.
+AHEAD_OPENCV_THREADS = 1
+
+
+def _single_threaded_opencv() -> int:
+    """Set OpenCV's pool to :data:`AHEAD_OPENCV_THREADS`; returns the number it had."""
+    import cv2
+
+    previous = cv2.getNumThreads()
+    cv2.setNumThreads(AHEAD_OPENCV_THREADS)
+    return previous
 
 
 def capture_masks(capture: Capture, silhouettes: str):

@@ -94,3 +94,45 @@ def test_only_frames_whose_volume_is_known_are_built_ahead(walk):
         finally:
             for source in sources:
                 source.close()
+
+
+def test_building_ahead_runs_opencv_on_one_thread_and_gives_its_pool_back(walk):
+    """Beside the search OpenCV's pool only costs CPU (trackers.loop.AHEAD_OPENCV_THREADS); the caller's
+    pool is set back at close, and a source that builds on demand leaves it alone."""
+    import cv2
+
+    path, _ = walk
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(3)
+    try:
+        with Capture.open(path) as capture:
+            model = BodyModel(height=capture.subject_height)
+            on_demand = FrameSource(capture, model, "bis_e")
+            assert cv2.getNumThreads() == 3
+            on_demand.close()
+            ahead = FrameSource(capture, model, "bis_e", ahead_of=range(capture.start, capture.stop))
+            assert cv2.getNumThreads() == 1
+            ahead.close()
+            assert cv2.getNumThreads() == 3
+    finally:
+        cv2.setNumThreads(before)
+
+
+def test_maps_do_not_depend_on_opencvs_threads(walk):
+    """The same maps, byte for byte, with OpenCV's pool at one thread and at several."""
+    import cv2
+
+    path, _ = walk
+    before = cv2.getNumThreads()
+    built = []
+    try:
+        with Capture.open(path) as capture:
+            model = BodyModel(height=capture.subject_height)
+            for threads in (4, 1):
+                cv2.setNumThreads(threads)
+                source = FrameSource(capture, model, "bis_e")
+                built.append([map_bytes(source.prepare(k).maps) for k in range(capture.start, capture.stop)])
+                source.close()
+    finally:
+        cv2.setNumThreads(before)
+    assert built[0] == built[1]

@@ -57,7 +57,7 @@ MAPS_NICENESS = 10
 MAPS_THREADS = 1
 #: Threads of OpenCV's own pool in the child: one, as where ``hmcpso track`` builds frames ahead
 #: (``trackers.loop.AHEAD_OPENCV_THREADS``, which says why): the child's frame is wanted only when
-#: the search ends, and on two cores the pool's extra CPU is taken from the master and its worker.
+#: the search ends, so the pool's wall time is not worth its CPU.
 MAPS_OPENCV_THREADS = 1
 
 

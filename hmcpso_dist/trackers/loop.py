@@ -187,7 +187,7 @@ class FrameSource:
         self._following = {} if ahead_of is None else {k: n for k, n in zip(ahead_of, list(ahead_of)[1:])}
         self._ahead_pool = ThreadPoolExecutor(1, thread_name_prefix="hmcpso-maps-ahead") if ahead_of else None
         self._ahead: tuple[int, Future] | None = None  # the frame being built ahead, and its maps to come
-        # Beside the search, OpenCV's pool costs CPU the search needs (its threads wait hot for work):
+        # Off the critical path OpenCV's pool buys little wall time for much CPU (AHEAD_OPENCV_THREADS):
         # one thread for OpenCV while frames are built ahead, given back at close (the background,
         # learned above before anything else runs, kept the pool). The maps do not depend on it.
         self._opencv_threads = _single_threaded_opencv() if ahead_of else None
@@ -256,10 +256,11 @@ class FrameSource:
             self._opencv_threads = None
 
 
-#: OpenCV's threads while a FrameSource builds frames ahead beside the search. The real capture's
-#: maps (4 x 1088x1920, one frame) took 102 ms of CPU for 62 ms of wall time with OpenCV's pool of
-#: two threads and 55 ms of CPU for 54 ms with one, the same maps byte for byte (docs/benchmarks.md,
-#: "Two cores"): on two cores the pool's other 47 ms were the search's.
+#: OpenCV's threads while a FrameSource builds frames ahead beside the search. With a core free, the
+#: real capture's maps (4 x 1088x1920, one frame) took 80 ms of CPU for 47 ms of wall time on
+#: OpenCV's pool of two threads and 53 ms of CPU for 50 ms on one, the same maps byte for byte
+#: (docs/benchmarks.md, "Two cores"). The frame built ahead is wanted only when the search ends, so
+#: the 2 ms are not waited for; the pool's threads spin on the free core, which is what the 27 ms were.
 AHEAD_OPENCV_THREADS = 1
 
 

@@ -55,10 +55,6 @@ MAPS_NICENESS = 10
 #: search ends, and threads of a niced process beside busy workers made the master wait longer
 #: for the maps (real capture, --local 3 on 2 cores: 0.09 s a frame with a thread per core).
 MAPS_THREADS = 1
-#: Threads of OpenCV's own pool in the child: one, as where ``hmcpso track`` builds frames ahead
-#: (``trackers.loop.AHEAD_OPENCV_THREADS``, which says why): the child's frame is wanted only when
-#: the search ends, so the pool's wall time is not worth its CPU.
-MAPS_OPENCV_THREADS = 1
 
 
 def _serve(connection, capture_path: str, body: dict, fitness_kind: str, silhouettes: str, map_scale: str,
@@ -74,14 +70,16 @@ def _serve(connection, capture_path: str, body: dict, fitness_kind: str, silhoue
     os.nice(MAPS_NICENESS)
     import cv2
 
-    cv2.setNumThreads(MAPS_OPENCV_THREADS)
     from hmcpso_dist.body.layouts import layout_by_name
     from hmcpso_dist.body.shape import BodySpec
     from hmcpso_dist.capture.reader import Capture
     from hmcpso_dist.imaging.capture_backgrounds import adopt_backgrounds
-    from hmcpso_dist.trackers.loop import FrameSource
+    from hmcpso_dist.trackers.loop import AHEAD_OPENCV_THREADS, FrameSource
     from hmcpso_dist.wire.map_codec import encode_frame_maps
 
+    # The child builds frames ahead of the search as a FrameSource(ahead_of=) does: OpenCV on one
+    # thread, for the same reason (trackers.loop.AHEAD_OPENCV_THREADS).
+    cv2.setNumThreads(AHEAD_OPENCV_THREADS)
     try:
         capture = Capture.open(capture_path)
         adopt_backgrounds(capture, backgrounds)

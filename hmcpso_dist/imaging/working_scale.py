@@ -21,7 +21,7 @@ are left as they were.
 
 The factor is fixed per camera when the background is made (it is at the
 working resolution); the silhouette goes back to full size by bilinear
-interpolation of its bounding box only (:func:`silhouette_to_full`).
+interpolation of its bounding box only (:func:`full_silhouette_and_box`).
 """
 
 from __future__ import annotations
@@ -41,7 +41,6 @@ __all__ = [
     "full_silhouette_and_box",
     "grown",
     "silhouette_factors",
-    "silhouette_to_full",
     "volume_height_px",
     "working_factor",
     "working_factors",
@@ -135,12 +134,17 @@ def grown(box: tuple[int, int, int, int], margin: int, shape: tuple[int, int]) -
             slice(max(0, x - margin), min(shape[1], x + bw + margin)))
 
 
-def silhouette_to_full(silhouette: np.ndarray, factor: int, full: tuple[int, int]) -> np.ndarray:
-    """A working-resolution silhouette at full size: bilinear, then a threshold at half.
+def full_silhouette_and_box(silhouette: np.ndarray, factor: int,
+                            full: tuple[int, int]) -> tuple[np.ndarray, tuple[int, int, int, int]]:
+    """A working-resolution silhouette at full size (bilinear, then a threshold at half), and the
+    full-size silhouette's bounding box ``(x, y, w, h)`` (``cv2.boundingRect`` of it; w = h = 0 when
+    it is empty).
 
     Only the silhouette's bounding box, grown by one working pixel, is interpolated (the rest
     is 0): what interpolating the whole map gives, as the box's border pixels are background
-    (or the image's own border, which interpolation replicates either way).
+    (or the image's own border, which interpolation replicates either way). The full-size box is
+    read off that interpolated crop alone, where the steps after (the edge map, the foreground
+    sample) would each look for it over the whole full-size view.
 
     Parameters
     ----------
@@ -153,18 +157,8 @@ def silhouette_to_full(silhouette: np.ndarray, factor: int, full: tuple[int, int
 
     Returns
     -------
-    np.ndarray, (h, w) uint8, 0 / 255
-    """
-    return full_silhouette_and_box(silhouette, factor, full)[0]
-
-
-def full_silhouette_and_box(silhouette: np.ndarray, factor: int,
-                            full: tuple[int, int]) -> tuple[np.ndarray, tuple[int, int, int, int]]:
-    """:func:`silhouette_to_full` and the full-size silhouette's bounding box ``(x, y, w, h)``
-    (``cv2.boundingRect`` of it; w = h = 0 when it is empty).
-
-    The box is read off the interpolated crop alone, where the steps after (the edge map, the
-    foreground sample) would each look for it over the whole full-size view.
+    silhouette : np.ndarray, (h, w) uint8, 0 / 255
+    box : (int, int, int, int)
     """
     if factor == 1:
         return silhouette, tuple(int(v) for v in cv2.boundingRect(silhouette))

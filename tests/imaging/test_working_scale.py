@@ -29,7 +29,6 @@ from hmcpso_dist.imaging.volume import CaptureVolume, volume_mask
 from hmcpso_dist.imaging.working_scale import (
     factor_of,
     full_silhouette_and_box,
-    silhouette_to_full,
     volume_height_px,
     working_factor,
     working_factors,
@@ -92,11 +91,11 @@ def test_silhouette_back_to_full_size_is_the_whole_maps_interpolation():
         whole = cv2.resize(work, (work.shape[1] * f, work.shape[0] * f), interpolation=cv2.INTER_LINEAR)
         expected = np.zeros(full, np.uint8)
         expected[: whole.shape[0], : whole.shape[1]] = np.where(whole >= 128, 255, 0)
-        np.testing.assert_array_equal(silhouette_to_full(work, f, full), expected)
+        np.testing.assert_array_equal(full_silhouette_and_box(work, f, full)[0], expected)
         back, box = full_silhouette_and_box(work, f, full)
         np.testing.assert_array_equal(back, expected)
         assert box == tuple(cv2.boundingRect(expected))  # read off the crop, as the whole view gives it
-    assert not silhouette_to_full(np.zeros((10, 10), np.uint8), 2, (20, 20)).any()
+    assert not full_silhouette_and_box(np.zeros((10, 10), np.uint8), 2, (20, 20))[0].any()
     assert full_silhouette_and_box(np.zeros((10, 10), np.uint8), 2, (20, 20))[1] == (0, 0, 0, 0)
     one = np.zeros((20, 30), np.uint8)
     one[4:9, 21:30] = 255

@@ -133,6 +133,7 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
     config = make_config(algorithm, seed, particles, subswarms, iterations, fitness_kind, evidence, silhouettes,
                          keypoint_weight, map_scale)
 
+    from hmcpso_dist._util.threads import usable_cores
     from hmcpso_dist.bodyfit.settings import ShapeFitSettings
     from hmcpso_dist.bodyfit.shape_fit import resolve_body
     from hmcpso_dist.capture.reader import Capture
@@ -140,7 +141,7 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
     from hmcpso_dist.evidence.subject_keypoints import open_subject_keypoints
     from hmcpso_dist.results.folder import ResultFolder
     from hmcpso_dist.trackers.loop import capture_masks
-    from master.local import auto_split, available_cores
+    from master.local import auto_split
     from master.runtime import WorkerRuntime
 
     ResultFolder.check(out, force=force, resume=resume)  # a bad OUT is refused before workers start
@@ -153,9 +154,9 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
         own_workers_only = keys is None and local is not None and not insecure
         master_subswarms = 0
         if local == "auto":
-            local, master_subswarms = auto_split(config.stage_subswarms, available_cores())
+            local, master_subswarms = auto_split(config.stage_subswarms, usable_cores())
             log.info("--local auto: %d workers for %d cores (the master runs %d sub-swarm(s) too)", local,
-                     available_cores(), master_subswarms)
+                     usable_cores(), master_subswarms)
         keys = stack.enter_context(run_keys(keys, own_workers_only))
         settings = RunnerSettings(local=local, expect_workers=expect_workers, keys=keys, insecure=insecure,
                                   heartbeat_timeout=heartbeat_timeout, stall_timeout=stall_timeout,

@@ -37,14 +37,6 @@ MAX_RESTARTS = 2
 _NOT_INHERITED = ("HMCPSO_NAME", "HMCPSO_MASTER", "HMCPSO_KEY_NAME")
 
 
-def available_cores() -> int:
-    """The cores this process may run on (its affinity mask, else the machine's count)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        return os.cpu_count() or 1
-
-
 def auto_split(n_subswarms: int, cores: int) -> tuple[int, int]:
     """``--local auto``: ``(workers, sub-swarms the master runs itself)`` for ``cores`` cores.
 

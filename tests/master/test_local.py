@@ -30,10 +30,10 @@ def test_auto_runs_no_more_processes_than_cores():
 
 
 @pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="no CPU affinity on this platform")
-def test_available_cores_follow_the_affinity_mask_not_the_machine():
+def test_the_cores_local_auto_counts_follow_the_affinity_mask_not_the_machine():
     """A process pinned to one core (taskset, a Slurm or container cgroup) gets one."""
-    code = ("import os; from master.local import available_cores; "
-            "os.sched_setaffinity(0, {min(os.sched_getaffinity(0))}); print(available_cores())")
+    code = ("import os; from hmcpso_dist._util.threads import usable_cores; "
+            "os.sched_setaffinity(0, {min(os.sched_getaffinity(0))}); print(usable_cores())")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True,
                           cwd=Path(__file__).resolve().parents[2])
     assert done.stdout.split() == ["1"], done

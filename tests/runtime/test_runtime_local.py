@@ -16,7 +16,8 @@ from runtime_support import (
     run_json,
 )
 
-from master.local import auto_split, available_cores
+from hmcpso_dist._util.threads import usable_cores
+from master.local import auto_split
 
 pytestmark = pytest.mark.slow  # real processes: outside the quick loop (pytest -m 'not slow')
 
@@ -25,7 +26,7 @@ def test_local_auto_equals_in_process_byte_for_byte(tiny_capture, tiny_poses, ti
     """``--local`` alone: no more processes than cores (on 2 cores one worker, and the master runs a
     sub-swarm beside its own swarm)."""
     out = tmp_path / "out"
-    n, kept = auto_split(3, available_cores())
+    n, kept = auto_split(3, usable_cores())
     master = procs.master(tiny_capture, out, "--bind", "tcp://127.0.0.1:0", "--local")
     assert master.wait() == 0, master.text()
     assert (out / "poses.csv").read_bytes() == tiny_poses

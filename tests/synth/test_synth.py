@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 import pytest
 
+from hmcpso_dist._util.threads import usable_cores
 from hmcpso_dist.body.anthropometry import PART_NAMES
 from hmcpso_dist.body.layouts import DOF_NAMES_34
 from hmcpso_dist.body.model import MARKER_NAMES, BodyModel
@@ -25,7 +26,7 @@ from hmcpso_dist.formats.trc import read_trc
 from hmcpso_dist.synth.check import check_capture
 from hmcpso_dist.synth.rig import make_rig
 from hmcpso_dist.synth.writer import build_sequence, fit_rig, make_capture
-from master.local import auto_split, available_cores
+from master.local import auto_split
 
 pytestmark = pytest.mark.slow  # renders and writes real videos: outside the quick loop
 
@@ -281,7 +282,7 @@ def test_demo_renders_tracks_with_local_workers_and_reports_the_error(tmp_path):
     evaluation = json.loads((tmp_path / "demo" / "result" / "eval.json").read_text())
     assert evaluation["n_frames"] == 3 and evaluation["mean_mm"] < 80.0
     run = json.loads((tmp_path / "demo" / "result" / "run.json").read_text())
-    assert run["distributed"]["workers_joined"] == auto_split(3, available_cores())[0]
+    assert run["distributed"]["workers_joined"] == auto_split(3, usable_cores())[0]
 
 
 def test_demo_refuses_a_worker_count_that_is_not_one(tmp_path):

@@ -218,6 +218,9 @@ class WorkerPool:
         if not self.server.accepts(message, self.expectations, identity):
             return
         self.registry.seen(identity, now)
+        if mtype == MessageType.HEARTBEAT:
+            info.note_loaded(message.meta.get("frame"), now)
+            return
         if mtype == MessageType.BYE:
             reason = message.meta.get("reason")
             said = reason[:MAX_REASON] if isinstance(reason, str) and reason.isprintable() else "no reason"

@@ -53,6 +53,9 @@ class WorkerInfo:
         Sub-swarms it owns now.
     frame_sent_at : float or None
         When it was last sent a frame's maps (s).
+    ready_after_s : float or None
+        Seconds from then to its heartbeat saying those maps are loaded (the
+        transfer, its decoding and its fitness set-up); None until it comes.
     unanswered_frames : int
         Frames sent in a row after which nothing came from it (a peer that never reads).
     """
@@ -65,7 +68,18 @@ class WorkerInfo:
     ready_frame: int | None = None
     swarms: set = field(default_factory=set)
     frame_sent_at: float | None = None
+    ready_after_s: float | None = None
     unanswered_frames: int = 0
+
+    def note_loaded(self, frame, now: float) -> None:
+        """Its heartbeat says ``frame``'s maps are loaded (``run_messages.frame_ready``): time it.
+
+        Only the frame it was last sent, once: on the master's clock, so a worker can only
+        misstate its own lateness, a timing figure that changes no pose.
+        """
+        if (type(frame) is int and frame == self.ready_frame and self.ready_after_s is None
+                and self.frame_sent_at is not None):
+            self.ready_after_s = max(0.0, now - self.frame_sent_at)
 
     @property
     def label(self) -> str:

@@ -278,6 +278,7 @@ class DistributedRunner:
             else:
                 info.unanswered_frames = 0
             info.frame_sent_at = now
+            info.ready_after_s = None
             if self.server.send(info.identity, frames, copy=False):  # zero-copy: one encoding for all
                 info.ready_frame = frame
                 self.frame_map_bytes[info.name] = message_bytes
@@ -371,6 +372,8 @@ class DistributedRunner:
     def end_frame(self, frame: int) -> FrameEnd:
         """The workers used, the failures seen and the frame's split of time and bytes."""
         self.pool.handle_traffic(0)
+        ready = [w.ready_after_s for w in self.pool.workers if w.ready_frame == frame and w.ready_after_s is not None]
+        self.stats.ready_s += max(ready, default=0.0)
         spent = self.timings.end_frame()
         if self.run_json is not None:
             self.run_json["distributed"] = self.run_record()
@@ -378,6 +381,7 @@ class DistributedRunner:
             "barrier_wait_s": spent["barrier_wait_s"],
             "master_work_s": spent["master_work_s"],
             "master_intake_cpu_s": spent["master_intake_cpu_s"],
+            "worker_ready_s": spent["worker_ready_s"],
             "master_eval_s": spent["eval_s"] - spent["worker_eval_s"],
             "worker_eval_s": dict(sorted(self.frame_worker_eval_s.items())),
             "map_bytes": dict(sorted(self.frame_map_bytes.items())),

@@ -22,6 +22,7 @@ class RunnerStats:
     eval_s: float = 0.0  # the fitness evaluations of master_s (its swarm's spans run in a thread, within it)
     intake_cpu_s: float = 0.0  # CPU of the loop's thread taking reports in (thread_time: no wait for a core)
     worker_eval_s: float = 0.0  # the workers' evaluations, as they report them
+    ready_s: float = 0.0  # from sending a frame to the last worker's word that it has loaded it (the master's clock)
     stages: int = 0
     barriers: int = 0
     counts: Counter = field(default_factory=Counter)
@@ -45,10 +46,11 @@ class FrameTimings:
 
     def now(self) -> dict[str, float]:
         """The sums so far: ``eval_s`` (master and workers), ``worker_eval_s``, ``barrier_wait_s``,
-        ``master_work_s``, ``master_intake_cpu_s``."""
+        ``master_work_s``, ``master_intake_cpu_s``, ``worker_ready_s``."""
         st = self.stats
         return {"eval_s": st.eval_s + st.worker_eval_s, "worker_eval_s": st.worker_eval_s,
-                "barrier_wait_s": st.wait_s, "master_work_s": st.master_s, "master_intake_cpu_s": st.intake_cpu_s}
+                "barrier_wait_s": st.wait_s, "master_work_s": st.master_s, "master_intake_cpu_s": st.intake_cpu_s,
+                "worker_ready_s": st.ready_s}
 
     def begin_frame(self) -> None:
         self._frame_start = self.now()
@@ -73,7 +75,7 @@ class FrameTimings:
         return {
             "timing_s": {"barrier_wait": st.wait_s, "master_work": st.master_s,
                          "master_eval": st.eval_s, "worker_eval": st.worker_eval_s,
-                         "master_intake_cpu": st.intake_cpu_s},
+                         "master_intake_cpu": st.intake_cpu_s, "worker_ready": st.ready_s},
             "timing_first_frame": dict(self.first_frame or {}),
             "timing_mean_later_frames": {k: v / max(1, self.frames_timed - 1)
                                          for k, v in self.later_frames.items()},

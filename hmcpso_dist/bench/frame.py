@@ -55,7 +55,10 @@ How to read the figures (``_inprocess`` / ``_localN``):
   process: the search less its stages, i.e. the schedules' bookkeeping;
   distributed: the master's own swarm, the reports and checks: the seconds it
   was busy, its swarm's thread beside its loop), ``frame_master_intake_cpu_s_localN``
-  (the CPU seconds of the master's loop taking reports in);
+  (the CPU seconds of the master's loop taking reports in) and ``frame_worker_ready_s_localN``
+  (from the master sending a frame's maps to the last worker's heartbeat that it has loaded them:
+  the transfer, the worker's decoding and its fitness set-up, which the frame's first stage waits
+  behind);
 * ``worker_rss_mb_localN``: peak resident memory of one worker
   (``/proc/PID/status`` VmRSS, sampled while it holds a frame's maps);
 * ``poses_identical_localN``: 1 when every round's poses.csv is byte for byte
@@ -308,7 +311,8 @@ def run_distributed(capture: Path, out: Path, seed: int, iterations: int, local:
     figures["cpu_s"] = _median_step(cpu_marks)
     figures["rss_mb"] = peak
     later = info.get("distributed", {}).get("timing_mean_later_frames", {})  # frame 0 apart
-    for key in ("eval_s", "worker_eval_s", "barrier_wait_s", "master_work_s", "master_intake_cpu_s"):
+    for key in ("eval_s", "worker_eval_s", "barrier_wait_s", "master_work_s", "master_intake_cpu_s",
+                "worker_ready_s"):
         if key in later:
             figures[key] = later[key]
     return figures
@@ -318,7 +322,7 @@ def run_distributed(capture: Path, out: Path, seed: int, iterations: int, local:
 SIDE_KEYS = {"frame_s": "frame_s", "frame0_s": "frame0_s", "cpu_s": "cpu_s_per_frame", "maps_s": "frame_maps_s",
              "search_s": "frame_search_s", "eval_s": "frame_eval_s", "worker_eval_s": "frame_worker_eval_s",
              "barrier_wait_s": "frame_barrier_wait_s", "master_work_s": "frame_master_work_s",
-             "master_intake_cpu_s": "frame_master_intake_cpu_s"}
+             "master_intake_cpu_s": "frame_master_intake_cpu_s", "worker_ready_s": "frame_worker_ready_s"}
 
 
 def summarise(rounds: list[dict], counts: list[int]) -> dict[str, float]:

@@ -103,6 +103,8 @@ def test_bench_frame_json_tiny_several_locals():
             value = figures[f"{key}_local{n}"]
             assert math.isfinite(value) and value > 0, (key, n)
         assert 0 < figures[f"frame_maps_s_local{n}"] < figures[f"frame_s_local{n}"], n
+        # the frame's first stage waits behind the workers loading its maps, timed on the master's clock
+        assert 0 < figures[f"frame_worker_ready_s_local{n}"] < figures[f"frame_search_s_local{n}"], n
         # the master blocks for reports only when it has no step of its own to run (on local1 that is most
         # of the search), never while it runs one: the two are disjoint parts of the search
         # (3 frames: the medians over the 2 frames after frame 0 are means, as run.json's timings are)

@@ -33,6 +33,19 @@ def test_disconnect_maps_fd_back_to_the_worker_and_stall_needs_owing_and_silence
     assert reg.disconnected(42).name == "a" and reg.disconnected(10) is None
 
 
+def test_a_frame_is_timed_loaded_once_from_its_sending_and_only_for_the_frame_sent():
+    worker = registry_of("a").get(b"a")
+    worker.note_loaded(3, now=1.0)
+    assert worker.ready_after_s is None  # sent nothing yet
+    worker.ready_frame, worker.frame_sent_at = 4, 10.0
+    for stale_or_odd in (3, 5, "4", 4.0, True, None, [4]):
+        worker.note_loaded(stale_or_odd, now=10.5)
+    assert worker.ready_after_s is None
+    worker.note_loaded(4, now=10.25)
+    worker.note_loaded(4, now=12.0)  # a later heartbeat of the same frame is no news
+    assert worker.ready_after_s == 0.25
+
+
 def test_rejoin_is_a_new_worker_at_the_back_of_the_queue():
     reg = registry_of("a", "b")
     reg.join(b"a", "a", fd=20, now=1.0)

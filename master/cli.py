@@ -117,9 +117,9 @@ class LocalWorkersType(click.ParamType):
 @common_options
 def command(capture_path, out, local, expect_workers, bind, algorithm, seed, particles, subswarms, iterations,
             fitness_kind, evidence, keypoint_weight, silhouettes, map_scale, frames_text, body_path, calibrate,
-            follow_subject, keypoint_bones, keypoint_offsets, shape_search, calibration_frames, force, resume, marker_set,
-            trc_style, keys, insecure, heartbeat_timeout, stall_timeout, join_timeout, prefetch, report_every, map_codec,
-            spot_check, spot_check_key, verbose, quiet):
+            follow_subject, keypoint_bones, keypoint_offsets, shape_search, calibration_frames, calibration_stride,
+            force, resume, marker_set, trc_style, keys, insecure, heartbeat_timeout, stall_timeout, join_timeout,
+            prefetch, report_every, map_codec, spot_check, spot_check_key, verbose, quiet):
     """Track CAPTURE with sub-swarm workers and write the result folder OUT.
 
     OUT holds the files `hmcpso track` writes (joints.trc, poses.csv, body.toml,
@@ -170,7 +170,7 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
         body, calibration, start_pose = resolve_body(
             capture, config, out, body_path=body_path, calibrate=should_calibrate(calibrate, keypoints),
             frames=frames, resume=resume,
-            progress=say, settings=ShapeFitSettings(window=calibration_frames),
+            progress=say, settings=ShapeFitSettings(window=calibration_frames, follow_stride=calibration_stride),
             keypoints=keypoints if keypoint_bones else None, shape_search=shape_search,
             definitions=keypoints if keypoint_offsets else None, fit_with=runtime.calibrate,
             window_runner=runtime.window_runner)

@@ -139,7 +139,7 @@ def measure(capture_path, budgets, seed: int = 1, frames: str | None = None, ite
         span = parse_frames(frames, capture.start, capture.stop)
         start = start_body(capture)
         for name, settings in budgets:
-            follow_key = (settings.window, settings.key_frames)
+            follow_key = (settings.window, settings.follow_stride, settings.key_frames)
             if follow_key not in follows:
                 began = time.perf_counter()
                 keys = follow_window(capture, config, start, span, settings, progress)

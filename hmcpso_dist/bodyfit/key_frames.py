@@ -89,7 +89,7 @@ def follow_window(capture, config, start: BodySpec, frames: range, settings: Sha
     ``runner``: who runs the stages (:func:`track_window`); the master's runs them on its workers.
     """
     layout = layout_by_name(capture.model_name)
-    window = settings.window_of(frames)
+    window = settings.followed_of(frames)
     say(f"calibration: following {len(window)} frames with the starting body")
     followed = track_window(capture, config, start.model(layout), window, keep_maps=True, runner=runner)
     rows = choose_key_frames(followed.poses, followed.costs, layout.dof_names, settings.key_frames)

@@ -14,7 +14,10 @@ class ShapeFitSettings:
     Attributes
     ----------
     window : int
-        Frames tracked to find key frames (from the first tracked frame).
+        Frames the key frames are chosen from (from the first tracked frame).
+    follow_stride : int
+        Every ``follow_stride``-th frame of the window is tracked by the follow
+        pass and may become a key frame; 1 tracks them all.
     key_frames : int
         Frames the shape is fitted on.
     rounds : int
@@ -43,6 +46,7 @@ class ShapeFitSettings:
     """
 
     window: int = 40
+    follow_stride: int = 1
     key_frames: int = 6
     rounds: int = 2
     particles: int = 8
@@ -58,6 +62,10 @@ class ShapeFitSettings:
     def window_of(self, frames: range) -> range:
         """The calibration window: the first ``window`` frames of ``frames``."""
         return range(frames.start, min(frames.stop, frames.start + self.window * frames.step), frames.step)
+
+    def followed_of(self, frames: range) -> range:
+        """The frames the follow pass tracks: every ``follow_stride``-th of the window, from its first."""
+        return self.window_of(frames)[:: self.follow_stride]
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -94,6 +94,8 @@ def tracker_options(function):
                           "--no-shape-search keeps what the keypoints do not give as the capture states it."),
         click.option("--calibration-frames", type=click.IntRange(min=2), default=40, show_default=True,
                      help="Frames the calibration follows (from the first tracked frame) to choose key frames."),
+        click.option("--calibration-stride", type=click.IntRange(min=1), default=1, show_default=True,
+                     help="Follow every Nth frame of those only (faster; docs/body.md, \"Budget\", measures it)."),
         click.option("--force", is_flag=True, help="Replace an existing result."),
         click.option("--resume", is_flag=True, help="Continue an interrupted run from its journal."),
     ]):
@@ -156,7 +158,7 @@ def say(message: str) -> None:
 @output_options
 def command(capture_path, out, algorithm, seed, particles, subswarms, iterations, fitness_kind, evidence,
             keypoint_weight, silhouettes, map_scale, frames_text, body_path, calibrate, follow_subject, keypoint_bones,
-            keypoint_offsets, shape_search, calibration_frames, force, resume, marker_set, trc_style):
+            keypoint_offsets, shape_search, calibration_frames, calibration_stride, force, resume, marker_set, trc_style):
     """Track CAPTURE in this process and write the result folder OUT.
 
     Writes OUT/joints.trc (Pose2Sim TRC), OUT/poses.csv, OUT/body.toml (the body
@@ -181,7 +183,7 @@ def command(capture_path, out, algorithm, seed, particles, subswarms, iterations
         body, calibration, start_pose = resolve_body(
             capture, config, out, body_path=body_path, calibrate=should_calibrate(calibrate, keypoints),
             frames=frames, resume=resume,
-            progress=say, settings=ShapeFitSettings(window=calibration_frames),
+            progress=say, settings=ShapeFitSettings(window=calibration_frames, follow_stride=calibration_stride),
             keypoints=keypoints if keypoint_bones else None, shape_search=shape_search,
             definitions=keypoints if keypoint_offsets else None)
         summary = track(capture, config, out, frames=frames, force=force, resume=resume, body=body,

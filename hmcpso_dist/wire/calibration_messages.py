@@ -43,8 +43,8 @@ MAX_CANDIDATES = 256
 TASK_SPEC = {"match": ("run",), "extra_arrays": True, "meta": {"kind": str}}
 
 _BATCH_ARRAYS = ("round_shape", "shape", "shape_dims", "pose_dims", "key_poses", "positions")
-_SETTINGS_FIELDS = {"window": int, "key_frames": int, "rounds": int, "particles": int, "iterations": int,
-                    "inner_particles": int, "inner_iterations": int, "inner_window_translation": float,
+_SETTINGS_FIELDS = {"window": int, "follow_stride": int, "key_frames": int, "rounds": int, "particles": int,
+                    "iterations": int, "inner_particles": int, "inner_iterations": int, "inner_window_translation": float,
                     "inner_window_angle": float, "pose_passes": int, "prior_weight": float, "density": float}
 
 

@@ -1,5 +1,6 @@
-"""Per-camera work in a few threads: the cameras of a frame are independent, and OpenCV and
-numpy release the GIL in their loops, so a small pool over cameras uses the cores that are free.
+"""Independent work in a few threads: the cameras of a frame, the sub-swarms of a stage, the
+calibration's candidates. OpenCV, numpy and the compiled kernels release the GIL in their loops,
+so a small pool uses the cores that are free.
 
 The results come back in the items' order whatever the threads' timing, so a caller's output
 does not depend on how many threads ran it.

@@ -302,7 +302,8 @@ def key_frame_search(context: CalibrationContext, model: BodyModel, frame: int, 
         Its silhouette cost (what the master re-evaluates of a worker's search).
     evaluations : int
     """
-    runner, evaluations, cost = LocalRunner(context.config.seed), 0, float("nan")
+    # One thread: the key frames are searched in threads of their own (InProcessWork), one per core.
+    runner, evaluations, cost = LocalRunner(context.config.seed, threads=1), 0, float("nan")
     for _ in range(context.settings.pose_passes):
         fitness = SilhouetteCost(context.key_frame_fitness(model, maps))
         runner.begin_frame(frame, maps, fitness)

@@ -124,7 +124,7 @@ def run_job(job: Job, capture_path: str, out_dir: str) -> dict:
     from hmcpso_dist.capture.reader import Capture
     from hmcpso_dist.evaluation.metrics import error_table
     from hmcpso_dist.trackers.config import TrackerConfig
-    from hmcpso_dist.trackers.loop import track
+    from hmcpso_dist.trackers.loop import LocalRunner, track
 
     settings = dict(job.settings)
     config = TrackerConfig(seed=job.seed, **settings)
@@ -136,7 +136,9 @@ def run_job(job: Job, capture_path: str, out_dir: str) -> dict:
             model = BodyModel(height=capture.subject_height)
             inject = {capture.start + job.inject_at: wrong_pose(truth_poses[job.inject_at], model)}
         started = time.perf_counter()
-        summary = track(capture, config, result, force=True, inject=inject)
+        # One thread a job: the jobs run side by side, one process a core (run_paper), and the
+        # paper's seconds a frame are one core's, as its configuration is.
+        summary = track(capture, config, result, force=True, inject=inject, runner=LocalRunner(job.seed, threads=1))
         wall = time.perf_counter() - started
         table = error_table(result / "joints.trc", capture.truth_trc)
     records = summary.records  # read back from the journal

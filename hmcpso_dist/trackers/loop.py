@@ -41,12 +41,21 @@ log = logging.getLogger(__name__)
 
 
 class LocalRunner:
-    """Runs every stage in this process (the in-process tracker)."""
+    """Runs every stage in this process (the in-process tracker).
+
+    Parameters
+    ----------
+    seed : int
+    threads : int or None
+        Sub-swarm spans of a stage run at once (``trackers.stages.run_stage``; None: one per usable
+        core). The poses do not depend on it.
+    """
 
     description = "in-process"
 
-    def __init__(self, seed: int):
+    def __init__(self, seed: int, threads: int | None = None):
         self.seed = seed
+        self.threads = threads
         self._fitness = None
 
     def begin_frame(self, frame: int, maps, pose_fitness) -> None:
@@ -54,7 +63,7 @@ class LocalRunner:
 
     def run_stage(self, plan: StagePlan) -> StageOutcome:
         """Run one stage over the frame's fitness (``trackers.stages.run_stage``)."""
-        return run_stage(plan, self.seed, self._fitness)
+        return run_stage(plan, self.seed, self._fitness, self.threads)
 
     def end_frame(self, frame: int) -> FrameEnd:
         """No workers, no failures, no runtime split: the frame ran here."""

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hmcpso_dist._util.threads import map_in_threads
 from hmcpso_dist.optim import random_streams, swarm
 from hmcpso_dist.optim.bounds import Bounds
 from hmcpso_dist.optim.swarm import SwarmState
@@ -544,7 +545,7 @@ def initial_states(plan: StagePlan, seed: int, fitness: swarm.Fitness) -> tuple[
     return states, evaluations
 
 
-def run_stage(plan: StagePlan, seed: int, pose_fitness: PoseFitness) -> StageOutcome:
+def run_stage(plan: StagePlan, seed: int, pose_fitness: PoseFitness, threads: int = 1) -> StageOutcome:
     """Run one stage in this process (Algorithm 1 of [P]).
 
     A sub-swarm never reads the master within a stage (eq 1-2), so each
@@ -553,12 +554,17 @@ def run_stage(plan: StagePlan, seed: int, pose_fitness: PoseFitness) -> StageOut
     those of the update-by-update order of [P] (every sub-swarm's update t,
     then the master's update t), which tests/trackers/test_spans.py keeps as the
     reference; the distributed runtime computes the same spans on workers.
+
+    ``threads``: sub-swarm spans run at once (1: one after the other; None: one
+    per usable core). The outcome does not depend on it: a span reads only its
+    own sub-swarm's state and random streams, and the compiled span releases
+    the GIL, so the sub-swarms use the cores a worker per sub-swarm would.
     """
     states, evaluations = initial_states(plan, seed, stage_fitness(plan, pose_fitness))
     last = plan.iterations - 1
     if last >= 1:
-        trails = [advance_subswarm_span(plan, s, states[s], 1, last, seed, pose_fitness)
-                  for s in range(plan.n_subswarms)]
+        trails = map_in_threads(lambda s: advance_subswarm_span(plan, s, states[s], 1, last, seed, pose_fitness),
+                                range(plan.n_subswarms), threads)
         states[: plan.n_subswarms] = [t.state for t in trails]
         evaluations += sum(t.evaluations for t in trails)
         if plan.has_master:

@@ -86,6 +86,21 @@ def test_a_stage_in_spans_equals_the_update_by_update_order(frame, compiled):
         assert same_outcome(spans, steps), plan.label
 
 
+def test_sub_swarm_spans_in_threads_give_one_threads_stage(frame, compiled):
+    """``run_stage(threads=)``, as ``hmcpso track`` runs its stages: the sub-swarms' spans at once,
+    the same outcome and evaluation count as one after the other, over every stage of a frame."""
+    model, _, _, truth = frame
+    plans = schedule_plans(model, start_of(truth, model), compiled)
+    assert any(plan.n_subswarms > 1 for plan in plans)
+    for plan in plans:
+        counted = compiled.evaluations
+        one = stages.run_stage(plan, SEED, compiled, threads=1)
+        in_turn = compiled.evaluations - counted
+        several = stages.run_stage(plan, SEED, compiled, threads=3)
+        assert same_outcome(one, several), plan.label
+        assert compiled.evaluations - counted == 2 * in_turn == 2 * one.evaluations, plan.label
+
+
 def test_the_compiled_spans_equal_the_numpy_steps_of_the_reference_fitness(frame, compiled):
     model, cameras, maps, truth = frame
     reference = Fitness(model, cameras, maps, backend="numpy")

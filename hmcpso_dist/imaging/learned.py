@@ -36,6 +36,7 @@ from hmcpso_dist.imaging.background import (
     apply_gain,
     downscale,
     gain_field,
+    grey_cells,
     pixel_variance,
     work_factor,
 )
@@ -138,9 +139,10 @@ def _select_mode(work: np.ndarray, n_groups: int, tol: int, smooth: int) -> tupl
         support = count.astype(np.float32)
         if smooth > 1:
             support = cv2.blur(support, (smooth, smooth))
+        # Where this candidate has more support, keep it (strictly more: an earlier one wins ties).
         better = support > best_support
-        best_support[better] = support[better]
-        value[better] = cand[better]
+        np.copyto(value, cand, where=better[..., None])
+        np.maximum(best_support, support, out=best_support)
     return value, best_support
 
 
@@ -253,7 +255,9 @@ def learn_background(
     # Light changes first (gain field against a rough median), so that a
     # background pixel under changing light still agrees with itself.
     reference = _median_uint8(stack[:: max(1, n // 15)]).astype(np.uint8)
-    stack = np.stack([apply_gain(im, gain_field(im, reference)) for im in stack])
+    reference_cells = grey_cells(reference)
+    for t in range(n):  # in place: a frame's gain reads only the frame and the reference
+        stack[t] = apply_gain(stack[t], gain_field(stack[t], reference, mean_cells=reference_cells))
     sigma = _temporal_noise_sigma(stack)
     tol = int(round(max(1.0, 0.8 * sigma))) if tolerance is None else int(round(max(1.0, tolerance)))
     smooth = 2 * max(1, round(3 * max(h, w) / 1000)) + 1

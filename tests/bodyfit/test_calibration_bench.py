@@ -87,13 +87,12 @@ def test_the_body_does_not_depend_on_how_many_threads_search(capture):
 def test_the_follow_pass_tracks_every_nth_frame_of_the_window(capture):
     """``follow_stride`` (``--calibration-stride``): the key frames come from every nth frame of the
     window, and the frame both passes start on is searched alike."""
-    assert ShapeFitSettings(window=40, follow_stride=4).followed_of(range(0, 100)) == range(0, 40, 4)
+    assert ShapeFitSettings(window=40, follow_stride=4).followed_of(range(100)) == range(0, 40, 4)
     assert ShapeFitSettings(window=40, follow_stride=4).followed_of(range(3, 100, 2)) == range(3, 83, 8)
     config = TrackerConfig(seed=SEED, iterations=ITERATIONS, evidence="silhouettes")
     with Capture.open(capture) as cap:
-        every, strided = (follow_window(cap, config, start_body(cap), range(0, 5), ShapeFitSettings(**SMALL,
-                                                                                                     follow_stride=n))
-                          for n in (1, 2))
+        every, strided = (follow_window(cap, config, start_body(cap), range(5),
+                                        ShapeFitSettings(**SMALL, follow_stride=n)) for n in (1, 2))
     assert strided.frames[0] == every.frames[0] == 0 and set(strided.frames) <= {0, 2}
     assert strided.poses[0].tobytes() == every.poses[0].tobytes()
     assert strided.evaluations < every.evaluations

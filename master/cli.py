@@ -154,9 +154,10 @@ def command(capture_path, out, local, expect_workers, bind, algorithm, seed, par
         own_workers_only = keys is None and local is not None and not insecure
         master_subswarms = 0
         if local == "auto":
-            local, master_subswarms = auto_split(config.stage_subswarms, usable_cores())
+            cores = usable_cores()
+            local, master_subswarms = auto_split(config.stage_subswarms, cores)
             log.info("--local auto: %d workers for %d cores (the master runs %d sub-swarm(s) too)", local,
-                     usable_cores(), master_subswarms)
+                     cores, master_subswarms)
         keys = stack.enter_context(run_keys(keys, own_workers_only))
         settings = RunnerSettings(local=local, expect_workers=expect_workers, keys=keys, insecure=insecure,
                                   heartbeat_timeout=heartbeat_timeout, stall_timeout=stall_timeout,

@@ -158,7 +158,8 @@ def say(message: str) -> None:
 @output_options
 def command(capture_path, out, algorithm, seed, particles, subswarms, iterations, fitness_kind, evidence,
             keypoint_weight, silhouettes, map_scale, frames_text, body_path, calibrate, follow_subject, keypoint_bones,
-            keypoint_offsets, shape_search, calibration_frames, calibration_stride, force, resume, marker_set, trc_style):
+            keypoint_offsets, shape_search, calibration_frames, calibration_stride, force, resume, marker_set,
+            trc_style):
     """Track CAPTURE in this process and write the result folder OUT.
 
     Writes OUT/joints.trc (Pose2Sim TRC), OUT/poses.csv, OUT/body.toml (the body

@@ -138,7 +138,7 @@ def run_job(job: Job, capture_path: str, out_dir: str) -> dict:
         started = time.perf_counter()
         # One thread a job: the jobs run side by side, one process a core (run_paper), and the
         # paper's seconds a frame are one core's, as its configuration is.
-        summary = track(capture, config, result, force=True, inject=inject, runner=LocalRunner(job.seed, threads=1))
+        summary = track(capture, config, result, force=True, inject=inject, runner=LocalRunner(config.seed, threads=1))
         wall = time.perf_counter() - started
         table = error_table(result / "joints.trc", capture.truth_trc)
     records = summary.records  # read back from the journal
